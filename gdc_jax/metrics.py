@@ -1,0 +1,86 @@
+"""Evaluation metrics: PSNR and the normal-angle errors of Eq. 8–9.
+
+Heights are single images [H, W] in gray levels; masks are [H, W] bool
+(True = valid). Functions return Python floats / dicts of floats.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import jax.numpy as jnp
+
+from gdc_jax import geometry
+
+PEAK_GRAY = 255.0
+BAD_ANGLE_DEG = 10.0
+BAD_FACE_PENALTY_DEG = 90.0
+
+
+def mse(estimate, truth, mask=None) -> float:
+  """Mean squared error over valid pixels (gray levels²)."""
+  err = np.square(np.asarray(estimate, np.float64) - np.asarray(truth, np.float64))
+  if mask is not None:
+    mask = np.asarray(mask, bool)
+    if not mask.any():
+      raise ValueError("mask has no valid pixel")
+    err = err[mask]
+  return float(np.mean(err))
+
+
+def psnr(estimate, truth, mask=None, peak: float = PEAK_GRAY) -> float:
+  """PSNR = 10·log10(peak² / MSE) in dB, peak 255 on gray-level heights.
+
+  Plain 8-bit rounding of a smooth surface gives MSE 1/12 and
+  10·log10(255² · 12) ≈ 58.92 dB. Identical inputs give +inf.
+  """
+  m = mse(estimate, truth, mask)
+  return float("inf") if m == 0.0 else float(10.0 * np.log10(peak * peak / m))
+
+
+def face_angles_deg(estimate, truth, z_scale: float = 1.0):
+  """Angle between truth and estimate normals of every mesh face, [H−1, W−1, 2] degrees.
+
+  Both heights become the same-topology triangle mesh of
+  :func:`geometry.heightfield_mesh`; the angle is atan2(‖n_t × n_e‖, n_t·n_e),
+  which stays accurate for small angles (arccos does not).
+  """
+  nt = geometry.face_grid_normals(jnp.asarray(truth, jnp.float32), z_scale)
+  ne = geometry.face_grid_normals(jnp.asarray(estimate, jnp.float32), z_scale)
+  cross = jnp.linalg.norm(jnp.cross(nt, ne), axis=-1)
+  dot = jnp.sum(nt * ne, axis=-1)
+  return jnp.degrees(jnp.arctan2(cross, dot))
+
+
+def normal_errors(estimate, truth, mask=None, z_scale: float = 1.0,
+                  bad_angle_deg: float = BAD_ANGLE_DEG) -> dict[str, float]:
+  """Normal-angle errors of Eq. 8–9 over the faces with three valid vertices.
+
+  Returns:
+    capped_mean_deg: the paper's mean, a face counting as its angle θ if
+      θ < 10° and as 90° otherwise (Eq. 9),
+    mean_deg: the plain mean of θ,
+    max_deg: the largest θ,
+    bad_percent: percentage of faces with θ ≥ 10° ("bad points").
+  """
+  angles = np.asarray(face_angles_deg(estimate, truth, z_scale), np.float64)
+  if mask is not None:
+    valid = np.asarray(geometry.face_grid_mask(np.asarray(mask, bool)))
+    angles = angles[valid]
+  angles = angles.reshape(-1)
+  if angles.size == 0:
+    raise ValueError("no valid face to measure normal errors on")
+  bad = angles >= bad_angle_deg
+  capped = np.where(bad, BAD_FACE_PENALTY_DEG, angles)
+  return {
+      "capped_mean_deg": float(capped.mean()),
+      "mean_deg": float(angles.mean()),
+      "max_deg": float(angles.max()),
+      "bad_percent": float(100.0 * bad.mean()),
+  }
+
+
+def evaluate_pair(estimate, truth, mask=None, z_scale: float = 1.0) -> dict[str, float]:
+  """PSNR and normal errors of one restored map against its truth."""
+  out = {"psnr_db": psnr(estimate, truth, mask)}
+  out.update(normal_errors(estimate, truth, mask, z_scale))
+  return out
