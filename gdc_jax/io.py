@@ -68,6 +68,10 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
   tmp_path = Path(tmp)
   try:
     yield tmp_path
+    # mkstemp creates the file 0600; give the result the usual umask permissions.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp_path, 0o666 & ~umask)
     os.replace(tmp_path, path)
   except BaseException:
     with contextlib.suppress(FileNotFoundError):
@@ -337,3 +341,110 @@ def read_mesh(path: str | os.PathLike):
   if not np.all(np.isfinite(loaded.vertices)):
     raise FormatError(f"{path}: mesh has non-finite vertex coordinates")
   return loaded
+
+
+# ----------------------------------------------------------------------------
+# Reports: text, CSV tables, matplotlib figures
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+  """Writes a UTF-8 text file (Markdown reports)."""
+  with atomic_output(path) as tmp:
+    with open(tmp, "w", encoding="utf-8") as f:
+      f.write(text)
+
+
+def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]],
+              fieldnames: list[str] | None = None) -> None:
+  """Writes dict rows as CSV with a header (columns: `fieldnames`, else the first row's keys)."""
+  import csv  # pylint: disable=g-import-not-at-top
+
+  if fieldnames is None:
+    fieldnames = list(rows[0]) if rows else []
+  with atomic_output(path) as tmp:
+    with open(tmp, "w", encoding="utf-8", newline="") as f:
+      writer = csv.DictWriter(f, fieldnames=fieldnames, extrasaction="ignore")
+      writer.writeheader()
+      writer.writerows(rows)
+
+
+def read_csv(path: str | os.PathLike) -> list[dict[str, str]]:
+  """Reads a CSV file with a header as a list of dict rows (values as strings)."""
+  import csv  # pylint: disable=g-import-not-at-top
+
+  try:
+    with open(path, encoding="utf-8", newline="") as f:
+      return list(csv.DictReader(f))
+  except FileNotFoundError as e:
+    raise FormatError(f"{path}: no such file") from e
+
+
+def write_figure(path: str | os.PathLike, figure, dpi: int = 120) -> None:
+  """Saves a matplotlib figure (format by extension: .png, .pdf, .svg)."""
+  path = check_output_path(path, (".png", ".pdf", ".svg"))
+  with atomic_output(path) as tmp:
+    figure.savefig(tmp, dpi=dpi, bbox_inches="tight", format=_ext(path)[1:])
+
+
+# ----------------------------------------------------------------------------
+# Header-only size checks and textured meshes (added for the `gdc` command)
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int, int]:
+  """(height, width, frames) of a raster image from its header, without decoding pixels.
+
+  Lets callers refuse decompression bombs before reading; TIFFs are
+  inspected with tifffile (first page, frames = pages), others with Pillow.
+
+  Raises:
+    FormatError: missing or unreadable file.
+  """
+  path = Path(path)
+  if not path.is_file():
+    raise FormatError(f"{path}: no such file")
+  try:
+    if _ext(path) in (".tif", ".tiff"):
+      import tifffile  # pylint: disable=g-import-not-at-top
+
+      with tifffile.TiffFile(path) as tif:
+        page = tif.pages[0]
+        return int(page.imagelength), int(page.imagewidth), len(tif.pages)
+    from PIL import Image  # pylint: disable=g-import-not-at-top
+
+    with Image.open(path) as pil:
+      return int(pil.height), int(pil.width), int(getattr(pil, "n_frames", 1))
+  except Exception as e:  # PIL / tifffile raise many kinds.
+    raise FormatError(f"{path}: not a readable image ({e})") from e
+
+
+def write_obj_with_uv(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
+                      uv: np.ndarray) -> None:
+  """Writes a triangle mesh with per-vertex texture coordinates as Wavefront OBJ (v, vt, f).
+
+  No material file is written (and none is referenced), so the .obj stands alone.
+  """
+  import trimesh  # pylint: disable=g-import-not-at-top
+
+  path = check_output_path(path, (".obj",))
+  mesh = trimesh.Trimesh(vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces),
+                         visual=trimesh.visual.TextureVisuals(uv=np.asarray(uv, np.float64)),
+                         process=False)
+  text = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=True,
+                                         return_texture=False, write_texture=False)
+  text = "\n".join(line for line in text.splitlines()
+                   if not line.startswith(("mtllib ", "usemtl "))) + "\n"
+  with atomic_output(path) as tmp:
+    tmp.write_text(text, encoding="utf-8")
+
+
+def read_jsonl(path: str | os.PathLike) -> list[Any]:
+  """Reads a JSON-lines file (one JSON value per line; blank lines skipped)."""
+  try:
+    with open(path, encoding="utf-8") as f:
+      lines = [line for line in f if line.strip()]
+  except FileNotFoundError as e:
+    raise FormatError(f"{path}: no such file") from e
+  try:
+    return [json.loads(line) for line in lines]
+  except json.JSONDecodeError as e:
+    raise FormatError(f"{path}: invalid JSON line ({e})") from e

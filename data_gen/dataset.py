@@ -1,0 +1,345 @@
+"""The dataset on disk: scenes → normal images → bas-reliefs → files and a manifest.
+
+Layout of `<out>/`:
+
+  config.json                      the generation config (a rerun must match it)
+  manifest.json                    {"format": "gdc_jax.dataset/1", "resolution", "presets",
+                                    "samples": [{"id", "scene", "view", "split", "height",
+                                                 "gray", "mask", "record"}, ...]}
+  samples/s00000_v00/height.exr    float32 [H, W], channel Y, gray levels [0, 255], background 0
+                     gray.png      uint8 = gdc_jax.quantize.to_uint(height)
+                     mask.png      uint8 0/255 (255 = relief pixel)
+                     record.json   seed, objects, camera, compressor parameters, stats
+
+Splits are by scene: scenes 0..N−1 are train, except every fifth (s % 5 == 4)
+which is val (80/20); scenes N..N+T−1 (`test_scenes`) are test and use only
+held-out meshes.
+
+Resuming: every file is written under a temporary name and renamed
+(gdc_jax.io), and record.json is written last, so a sample is finished iff
+its record exists (and names the files, which exist). A rerun skips finished
+samples, removes temporary leftovers of its own scenes and redoes the rest.
+The manifest is rebuilt atomically from the finished records at the end of
+every run, sorted by id, with no timestamps: it depends only on what is on
+disk. Sharding: shard k of n handles the scenes with s % n == k; the last
+shard to finish (or any rerun) writes the complete manifest.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import multiprocessing
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from data_gen import basrelief
+from data_gen import render as render_lib
+from data_gen import scene as scene_lib
+from data_gen import shapes as shapes_lib
+from gdc_jax import io as gio
+from gdc_jax import quantize
+
+FORMAT = "gdc_jax.dataset/1"
+VAL_EVERY = 5  # scene s is val when s % 5 == 4: an 80/20 split by scene.
+# Temporary files in the dataset root older than this are leftovers of a kill.
+ROOT_LEFTOVER_AGE_S = 600.0
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # A small dataset in a few minutes on a 2-core CPU.
+    "defaults": {"num_scenes": 40, "views": 2, "resolution": 256, "spp": 16, "test_scenes": 5},
+    # The paper's scale: 1000 scenes × 10 views at 1024² (about 10,000 pairs,
+    # 8,000 train / 2,000 val) plus 40 held-out test maps; meant to be run
+    # as shards (--num_shards, --shard_index).
+    "paper": {"num_scenes": 1000, "views": 10, "resolution": 1024, "spp": 16, "test_scenes": 4},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class GenConfig:
+  """Everything that determines the samples (the sharding does not).
+
+  Attributes:
+    preset: name of the preset the values came from (recorded only).
+    num_scenes: train + val scenes.
+    views: viewpoints per scene.
+    resolution: square image side, pixels.
+    spp: samples per pixel (rounded up to a square).
+    seed: global seed; scene s uses SeedSequence([seed, s]).
+    test_scenes: extra scenes of held-out meshes (split 'test').
+    mesh_dir: folder of meshes, or None for the procedural families.
+    skip_bad_meshes: replace unreadable meshes (with a warning) instead of failing.
+    mesh_resolution: tessellation of the procedural shapes.
+    relief: the compressor parameters.
+  """
+  preset: str = "defaults"
+  num_scenes: int = 40
+  views: int = 2
+  resolution: int = 256
+  spp: int = 16
+  seed: int = 0
+  test_scenes: int = 5
+  mesh_dir: str | None = None
+  skip_bad_meshes: bool = False
+  mesh_resolution: int = 48
+  relief: basrelief.ReliefParams = basrelief.ReliefParams()
+
+  def to_dict(self) -> dict[str, Any]:
+    return dataclasses.asdict(self)
+
+  @classmethod
+  def from_preset(cls, name: str, **overrides) -> "GenConfig":
+    if name not in PRESETS:
+      raise ValueError(f"unknown preset {name!r}; use one of {sorted(PRESETS)}")
+    values = dict(PRESETS[name], preset=name)
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    if values.get("mesh_dir"):
+      values["mesh_dir"] = str(Path(values["mesh_dir"]).resolve())
+    return cls(**values)
+
+
+def sample_id(scene: int, view: int) -> str:
+  return f"s{scene:05d}_v{view:02d}"
+
+
+def split_of(scene: int, num_scenes: int) -> str:
+  if scene >= num_scenes:
+    return "test"
+  return "val" if scene % VAL_EVERY == VAL_EVERY - 1 else "train"
+
+
+def sample_files(sid: str) -> dict[str, str]:
+  """Paths of one sample's files, relative to the dataset root."""
+  base = f"samples/{sid}"
+  return {"height": f"{base}/height.exr", "gray": f"{base}/gray.png", "mask": f"{base}/mask.png",
+          "record": f"{base}/record.json"}
+
+
+def is_finished(out: Path, sid: str) -> bool:
+  """A sample is finished iff its record (written last) reads and its files exist."""
+  files = sample_files(sid)
+  try:
+    record = gio.read_json(out / files["record"])
+  except gio.FormatError:
+    return False
+  return record.get("id") == sid and all((out / files[k]).is_file() for k in ("height", "gray", "mask"))
+
+
+def remove_leftovers(folder: Path, min_age_s: float = 0.0) -> int:
+  """Deletes temporary files (gdc_jax.io.atomic_output's ``.<stem>.*.tmp*``) in a folder.
+
+  `min_age_s` spares younger files: the dataset root is shared by shards, one
+  of which may be writing its manifest right now.
+  """
+  count = 0
+  if folder.is_dir():
+    now = time.time()
+    for path in folder.glob(".*.tmp*"):
+      try:
+        if now - path.stat().st_mtime >= min_age_s:
+          path.unlink()
+          count += 1
+      except FileNotFoundError:
+        pass
+  return count
+
+
+@dataclasses.dataclass
+class SceneResult:
+  scene: int
+  finished: list[str]
+  render_s: float = 0.0
+  relief_s: float = 0.0
+
+
+def generate_scene(out: Path, config: GenConfig, source: shapes_lib.ShapeSource, scene_index: int,
+                   on_sample: Callable[[str], None] | None = None) -> SceneResult:
+  """Renders and writes the unfinished views of one scene.
+
+  Raises:
+    shapes.MeshError: an object's mesh is unusable (and not skipped); the
+      message names the file and the scene.
+  """
+  out = Path(out)
+  views = range(config.views)
+  todo = [v for v in views if not is_finished(out, sample_id(scene_index, v))]
+  result = SceneResult(scene_index, [])
+  if not todo:
+    return result
+  held_out = scene_index >= config.num_scenes
+  scene = scene_lib.make_scene(source, config.seed, scene_index, config.views, held_out=held_out)
+  try:
+    posed = render_lib.pose_scene(source, scene)
+  except shapes_lib.MeshError as e:
+    raise shapes_lib.MeshError(f"{e} (scene {scene_index})") from e
+  objects = [dict(obj, label=_portable_label(label, config)) for obj, label in
+             zip(scene["objects"], posed.labels)]
+  renderer = render_lib.Renderer(posed)
+  split = split_of(scene_index, config.num_scenes)
+  for view in todo:
+    sid = sample_id(scene_index, view)
+    folder = out / "samples" / sid
+    folder.mkdir(parents=True, exist_ok=True)
+    remove_leftovers(folder)
+    camera = scene_lib.frame_camera(posed.points, scene["views"][view])
+    t0 = time.perf_counter()
+    image = renderer.render(camera, config.resolution, config.spp, seed=scene["render_seed"] + view)
+    t1 = time.perf_counter()
+    relief = basrelief.relief_from_normals(image.normals, image.coverage, image.depth,
+                                           image.pixel_size, config.relief)
+    t2 = time.perf_counter()
+    result.render_s += t1 - t0
+    result.relief_s += t2 - t1
+    files = sample_files(sid)
+    height = relief["height"]
+    gio.write_exr(out / files["height"], height)
+    gio.write_png(out / files["gray"], quantize.to_uint(height))
+    gio.write_png(out / files["mask"], np.where(relief["mask"], 255, 0).astype(np.uint8))
+    record = {
+        "format": FORMAT, "id": sid, "scene": scene_index, "view": view, "split": split,
+        "seed": config.seed, "scene_seed": scene["scene_seed"], "render_seed": scene["render_seed"] + view,
+        "objects": objects, "source": source.describe(),
+        "camera": dict(camera, projection="orthographic", resolution=config.resolution,
+                       spp=int(np.ceil(np.sqrt(config.spp))) ** 2, variant=renderer.variant,
+                       pixel_size=image.pixel_size),
+        "compressor": config.relief.to_dict(),
+        "stats": {"coverage": float(relief["mask"].mean()), "raw_range_px": relief["raw_range_px"],
+                  "suppressed_edges": relief["suppressed_edges"]},
+        "files": {k: Path(v).name for k, v in files.items() if k != "record"},
+    }
+    gio.write_json(out / files["record"], record)  # last: the "finished" marker.
+    result.finished.append(sid)
+    if on_sample is not None:
+      on_sample(sid)
+  return result
+
+
+def _portable_label(label: str, config: GenConfig) -> str:
+  """A mesh file relative to mesh_dir (records do not depend on where the folder lives)."""
+  if config.mesh_dir and label.startswith(config.mesh_dir):
+    return Path(label).relative_to(config.mesh_dir).as_posix()
+  return label
+
+
+def shard_scenes(config: GenConfig, shard_index: int = 0, num_shards: int = 1) -> list[int]:
+  if not 0 <= shard_index < num_shards:
+    raise ValueError(f"shard_index {shard_index} outside [0, {num_shards})")
+  total = config.num_scenes + config.test_scenes
+  return [s for s in range(total) if s % num_shards == shard_index]
+
+
+def check_config(out: Path, config: GenConfig) -> None:
+  """Writes <out>/config.json, or checks that an existing one matches `config`."""
+  path = out / "config.json"
+  wanted = config.to_dict()
+  if path.is_file():
+    existing = gio.read_json(path)
+    if existing != wanted:
+      diff = sorted(k for k in set(existing) | set(wanted) if existing.get(k) != wanted.get(k))
+      raise ValueError(f"{out}: dataset was made with a different config (differs in {diff}); "
+                       f"use the same flags to resume, or a new --out")
+  else:
+    gio.write_json(path, wanted)
+
+
+def write_manifest(out: Path, config: GenConfig) -> dict[str, Any]:
+  """Rebuilds <out>/manifest.json from the finished records (sorted by id)."""
+  out = Path(out)
+  samples = []
+  for folder in sorted((out / "samples").glob("s*_v*")):
+    sid = folder.name
+    if not is_finished(out, sid):
+      continue
+    record = gio.read_json(out / sample_files(sid)["record"])
+    samples.append({"id": sid, "scene": record["scene"], "view": record["view"],
+                    "split": record["split"], **sample_files(sid)})
+  samples.sort(key=lambda s: s["id"])
+  manifest = {"format": FORMAT, "resolution": config.resolution,
+              "presets": {"name": config.preset, "config": config.to_dict()}, "samples": samples}
+  gio.write_json(out / "manifest.json", manifest)
+  return manifest
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(config: GenConfig) -> None:
+  render_lib.select_variant()
+  _WORKER["source"] = shapes_lib.make_source(config.mesh_dir, config.skip_bad_meshes,
+                                             config.mesh_resolution)
+  _WORKER["config"] = config
+
+
+def _worker_scene(out: str, scene_index: int) -> SceneResult:
+  return generate_scene(Path(out), _WORKER["config"], _WORKER["source"], scene_index)
+
+
+def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, num_shards: int = 1,
+                     workers: int = 1, progress: bool = True,
+                     on_sample: Callable[[str], None] | None = None) -> dict[str, Any]:
+  """Makes (or completes) this shard's part of the dataset and rebuilds the manifest.
+
+  Args:
+    config: what to generate.
+    out: dataset root (created).
+    shard_index, num_shards: this run handles scenes s with s % num_shards == shard_index.
+    workers: processes (spawned; each renders whole scenes). 1 runs in-process.
+    progress: show a tqdm bar (samples, samples/s).
+    on_sample: called with each finished sample id (in-process runs only; tests
+      use it to interrupt a run).
+
+  Returns:
+    {"manifest": the manifest, "generated": new samples, "skipped": already
+     finished, "render_s", "relief_s": seconds spent in each stage}.
+  """
+  from absl import logging  # pylint: disable=g-import-not-at-top
+  import tqdm  # pylint: disable=g-import-not-at-top
+
+  out = Path(out)
+  (out / "samples").mkdir(parents=True, exist_ok=True)
+  check_config(out, config)
+  remove_leftovers(out, min_age_s=ROOT_LEFTOVER_AGE_S)
+  scenes = shard_scenes(config, shard_index, num_shards)
+  total = len(scenes) * config.views
+  done = sum(is_finished(out, sample_id(s, v)) for s in scenes for v in range(config.views))
+  pending = [s for s in scenes if not all(is_finished(out, sample_id(s, v)) for v in range(config.views))]
+  stats = {"generated": 0, "skipped": done, "render_s": 0.0, "relief_s": 0.0}
+  bar = tqdm.tqdm(total=total, initial=done, unit="sample", disable=not progress, smoothing=0.1,
+                  desc=f"shard {shard_index}/{num_shards}")
+
+  def account(result: SceneResult):
+    stats["generated"] += len(result.finished)
+    stats["render_s"] += result.render_s
+    stats["relief_s"] += result.relief_s
+
+  try:
+    if workers <= 1:
+      source = shapes_lib.make_source(config.mesh_dir, config.skip_bad_meshes, config.mesh_resolution)
+      render_lib.select_variant()
+
+      def tick(sid):
+        bar.update(1)
+        if on_sample is not None:
+          on_sample(sid)
+
+      for s in pending:
+        account(generate_scene(out, config, source, s, on_sample=tick))
+    else:
+      context = multiprocessing.get_context("spawn")
+      with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init,
+                                                  initargs=(config,)) as pool:
+        futures = [pool.submit(_worker_scene, str(out), s) for s in pending]
+        for future in concurrent.futures.as_completed(futures):
+          result = future.result()
+          account(result)
+          bar.update(len(result.finished))
+  finally:
+    bar.close()
+  manifest = write_manifest(out, config)
+  if stats["generated"]:
+    logging.info("generated %d samples (render %.2f s, relief %.2f s per sample)", stats["generated"],
+                 stats["render_s"] / stats["generated"], stats["relief_s"] / stats["generated"])
+  return dict(stats, manifest=manifest)
