@@ -1,0 +1,86 @@
+"""The paper's setup: GDCNet with d = 16 blocks, width 64, normal loss, bounded output.
+
+The paper gives the optimizer (Adam, β1 = 0.9, β2 = 0.999, ε = 1e-8) and early
+stopping on the validation set, but not the patch size, batch size, learning
+rate or length of training; the values below are our choices:
+  * patch 96: larger than the 71 × 71 receptive field of d = 16, so most
+    outputs of a patch see a full window,
+  * batch 16 and learning rate 1e-4 with a cosine decay after a short warm-up,
+    EDSR's settings,
+  * 100k steps at most; early stopping usually ends training first.
+
+Usage:
+  python -m experiments.train --config experiments/configs/default.py --workdir runs/default
+  (override a field: --config.lr=2e-4)
+"""
+
+import ml_collections
+
+
+def get_config() -> ml_collections.ConfigDict:
+  config = ml_collections.ConfigDict()
+
+  # Data. An empty dataset_dir makes a small procedural dataset in <workdir>/dataset.
+  config.dataset_dir = ""
+  config.generate_scenes = 64          # procedural scenes when dataset_dir is empty
+  config.generate_views = 2            # viewpoints per scene
+  config.generate_resolution = 256     # their side in pixels
+  config.generate_test_scenes = 0      # extra held-out scenes (split 'test')
+  config.generate_workers = 1          # data_gen processes
+  config.patch = 96                    # training patch side (pixels)
+  config.batch = 16                    # global batch (split across devices and hosts)
+  config.mask_fraction = 0.9           # patches centred on a relief pixel with this probability
+  config.patches_per_image = 1         # consecutive patches cut from one decoded image
+  config.augment_flips = True
+  config.augment_rotations = True
+  config.height_scale_min = 0.5        # h' = clip(s·h + o, 0, 255), s ~ U[min, max]
+  config.height_scale_max = 1.0
+  config.height_offset_max = 0.5       # o ~ U[−max, max] gray levels, before quantization
+  config.image_cache = 0               # decoded images kept in memory (0: all)
+  config.data_threads = 4              # grain loader threads per process
+  config.data_prefetch = 64            # patches buffered ahead
+
+  # Model (top-level: read by gdc_jax.models.ModelConfig.from_config).
+  config.width = 64
+  config.depth = 16
+  config.bounded = True                # Φ = 0.5·tanh(·); False for the ablation losses
+  config.input_offset = 127.5
+  config.input_scale = 1.0 / 32.0
+
+  # Loss: 'normal' (the paper's), 'height', 'laplacian' or 'gradient', plus
+  # height_weight · height loss (0: the pure loss). The normal loss does not see
+  # a constant offset of Φ, which can drift into tanh saturation; a small
+  # height term (e.g. 1e-3) pins the offset.
+  config.loss = "normal"
+  config.height_weight = 0.0
+  config.saturation_threshold = 0.49   # |Φ| above this counts as saturated (logged)
+
+  # Optimizer (the paper's Adam) and schedule.
+  config.adam_b1 = 0.9
+  config.adam_b2 = 0.999
+  config.adam_eps = 1e-8
+  config.lr = 1e-4
+  config.schedule = "cosine"           # 'constant' | 'cosine' | 'step'
+  config.warmup_steps = 1000
+  config.final_lr_fraction = 0.01      # cosine: lr at the last step, as a fraction of lr
+  config.decay_steps = 20_000          # step: multiply by decay_rate every decay_steps
+  config.decay_rate = 0.5
+  config.grad_clip = 0.0               # global-norm clipping (0: off)
+  config.steps = 100_000
+
+  # Validation, early stopping, checkpoints, logging.
+  config.eval_every = 1000             # steps between validations
+  config.eval_split = "val"
+  config.eval_crop = 256               # side of the fixed validation crops (0: whole images)
+  config.eval_max_images = 64
+  config.eval_batch = 4
+  config.early_stopping_metric = "loss"  # 'loss' | 'psnr_db' | 'capped_mean_deg' | 'mean_deg'
+  config.patience = 10                 # validations without improvement before stopping
+  config.min_delta = 0.0               # improvement smaller than this does not count
+  config.keep_checkpoints = 1          # latest train states kept
+  config.log_every = 100
+  config.progress_bar = True
+
+  config.seed = 0
+  config.distributed = False           # call jax.distributed.initialize() (multi-host)
+  return config

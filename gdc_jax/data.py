@@ -1,0 +1,389 @@
+"""Training and validation data: manifest → random patches → batches.
+
+A dataset directory (written by ``data_gen``) holds ``manifest.json``::
+
+    {"format": "gdc_jax.dataset/1", "resolution": 512,
+     "samples": [{"id": "s00000_v00", "scene": 0, "view": 0, "split": "train",
+                  "height": "samples/s00000_v00/height.exr",
+                  "gray": "samples/s00000_v00/gray.png",
+                  "mask": "samples/s00000_v00/mask.png",
+                  "record": "samples/s00000_v00/record.json"}, ...]}
+
+with paths relative to the directory; ``height.exr`` is float32 [H, W] in gray
+levels (background 0), ``mask.png`` uint8 with 255 = relief.
+
+Training patches (:func:`make_patch`) are a pure function of (seed, k), k the
+global index of the patch in the stream: patch k belongs to step
+k // global_batch. So a batch depends only on (seed, step), a run resumed at
+step s reads exactly the batches an uninterrupted run reads, and the data
+position to checkpoint is the step itself. For each patch:
+
+  1. image   i ~ U{0..N−1} (shared by ``patches_per_image`` consecutive
+             patches, which lets one decoded image serve several patches),
+  2. centre  a pixel drawn from the relief mask with probability
+             ``mask_fraction`` (else from the whole image), placed at a random
+             position inside a P × P window clipped to the image,
+  3. augment k₉₀ ~ U{0..3} rotations by 90°, a left-right flip with
+             probability ½, then heights h' = clip(s·h + o, 0, 255) with
+             s ~ U[scale_min, scale_max] (lowered if needed so that
+             s·max(h) + o stays ≤ 255) and a sub-level offset o ~ U[−o_max, o_max],
+  4. quantize g = clip(round(h'), 0, 255) on the fly (gdc_jax.quantize).
+
+The offset moves the rounding residual r = h' − g without changing the
+surface's shape, and the scale changes slopes, so the network cannot learn
+the dataset's particular height values.
+
+Batches are dicts of float32 numpy arrays [B, P, P, 1]: 'gray' (h_g),
+'truth' (h_o) and 'mask' ({0, 1}). The stream runs on grain: a MapDataset of
+patch indices, mapped by worker threads with a prefetch buffer, then batched;
+each process of a multi-host run reads its own slice of every global batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import logging
+import os
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import grain
+import numpy as np
+
+from gdc_jax import io
+from gdc_jax import quantize
+
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = "gdc_jax.dataset/1"
+SPLITS = ("train", "val", "test")
+MAX_GRAY = 255.0
+_PATH_FIELDS = ("height", "gray", "mask", "record")
+
+
+class DatasetError(ValueError):
+  """A dataset directory or manifest that cannot be used (names file and field)."""
+
+
+# ----------------------------------------------------------------------------
+# Manifest
+
+
+@dataclasses.dataclass(frozen=True)
+class Sample:
+  """One manifest entry, with absolute paths."""
+
+  id: str
+  scene: int
+  view: int
+  split: str
+  height: Path
+  gray: Path
+  mask: Path
+  record: Path
+
+
+@dataclasses.dataclass(frozen=True)
+class Manifest:
+  """A validated dataset manifest."""
+
+  root: Path
+  resolution: int
+  samples: tuple[Sample, ...]
+
+  def split(self, name: str) -> tuple[Sample, ...]:
+    """The samples of one split ('train', 'val' or 'test'), in manifest order."""
+    if name not in SPLITS:
+      raise DatasetError(f"unknown split {name!r}; choose one of {SPLITS}")
+    return tuple(s for s in self.samples if s.split == name)
+
+
+def load_manifest(dataset_dir: str | os.PathLike, check_files: bool = True) -> Manifest:
+  """Reads and validates ``<dataset_dir>/manifest.json``.
+
+  Args:
+    dataset_dir: the dataset directory.
+    check_files: also check that every sample's height, gray and mask files
+      exist (one stat each).
+
+  Raises:
+    DatasetError: missing or malformed manifest; the message names the file
+      and the field (``samples[3].split``).
+  """
+  root = Path(dataset_dir).absolute()
+  path = root / MANIFEST
+  if not path.is_file():
+    raise DatasetError(
+        f"{path}: no dataset manifest here; make a dataset with data_gen or set "
+        "config.dataset_dir to a folder that has one")
+  try:
+    record = io.read_json(path)
+  except io.FormatError as e:
+    raise DatasetError(str(e)) from e
+  if not isinstance(record, dict):
+    raise DatasetError(f"{path}: expected a JSON object, got {type(record).__name__}")
+  if record.get("format") != MANIFEST_FORMAT:
+    raise DatasetError(
+        f"{path}: field 'format' is {record.get('format')!r}, expected {MANIFEST_FORMAT!r}")
+  resolution = record.get("resolution")
+  if not isinstance(resolution, int) or isinstance(resolution, bool) or resolution <= 0:
+    raise DatasetError(f"{path}: field 'resolution' must be a positive integer, got {resolution!r}")
+  entries = record.get("samples")
+  if not isinstance(entries, list) or not entries:
+    raise DatasetError(f"{path}: field 'samples' must be a non-empty list")
+  samples = []
+  seen = set()
+  for i, entry in enumerate(entries):
+    where = f"{path}: samples[{i}]"
+    if not isinstance(entry, dict):
+      raise DatasetError(f"{where} must be an object, got {type(entry).__name__}")
+    for name, kind in (("id", str), ("scene", int), ("view", int), ("split", str)):
+      if name not in entry:
+        raise DatasetError(f"{where} has no field {name!r}")
+      if not isinstance(entry[name], kind) or isinstance(entry[name], bool):
+        raise DatasetError(f"{where}.{name} must be {kind.__name__}, got {entry[name]!r}")
+    if entry["split"] not in SPLITS:
+      raise DatasetError(f"{where}.split is {entry['split']!r}; expected one of {SPLITS}")
+    if entry["id"] in seen:
+      raise DatasetError(f"{where}.id {entry['id']!r} appears twice")
+    seen.add(entry["id"])
+    paths = {}
+    for name in _PATH_FIELDS:
+      value = entry.get(name)
+      if not isinstance(value, str) or not value:
+        raise DatasetError(f"{where}.{name} must be a relative path string, got {value!r}")
+      paths[name] = root / value
+      if check_files and name != "record" and not paths[name].is_file():
+        raise DatasetError(f"{where}.{name}: file {paths[name]} does not exist")
+    samples.append(Sample(id=entry["id"], scene=entry["scene"], view=entry["view"],
+                          split=entry["split"], **paths))
+  return Manifest(root=root, resolution=resolution, samples=tuple(samples))
+
+
+def read_sample(sample: Sample) -> tuple[np.ndarray, np.ndarray]:
+  """(height float32 [H, W] gray levels, mask bool [H, W]) of one sample, checked."""
+  height = io.read_exr(sample.height)
+  if height.ndim != 2:
+    raise DatasetError(f"{sample.height}: expected a one-channel [H, W] height map, "
+                       f"got shape {height.shape}")
+  if not np.all(np.isfinite(height)):
+    raise DatasetError(f"{sample.height}: height map has non-finite values")
+  mask = io.read_raster(sample.mask)
+  if mask.ndim == 3:
+    mask = mask[..., 0]
+  if mask.shape != height.shape:
+    raise DatasetError(f"{sample.mask}: mask shape {mask.shape} differs from the height map's "
+                       f"{height.shape} ({sample.height})")
+  return height.astype(np.float32), mask > 127
+
+
+class ImageSource:
+  """Random access to the (height, mask, mask pixel indices) of some samples.
+
+  Decoded images are kept in an LRU cache of ``cache_size`` entries (0: keep
+  all), shared by the loader threads; a miss reads the EXR and PNG again.
+  """
+
+  def __init__(self, samples: Sequence[Sample], cache_size: int = 0):
+    if not samples:
+      raise DatasetError("no samples to read")
+    self.samples = tuple(samples)
+    self._load = functools.lru_cache(maxsize=cache_size or None)(self._read)
+
+  def __len__(self) -> int:
+    return len(self.samples)
+
+  def _read(self, index: int):
+    height, mask = read_sample(self.samples[index])
+    return height, mask, np.flatnonzero(mask)
+
+  def __getitem__(self, index: int):
+    """(height [H, W] float32, mask [H, W] bool, flat indices of mask pixels)."""
+    return self._load(int(index))
+
+  def __getstate__(self):  # The cache is per process.
+    return {"samples": self.samples, "cache_size": self._load.cache_parameters()["maxsize"]}
+
+  def __setstate__(self, state):
+    self.__init__(state["samples"], state["cache_size"] or 0)
+
+
+# ----------------------------------------------------------------------------
+# Patches
+
+
+@dataclasses.dataclass(frozen=True)
+class PatchOptions:
+  """How training patches are drawn and augmented (config fields of the same name)."""
+
+  patch: int = 96
+  mask_fraction: float = 0.9
+  patches_per_image: int = 1
+  augment_flips: bool = True
+  augment_rotations: bool = True
+  height_scale_min: float = 0.5
+  height_scale_max: float = 1.0
+  height_offset_max: float = 0.5
+
+  @classmethod
+  def from_config(cls, config) -> "PatchOptions":
+    get = config.get if hasattr(config, "get") else lambda k, d: getattr(config, k, d)
+    return cls(**{f.name: get(f.name, f.default) for f in dataclasses.fields(cls)})
+
+
+def _rng(seed: int, *indices: int) -> np.random.Generator:
+  return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, *map(int, indices)]))
+
+
+def make_patch(source: ImageSource, options: PatchOptions, seed: int, index: int) -> dict:
+  """Patch number `index` of the stream of `seed` (see the module docstring).
+
+  Returns:
+    dict of float32 [P, P, 1]: 'gray' = clip(round(h'), 0, 255), 'truth' = h',
+    'mask' ∈ {0, 1}.
+  """
+  p = options.patch
+  group = index // max(1, options.patches_per_image)
+  image = int(_rng(seed, 0, group).integers(len(source)))
+  height, mask, mask_pixels = source[image]
+  h, w = height.shape
+  if p > h or p > w:
+    raise DatasetError(f"patch {p} is larger than the image {w}x{h} ({source.samples[image].height})")
+  rng = _rng(seed, 1, index)
+  if mask_pixels.size and rng.random() < options.mask_fraction:
+    flat = mask_pixels[rng.integers(mask_pixels.size)]
+  else:
+    flat = rng.integers(h * w)
+  row, col = divmod(int(flat), w)
+  top = int(np.clip(row - rng.integers(p), 0, h - p))
+  left = int(np.clip(col - rng.integers(p), 0, w - p))
+  truth = height[top:top + p, left:left + p]
+  valid = mask[top:top + p, left:left + p]
+  if options.augment_rotations:
+    k = int(rng.integers(4))
+    truth, valid = np.rot90(truth, k), np.rot90(valid, k)
+  if options.augment_flips and rng.random() < 0.5:
+    truth, valid = truth[:, ::-1], valid[:, ::-1]
+  scale = rng.uniform(options.height_scale_min, options.height_scale_max)
+  offset = rng.uniform(-options.height_offset_max, options.height_offset_max)
+  peak = float(truth.max())
+  if peak > 0.0:
+    scale = min(scale, (MAX_GRAY - max(offset, 0.0)) / peak)
+  truth = np.clip(scale * truth.astype(np.float32) + np.float32(offset), 0.0, MAX_GRAY)
+  truth = truth.astype(np.float32)
+  gray = quantize.quantize(truth).astype(np.float32)
+  return {"gray": gray[..., None], "truth": truth[..., None],
+          "mask": valid.astype(np.float32)[..., None]}
+
+
+@dataclasses.dataclass(frozen=True)
+class _PatchAt:
+  """Maps a process-local stream position to its patch (picklable for grain)."""
+
+  source: ImageSource
+  options: PatchOptions
+  seed: int
+  global_batch: int
+  local_batch: int
+  process_index: int
+
+  def __call__(self, position: int) -> dict:
+    step, slot = divmod(int(position), self.local_batch)
+    index = step * self.global_batch + self.process_index * self.local_batch + slot
+    return make_patch(self.source, self.options, self.seed, index)
+
+
+def train_batches(manifest: Manifest, config, *, start_step: int = 0, num_steps: int | None = None,
+                  process_index: int = 0, process_count: int = 1,
+                  split: str = "train") -> Iterator[dict]:
+  """Iterator over this process's training batches from `start_step`.
+
+  Args:
+    manifest: the dataset.
+    config: fields ``batch`` (global batch size), ``seed``, ``data_threads``,
+      ``data_prefetch``, ``image_cache`` and the :class:`PatchOptions` fields.
+    start_step: the first step to read (resume position).
+    num_steps: number of batches (default: up to ``config.steps``).
+    process_index, process_count: this process's slice of each global batch
+      (``jax.process_index()``, ``jax.process_count()``).
+
+  Yields:
+    dicts 'gray', 'truth', 'mask' of float32 [batch / process_count, P, P, 1];
+    batch number n is step start_step + n of the run.
+  """
+  if config.batch % process_count:
+    raise ValueError(f"config.batch = {config.batch} is not divisible by {process_count} processes")
+  local_batch = config.batch // process_count
+  if num_steps is None:
+    num_steps = int(config.steps) - start_step
+  source = ImageSource(manifest.split(split) or _no_split(manifest, split),
+                       cache_size=config.get("image_cache", 0))
+  patch_at = _PatchAt(source, PatchOptions.from_config(config), int(config.seed),
+                      config.batch, local_batch, process_index)
+  positions = grain.MapDataset.range(start_step * local_batch,
+                                     (start_step + max(num_steps, 0)) * local_batch)
+  read_options = grain.ReadOptions(num_threads=int(config.get("data_threads", 4)),
+                                   prefetch_buffer_size=int(config.get("data_prefetch", 64)))
+  dataset = (positions.map(patch_at)
+             .to_iter_dataset(read_options)
+             .batch(local_batch, drop_remainder=True))
+  return iter(dataset)
+
+
+def _no_split(manifest: Manifest, split: str):
+  raise DatasetError(f"{manifest.root / MANIFEST}: no sample has split {split!r}")
+
+
+# ----------------------------------------------------------------------------
+# Validation set
+
+
+def eval_set(manifest: Manifest, split: str = "val", crop: int | None = 256,
+             max_images: int | None = None) -> dict[str, np.ndarray]:
+  """A fixed evaluation set: one crop (or the whole image) per sample of `split`.
+
+  The crop is `crop` × `crop`, centred on the centroid of the relief mask and
+  clipped to the image; no augmentation; gray = clip(round(h), 0, 255).
+  Samples whose crop holds no relief pixel are skipped (no metric is defined
+  on them).
+
+  Args:
+    manifest: the dataset.
+    split: 'val' (default) or 'test'.
+    crop: side of the crops in pixels; None or 0 for whole images.
+    max_images: keep the first this many samples (manifest order).
+
+  Returns:
+    dict 'gray', 'truth', 'mask' float32 [N, C, C, 1] and 'ids' (list of str).
+  """
+  samples = manifest.split(split) or _no_split(manifest, split)
+  if max_images:
+    samples = samples[:max_images]
+  grays, truths, masks, ids = [], [], [], []
+  for sample in samples:
+    height, mask = read_sample(sample)
+    h, w = height.shape
+    if crop:
+      if crop > h or crop > w:
+        raise DatasetError(f"eval crop {crop} is larger than the image {w}x{h} ({sample.height})")
+      rows, cols = np.nonzero(mask)
+      centre = (rows.mean(), cols.mean()) if rows.size else (h / 2, w / 2)
+      top = int(np.clip(round(centre[0] - crop / 2), 0, h - crop))
+      left = int(np.clip(round(centre[1] - crop / 2), 0, w - crop))
+      height = height[top:top + crop, left:left + crop]
+      mask = mask[top:top + crop, left:left + crop]
+    if mask.sum() < 4:
+      logging.warning("eval set: skipping %s (no relief pixel in the crop)", sample.id)
+      continue
+    truths.append(height)
+    grays.append(quantize.quantize(height))
+    masks.append(mask.astype(np.float32))
+    ids.append(sample.id)
+  if not ids:
+    raise DatasetError(f"{manifest.root / MANIFEST}: no {split!r} sample has relief pixels")
+  shapes = {t.shape for t in truths}
+  if len(shapes) > 1:
+    raise DatasetError(f"{manifest.root / MANIFEST}: {split!r} images differ in size {shapes}; "
+                       "set an eval crop")
+  stack = lambda xs: np.stack(xs).astype(np.float32)[..., None]
+  return {"gray": stack(grays), "truth": stack(truths), "mask": stack(masks), "ids": ids}

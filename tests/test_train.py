@@ -1,0 +1,207 @@
+"""Training: steps lower the loss, compile once, resume exactly, shard, stop early, fail loudly."""
+
+import functools
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gdc_jax import checkpoint
+from gdc_jax import data
+from gdc_jax import models
+from gdc_jax import train
+
+import tiny_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+# Constant learning rate: a run's schedule must not depend on where it stopped.
+RUN = dict(schedule="constant", lr=1e-3, steps=8, eval_every=4)
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory):
+  return tiny_dataset.make_dataset(tmp_path_factory.mktemp("dataset"))
+
+
+@pytest.fixture(scope="module")
+def fixed_batch(dataset_dir):
+  config = tiny_dataset.micro_config(dataset_dir)
+  return next(data.train_batches(data.load_manifest(dataset_dir), config))
+
+
+@pytest.fixture(scope="module")
+def full_run(dataset_dir, tmp_path_factory):
+  """An uninterrupted 8-step run (the reference for resume and sharding)."""
+  workdir = tmp_path_factory.mktemp("full")
+  config = tiny_dataset.micro_config(dataset_dir, **RUN)
+  results = train.train_and_evaluate(config, str(workdir))
+  return config, workdir, results
+
+
+@pytest.fixture(scope="module")
+def four_step_run(dataset_dir, tmp_path_factory):
+  """The first half of full_run, stopped after its first validation (copy before use)."""
+  workdir = tmp_path_factory.mktemp("four")
+  config = tiny_dataset.micro_config(dataset_dir, **{**RUN, "steps": 4})
+  results = train.train_and_evaluate(config, str(workdir))
+  assert results["step"] == 4
+  return workdir
+
+
+def _params(workdir, config):
+  state, _ = train.load_train_state(workdir, config)
+  return jax.device_get(state.params)
+
+
+def _assert_trees_close(a, b, **tol):
+  for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+    np.testing.assert_allclose(np.asarray(x), np.asarray(y), **tol)
+
+
+@pytest.mark.parametrize("loss, bounded", [
+    ("normal", True), ("height", False), ("laplacian", False), ("gradient", False)])
+def test_one_step_lowers_the_loss(fixed_batch, loss, bounded):
+  # Adam's first step moves every weight by about lr; keep it in the linear regime.
+  config = tiny_dataset.micro_config("", loss=loss, bounded=bounded, schedule="constant", lr=1e-5)
+  model = models.make_model(config)
+  optimizer = train.make_optimizer(config)
+  loss_fn = train.make_loss_fn(config.loss)
+  state = train.init_train_state(config, model, optimizer, train.make_mesh())
+  step = jax.jit(functools.partial(train.train_step, model=model, optimizer=optimizer,
+                                   loss_fn=loss_fn))
+  state, before = step(state, fixed_batch)
+  _, after = step(state, fixed_batch)  # Metrics are of the params before each step.
+  assert float(after["loss"]) < float(before["loss"])
+
+
+def test_combined_loss_adds_the_weighted_height_term(fixed_batch):
+  residual = jnp.full(fixed_batch["gray"].shape, 0.1)
+  args = (residual, fixed_batch["gray"], fixed_batch["truth"], fixed_batch["mask"])
+  combined = train.make_loss_fn("normal", 0.25)(*args)
+  expected = train.losses.normal_loss(*args) + 0.25 * train.losses.height_loss(*args)
+  np.testing.assert_allclose(combined, expected, rtol=1e-6)
+
+
+def test_train_step_compiles_once(fixed_batch):
+  config = tiny_dataset.micro_config("")
+  model = models.make_model(config)
+  optimizer = train.make_optimizer(config)
+  mesh = train.make_mesh()
+  traces = []
+
+  def counted(state, batch, **kwargs):
+    traces.append(1)
+    return train.train_step(state, batch, **kwargs)
+
+  step = jax.jit(functools.partial(counted, model=model, optimizer=optimizer,
+                                   loss_fn=train.make_loss_fn(config.loss)), donate_argnums=0)
+  library_step = train.jit_train_step(config, model, optimizer, mesh)
+  state = train.init_train_state(config, model, optimizer, mesh)
+  other = train.init_train_state(config, model, optimizer, mesh)
+  for _ in range(3):
+    state, _ = step(state, fixed_batch)
+    other, _ = library_step(other, fixed_batch)
+  assert len(traces) == 1
+  assert library_step._cache_size() == 1  # pylint: disable=protected-access
+  assert int(state.step) == 3
+
+
+def test_run_writes_the_workdir_layout(full_run):
+  config, workdir, results = full_run
+  assert results["step"] == 8 and not results["stopped_early"]
+  assert results["best_step"] in (4, 8)
+  for key in ("loss", "psnr_db", "capped_mean_deg", "saturated_fraction", "residual_mean"):
+    assert np.isfinite(results["final"][key])
+  assert results["train"]["pixels_per_second"] > 0
+  params, model_config, metadata = checkpoint.load_model(workdir)
+  assert model_config == models.ModelConfig.from_config(config)
+  assert metadata["step"] == results["best_step"]
+  lines = [json.loads(l) for l in (workdir / "metrics.jsonl").read_text().splitlines()]
+  assert [l["step"] for l in lines if l["split"] == "val"] == [4, 8]
+  assert any(l["split"] == "train" and "saturated_fraction" in l for l in lines)
+  assert list((workdir / "tensorboard").glob("events.out.tfevents.*"))
+  assert json.loads((workdir / "results.json").read_text())["step"] == 8
+
+
+def test_resumed_run_matches_an_uninterrupted_one(full_run, four_step_run, tmp_path):
+  config, full_dir, _ = full_run
+  shutil.copytree(four_step_run, tmp_path, dirs_exist_ok=True)
+  resumed = train.train_and_evaluate(config, str(tmp_path))
+  assert resumed["step"] == 8
+  _assert_trees_close(_params(tmp_path, config), _params(full_dir, config), rtol=1e-6, atol=1e-7)
+  state, _ = train.load_train_state(tmp_path, config)
+  reference, _ = train.load_train_state(full_dir, config)
+  _assert_trees_close(state.opt_state, reference.opt_state, rtol=1e-6, atol=1e-7)
+  np.testing.assert_array_equal(jax.random.key_data(state.rng),
+                                jax.random.key_data(reference.rng))
+
+
+_SHARDED_SCRIPT = """
+import json, sys
+sys.path.insert(0, {tests!r})
+import jax
+assert jax.device_count() == 4, jax.devices()
+import tiny_dataset
+from gdc_jax import train
+config = tiny_dataset.micro_config({dataset!r}, **json.loads({run!r}))
+results = train.train_and_evaluate(config, {workdir!r})
+print("RESULT", json.dumps(results["final"]))
+"""
+
+
+def test_training_on_four_devices_matches_one(full_run, tmp_path):
+  config, full_dir, full_results = full_run
+  script = _SHARDED_SCRIPT.format(tests=str(REPO / "tests"), dataset=config.dataset_dir,
+                                  run=json.dumps(RUN), workdir=str(tmp_path))
+  env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+         "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir or "",
+         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+         "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+  proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, env=env, capture_output=True,
+                        text=True, timeout=300)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  final = json.loads(proc.stdout.split("RESULT", 1)[1])
+  assert final["psnr_db"] == pytest.approx(full_results["final"]["psnr_db"], abs=1e-3)
+  _assert_trees_close(_params(tmp_path, config), _params(full_dir, config), rtol=1e-4, atol=2e-5)
+
+
+def test_early_stopping_fires_on_a_plateau(dataset_dir, tmp_path):
+  # lr = 0: the validation loss never improves after the first evaluation.
+  config = tiny_dataset.micro_config(dataset_dir, schedule="constant", lr=0.0, steps=40,
+                                     eval_every=2, patience=2)
+  results = train.train_and_evaluate(config, str(tmp_path))
+  assert results["stopped_early"]
+  assert results["step"] == 6 and results["best_step"] == 2
+  again = train.train_and_evaluate(config, str(tmp_path))  # A finished run stays finished.
+  assert again["step"] == 6 and again["stopped_early"]
+
+
+def test_nan_batch_stops_and_keeps_the_last_good_checkpoint(full_run, four_step_run, tmp_path,
+                                                            monkeypatch):
+  config, _, _ = full_run
+  shutil.copytree(four_step_run, tmp_path, dirs_exist_ok=True)
+  good = _params(tmp_path, config)
+
+  real_batches = data.train_batches
+
+  def poisoned(*args, **kwargs):
+    for i, batch in enumerate(real_batches(*args, **kwargs)):
+      if i == 1:
+        batch = {**batch, "truth": np.full_like(batch["truth"], np.nan)}
+      yield batch
+
+  monkeypatch.setattr(train.data, "train_batches", poisoned)
+  with pytest.raises(train.NonFiniteError, match="non-finite loss") as info:
+    train.train_and_evaluate(config, str(tmp_path))
+  assert info.value.step == 6 and info.value.last_good_step == 4
+  state, progress = train.load_train_state(tmp_path, config)
+  assert progress["step"] == 4 and int(state.step) == 4
+  _assert_trees_close(jax.device_get(state.params), good, rtol=0, atol=0)
+  assert checkpoint.load_model(tmp_path)[2]["step"] == 4
