@@ -263,6 +263,35 @@ def write_manifest(out: Path, config: GenConfig) -> dict[str, Any]:
   return manifest
 
 
+def combine_datasets(out: str | Path, parts: list[str]) -> dict[str, Any]:
+  """Writes <out>/manifest.json listing the samples of the datasets <out>/<part>.
+
+  Each part is a finished dataset folder inside `out` (e.g. one made from
+  procedural shapes and one from a mesh folder). Ids become "<part>/<id>",
+  paths "<part>/<path>", and scenes are renumbered part by part so splits by
+  scene stay disjoint. The parts keep their own manifests.
+  """
+  out = Path(out)
+  samples, resolutions, offset = [], set(), 0
+  for part in parts:
+    manifest = gio.read_json(out / part / "manifest.json")
+    if manifest.get("format") != FORMAT:
+      raise ValueError(f"{out / part / 'manifest.json'}: field 'format' is "
+                       f"{manifest.get('format')!r}, expected {FORMAT!r}")
+    resolutions.add(manifest["resolution"])
+    scenes = [s["scene"] for s in manifest["samples"]]
+    for s in manifest["samples"]:
+      entry = dict(s, id=f"{part}/{s['id']}", scene=s["scene"] + offset)
+      for key in ("height", "gray", "mask", "record"):
+        entry[key] = f"{part}/{s[key]}"
+      samples.append(entry)
+    offset += max(scenes, default=-1) + 1
+  manifest = {"format": FORMAT, "resolution": max(resolutions), "parts": list(parts),
+              "samples": samples}
+  gio.write_json(out / "manifest.json", manifest)
+  return manifest
+
+
 _WORKER: dict[str, Any] = {}
 
 

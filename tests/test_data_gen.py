@@ -293,3 +293,20 @@ def test_preview_picture(tmp_path):
   preview.write_preview(preview.pick_samples(tmp_path / "ds", 2), tmp_path / "preview.png")
   picture = gio.read_raster(tmp_path / "preview.png")
   assert picture.ndim == 3 and picture.shape[-1] == 3
+
+
+def test_combined_datasets_load_as_one(tmp_path):
+  from gdc_jax import data  # pylint: disable=g-import-not-at-top
+
+  for part, seed in (("a", 0), ("b", 1)):
+    config = dataset.GenConfig.from_preset("defaults", num_scenes=2, views=1, resolution=32, spp=1,
+                                           test_scenes=0, seed=seed)
+    dataset.generate_dataset(config, tmp_path / part, progress=False)
+  combined = dataset.combine_datasets(tmp_path, ["a", "b"])
+  manifest = data.load_manifest(tmp_path)
+  assert len(manifest.samples) == len(combined["samples"]) == 4
+  assert [s.id for s in manifest.samples] == ["a/s00000_v00", "a/s00001_v00", "b/s00000_v00",
+                                              "b/s00001_v00"]
+  assert sorted({s.scene for s in manifest.samples}) == [0, 1, 2, 3]
+  height, _ = data.read_sample(manifest.samples[3])
+  assert height.shape == (32, 32)
