@@ -1,0 +1,95 @@
+"""Evaluates checkpoints and classical baselines on a test set: a thin main over gdc_jax.evaluation.
+
+  # A dataset's test split, two checkpoints, baselines tuned on its val split:
+  python -m experiments.evaluate --dataset_dir runs/tiny/dataset --split test \
+      --checkpoint normal=runs/tiny --checkpoint height=runs/height \
+      --baselines nlm,bm3d,box --out_dir runs/eval
+
+  # Any folder of float height maps (.npy/.exr/16-bit .png/.tif), top-left 256² crops,
+  # baselines tuned on the val split of --tune_dataset (never on the test maps):
+  python -m experiments.evaluate --folder ../shared/data/heightmaps --crop 256 \
+      --checkpoint normal=runs/tiny --baselines tv,nlm,bm3d,box \
+      --tune_dataset runs/tiny/dataset --out_dir runs/eval_heightmaps
+
+Writes to --out_dir: summary.md/.csv (averages), per_image.md/.csv,
+psnr_histogram.png (the paper's Fig. 7), closeups/*.png (lit renderings) and
+tuned_params.json (the baselines' tuned parameters, reused by later runs on
+the same validation images).
+"""
+
+from pathlib import Path
+
+from absl import app
+from absl import flags
+from absl import logging
+
+from gdc_jax import evaluation
+
+_DATASET = flags.DEFINE_string("dataset_dir", None, "A data_gen dataset to test on (with --split).")
+_SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test"], "Split of --dataset_dir.")
+_FOLDER = flags.DEFINE_string("folder", None, "A folder of float height maps to test on instead.")
+_CHECKPOINTS = flags.DEFINE_multi_string(
+    "checkpoint", [], "name=path of a model directory or training workdir (repeatable).")
+_BASELINES = flags.DEFINE_list("baselines", [], "Baselines (gdc_jax.baselines.BASELINES names).")
+_TUNE = flags.DEFINE_boolean("tune", True, "Tune the baselines on validation images "
+                             "(else use their registry defaults).")
+_TUNE_DATASET = flags.DEFINE_string("tune_dataset", None,
+                                    "Dataset whose val split tunes the baselines "
+                                    "(default: --dataset_dir).")
+_TUNE_METRIC = flags.DEFINE_string("tune_metric", "psnr", "Tuning metric: psnr, normal, ...")
+_TUNE_MAX = flags.DEFINE_integer("tune_max_images", 4, "Validation images used for tuning.")
+_TUNE_CROP = flags.DEFINE_integer("tune_crop", 128, "Side of the validation crops (0: whole).")
+_CROP = flags.DEFINE_integer("crop", 0, "Crop test images to this side (0: whole images).")
+_ANCHOR = flags.DEFINE_enum("crop_anchor", None, list(evaluation.CROP_ANCHORS),
+                            "Crop position (default: top-left for --folder, "
+                            "centre of the relief for --dataset_dir).")
+_MAX_IMAGES = flags.DEFINE_integer("max_images", 0, "Use at most this many test images (0: all).")
+_CLOSEUPS = flags.DEFINE_integer("closeups", 4, "Images with lit close-up renderings.")
+_CLOSEUP_PX = flags.DEFINE_integer("closeup_px", 96, "Side of the close-ups in pixels.")
+_TILE = flags.DEFINE_integer("tile", 0, "Inference tile side (0: gdc_jax.inference default).")
+_OUT = flags.DEFINE_string("out_dir", None, "Output folder.")
+flags.mark_flags_as_required(["out_dir"])
+
+
+def main(argv):
+  if len(argv) > 1:
+    raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
+  if bool(_DATASET.value) == bool(_FOLDER.value):
+    raise app.UsageError("give exactly one of --dataset_dir and --folder")
+  crop = _CROP.value or None
+  if _FOLDER.value:
+    images = evaluation.load_folder(_FOLDER.value, crop, _ANCHOR.value or "top-left",
+                                    _MAX_IMAGES.value or None)
+  else:
+    images = evaluation.load_split(_DATASET.value, _SPLIT.value, crop, _ANCHOR.value or "center",
+                                   _MAX_IMAGES.value or None)
+  logging.info("%d test images", len(images))
+
+  out_dir = Path(_OUT.value)
+  out_dir.mkdir(parents=True, exist_ok=True)
+  val_images, source = [], ""
+  if _BASELINES.value and _TUNE.value:
+    tune_dataset = _TUNE_DATASET.value or _DATASET.value
+    if not tune_dataset:
+      raise app.UsageError("tuning the baselines needs --tune_dataset (a dataset with a val "
+                           "split), or --notune for their defaults")
+    val_images = evaluation.load_split(tune_dataset, "val", _TUNE_CROP.value or None, "center",
+                                       _TUNE_MAX.value or None)
+    source = f"{Path(tune_dataset).absolute()}:val"
+  methods = evaluation.baseline_methods(
+      _BASELINES.value, tune=_TUNE.value, val_images=val_images, metric=_TUNE_METRIC.value,
+      cache_path=out_dir / evaluation.TUNED_PARAMS_JSON, source=source)
+  for spec in _CHECKPOINTS.value:
+    name, path = evaluation.parse_named_path(spec)
+    methods.append(evaluation.checkpoint_method(name, path, tile=_TILE.value or None))
+
+  title = f"{_FOLDER.value or f'{_DATASET.value} ({_SPLIT.value})'}" + (
+      f", {crop}² crops" if crop else "")
+  report = evaluation.run(images, methods, out_dir, num_closeups=_CLOSEUPS.value,
+                          closeup_px=_CLOSEUP_PX.value, title=title, progress=True)
+  print(evaluation.summary_markdown(report["summary"]))
+  logging.info("wrote %d files to %s", len(report["files"]), out_dir)
+
+
+if __name__ == "__main__":
+  app.run(main)

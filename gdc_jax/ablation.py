@@ -1,0 +1,370 @@
+"""The loss ablation of the paper (its Tables 1–2): four losses, one config, one test set.
+
+For each loss of ``config.losses`` GDCNet is trained under the same config
+(:func:`gdc_jax.train.train_and_evaluate`), with the paper's choice of output:
+
+    normal (Eq. 4)                  Φ = 0.5·tanh(·), bounded to [−0.5, 0.5]
+    height (Eq. 5, "L1"), Laplacian (Eq. 6, "L2"), gradient (Eq. 7, "L3")
+                                    Φ unbounded ("free of rounding error constraints")
+
+(``config.bound_all = True`` bounds all four). Every trained model and the
+classical baselines of ``config.ablation.baselines`` (tuned on the
+validation split of the dataset, never on test images) are then evaluated
+with :mod:`gdc_jax.evaluation` on
+
+  * the in-domain test set: the dataset's ``test`` split (held-out meshes),
+    or ``val`` when the dataset has no test split, and
+  * the out-of-domain set: a folder of real height maps
+    (``config.ablation.ood_dir``; 'auto' means ``<repo>/../shared/data/heightmaps``
+    when it exists), each mapped to [0, 255] and cropped.
+
+Workdir layout (:func:`run_ablation`):
+  dataset/                the procedural dataset (when config.dataset_dir is empty)
+  runs/<loss>/            one training workdir per loss (resumable; best_model/ inside)
+  tuned_params.json       the baselines' parameters tuned on the val split
+  eval_<set>/             gdc_jax.evaluation outputs per test set (tables, Fig. 7, close-ups)
+  training_curves.png     train loss, val PSNR and val normal error against steps
+  report.md               the tables of all test sets, as the paper's Tables 1–2
+  ablation.csv            one row per (test set, method): PSNR, normal errors, seconds
+  training.csv            one row per loss: bounded, steps, best step, val metrics, seconds
+  results.json            all of the above as data
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import ml_collections
+import numpy as np
+
+from gdc_jax import evaluation
+from gdc_jax import io
+
+LOSSES = ("height", "laplacian", "gradient", "normal")
+# The paper's names for the loss columns of Table 1 and their equations.
+LOSS_LABELS = {
+    "height": "L1 height (Eq. 5)",
+    "laplacian": "L2 Laplacian (Eq. 6)",
+    "gradient": "L3 gradient (Eq. 7)",
+    "normal": "normal (Eq. 4, GDCNet)",
+}
+# The paper's averages over its 32 test maps (Table 1 and Sec. 4): PSNR dB, mean normal error °.
+PAPER_PSNR_DB = {"height": 67.65, "laplacian": 58.43, "gradient": 66.13, "normal": 68.96}
+PAPER_MEAN_NORMAL_DEG = {"height": 3.253, "laplacian": 4.961, "gradient": 3.362, "normal": 2.728}
+OOD_AUTO = "auto"
+
+
+def repo_root() -> Path:
+  """The repository holding this package (gdc_jax/..)."""
+  return Path(__file__).resolve().parent.parent
+
+
+def default_ood_dir() -> Path:
+  """<repo>/../shared/data/heightmaps: the project's real height maps."""
+  return repo_root().parent / "shared" / "data" / "heightmaps"
+
+
+def resolve_ood_dir(setting: str) -> Path | None:
+  """The out-of-domain folder: 'auto' → default_ood_dir() if it exists; '' → none."""
+  if not setting:
+    return None
+  if setting == OOD_AUTO:
+    path = default_ood_dir()
+    return path if path.is_dir() else None
+  path = Path(setting)
+  if not path.is_dir():
+    raise FileNotFoundError(f"config.ablation.ood_dir = {setting!r} is not a folder")
+  return path
+
+
+def is_bounded(loss: str, bound_all: bool) -> bool:
+  """The paper bounds only the normal-loss model (tanh); bound_all bounds all."""
+  return bool(bound_all) or loss == "normal"
+
+
+def loss_config(config: ml_collections.ConfigDict, loss: str,
+                dataset_dir: str | Path) -> ml_collections.ConfigDict:
+  """The training config of one loss: the shared config with loss, bound and dataset set."""
+  out = ml_collections.ConfigDict(config.to_dict())
+  out.loss = loss
+  out.bounded = is_bounded(loss, config.get("bound_all", False))
+  out.dataset_dir = str(dataset_dir)
+  return out
+
+
+def ensure_dataset(config: ml_collections.ConfigDict, workdir: Path) -> Path:
+  """config.dataset_dir, or a small procedural dataset made once with data_gen in <workdir>/dataset.
+
+  Generated from config.generate_scenes scenes (80/20 train/val by scene) ×
+  config.generate_views views at config.generate_resolution², plus
+  config.generate_test_scenes scenes of held-out shapes (split 'test').
+  """
+  if config.get("dataset_dir"):
+    return Path(config.dataset_dir)
+  from data_gen import dataset as data_gen_dataset  # pylint: disable=g-import-not-at-top
+
+  target = workdir / "dataset"
+  if (target / "manifest.json").is_file():
+    return target
+  gen = data_gen_dataset.GenConfig.from_preset(
+      "defaults", num_scenes=int(config.generate_scenes),
+      views=int(config.get("generate_views", 1)),
+      resolution=int(config.generate_resolution),
+      test_scenes=int(config.get("generate_test_scenes", 0)), seed=int(config.seed))
+  start = time.perf_counter()
+  data_gen_dataset.generate_dataset(gen, target, workers=int(config.get("generate_workers", 1)),
+                                    progress=bool(config.get("progress_bar", False)))
+  logging.info("generated the dataset in %s in %.1f s", target, time.perf_counter() - start)
+  return target
+
+
+def train_losses(config: ml_collections.ConfigDict, workdir: Path,
+                 dataset_dir: Path) -> dict[str, dict[str, Any]]:
+  """Trains one model per loss in <workdir>/runs/<loss>; returns loss → results (+ seconds)."""
+  from gdc_jax import train  # pylint: disable=g-import-not-at-top
+
+  out = {}
+  for loss in config.losses:
+    run_dir = workdir / "runs" / loss
+    start = time.perf_counter()
+    results = train.train_and_evaluate(loss_config(config, loss, dataset_dir), str(run_dir))
+    results = dict(results, seconds=time.perf_counter() - start,
+                   bounded=is_bounded(loss, config.get("bound_all", False)), workdir=str(run_dir))
+    logging.info("trained %s in %.0f s: best step %s", loss, results["seconds"],
+                 results["best_step"])
+    out[loss] = results
+  return out
+
+
+def plot_training_curves(path: str | Path, run_dirs: Mapping[str, Path],
+                         labels: Mapping[str, str] | None = None) -> None:
+  """Train loss (log scale), val PSNR and val capped-mean normal error against steps.
+
+  Read from each run's metrics.jsonl (gdc_jax.train.MetricWriter). The dashed
+  line in the PSNR panel is the 8-bit input's val PSNR.
+  """
+  plt = evaluation.pyplot()
+  labels = labels or {}
+  fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+  input_psnr = None
+  for loss, run_dir in run_dirs.items():
+    log_path = Path(run_dir) / "metrics.jsonl"
+    if not log_path.is_file():
+      continue
+    records = io.read_jsonl(log_path)
+    train_rec = [r for r in records if r.get("split") == "train"]
+    val_rec = [r for r in records if r.get("split") == "val"]
+    label = labels.get(loss, loss)
+    if train_rec:
+      axes[0].plot([r["step"] for r in train_rec], [r["loss"] for r in train_rec], label=label)
+    if val_rec:
+      steps = [r["step"] for r in val_rec]
+      axes[1].plot(steps, [r["psnr_db"] for r in val_rec], marker=".", label=label)
+      axes[2].plot(steps, [r["capped_mean_deg"] for r in val_rec], marker=".", label=label)
+      input_psnr = val_rec[0]["psnr_db"] - val_rec[0]["psnr_gain_db"]
+  if input_psnr is not None:
+    axes[1].axhline(input_psnr, color="k", linestyle="--", linewidth=1, label="8-bit input")
+  axes[0].set_yscale("log")
+  for ax, title in zip(axes, ("train loss (each its own units)", "val PSNR (dB)",
+                              "val capped-mean normal error (°)")):
+    ax.set_xlabel("step")
+    ax.set_title(title, fontsize=10)
+  axes[1].legend(fontsize=7)
+  fig.tight_layout()
+  io.write_figure(path, fig)
+  plt.close(fig)
+
+
+def method_labels(losses: Sequence[str], bound_all: bool) -> dict[str, str]:
+  """Table labels of the loss rows, e.g. 'L1 height (Eq. 5), unbounded'."""
+  return {loss: f"{LOSS_LABELS.get(loss, loss)}, "
+                f"{'bounded' if is_bounded(loss, bound_all) else 'unbounded'}" for loss in losses}
+
+
+def test_sets(config: ml_collections.ConfigDict, dataset_dir: Path
+              ) -> list[tuple[str, str, list[evaluation.TestImage]]]:
+  """[(key, title, images)]: the in-domain split and, if there is one, the out-of-domain folder."""
+  ab = config.ablation
+  split = ab.test_split
+  if not evaluation.split_exists(dataset_dir, split):
+    logging.warning("dataset %s has no %r split; testing in-domain on 'val' (which also "
+                    "early-stopped training)", dataset_dir, split)
+    split = "val"
+  crop = int(ab.test_crop) or None
+  sets = [("in_domain", f"in-domain: {split} split of {dataset_dir.name}"
+           + (f", {crop}² crops centred on the relief" if crop else ""),
+           evaluation.load_split(dataset_dir, split, crop, "center",
+                                 int(ab.test_max_images) or None))]
+  ood = resolve_ood_dir(ab.ood_dir)
+  if ood is not None:
+    ood_crop = int(ab.ood_crop) or None
+    sets.append(("out_of_domain", f"out-of-domain: {ood}"
+                 + (f", top-left {ood_crop}² crops" if ood_crop else ""),
+                 evaluation.load_folder(ood, ood_crop, "top-left",
+                                        int(ab.ood_max_images) or None)))
+  return sets
+
+
+def _comparison_line(summary: Sequence[Mapping[str, Any]], losses: Sequence[str],
+                     labels: Mapping[str, str]) -> str:
+  """'Best loss … dB (+x over 8-bit); best baseline … dB' for one test set."""
+  by_name = {row["method"]: row for row in summary}
+  base = by_name[evaluation.INPUT_METHOD]
+  best_loss = evaluation.best_method([by_name[k] for k in losses if k in by_name])
+  best_baseline = evaluation.best_method(
+      [row for row in summary if row["method"] not in losses], exclude=[evaluation.INPUT_METHOD])
+  parts = []
+  for kind, row in (("best loss", best_loss), ("best baseline", best_baseline)):
+    if row is not None:
+      parts.append(f"{kind}: {labels.get(row['method'], row['method'])} "
+                   f"{row['psnr_db']:.2f} dB ({row['psnr_db'] - base['psnr_db']:+.2f} dB over the "
+                   f"8-bit input), capped mean {row['capped_mean_deg']:.2f}° "
+                   f"(8-bit {base['capped_mean_deg']:.2f}°)")
+  return ("By PSNR, " + "; ".join(parts) + ". Baselines use the parameters tuned on the "
+          "dataset's val split (below), on every test set.") if parts else ""
+
+
+def report_markdown(config: ml_collections.ConfigDict, training: Mapping[str, Mapping[str, Any]],
+                    sets: Sequence[Mapping[str, Any]], labels: Mapping[str, str],
+                    tuned: Mapping[str, Mapping[str, Any]], seconds: float) -> str:
+  """report.md: setup, training table, one Tables 1–2 style table per test set, figures."""
+  lines = ["# Loss ablation (the paper's Tables 1–2)", ""]
+  lines.append(
+      f"GDCNet width {config.width}, depth {config.depth}; patch {config.patch}, batch "
+      f"{config.batch}, lr {config.lr:g} ({config.schedule}), at most {config.steps} steps, "
+      f"early stopping on val {config.early_stopping_metric} (patience {config.patience}); "
+      f"seed {config.seed}. Bound: normal loss tanh-bounded"
+      + (", all losses bounded (bound_all)" if config.get("bound_all") else
+         ", height/Laplacian/gradient unbounded as in the paper") + ".")
+  lines.append(f"Total wall time {seconds / 60:.1f} min.")
+  lines.append("")
+  lines.append("## Training")
+  lines.append("")
+  header = ["loss", "bounded", "steps", "best step", "stopped early", "val PSNR (dB)",
+            "val capped mean (°)", "train s"]
+  rows = []
+  for loss, res in training.items():
+    best = res.get("best") or {}
+    rows.append([labels.get(loss, loss), str(res["bounded"]), str(res["step"]),
+                 str(res["best_step"]), str(res["stopped_early"]),
+                 evaluation.format_cell(best.get("psnr_db", float("nan")), "psnr_db"),
+                 evaluation.format_cell(best.get("capped_mean_deg", float("nan")),
+                                        "capped_mean_deg"),
+                 f"{res['seconds']:.0f}"])
+  lines.append(evaluation.markdown_table(header, rows))
+  lines.append("![training curves](training_curves.png)")
+  lines.append("")
+  for entry in sets:
+    lines.append(f"## {entry['title']}")
+    lines.append("")
+    lines.append(f"{entry['images']} images. Averages over images; normal errors of the meshes "
+                 "(Eq. 8–9): capped mean counts a face at 90° when its angle is ≥ 10°.")
+    lines.append("")
+    lines.append(evaluation.summary_markdown(entry["summary"], labels))
+    lines.append(_comparison_line(entry["summary"], training, labels))
+    lines.append("")
+    lines.append(f"Per image: [{entry['dir']}/per_image.md]({entry['dir']}/per_image.md). "
+                 f"PSNR histogram (Fig. 7): ![psnr]({entry['dir']}/psnr_histogram.png)")
+    lines.append("")
+    closeups = entry.get("closeups", [])
+    if closeups:
+      lines.append("Lit close-ups (truth, 8-bit, each method): "
+                   + " ".join(f"![{Path(c).stem}]({entry['dir']}/closeups/{Path(c).name})"
+                              for c in closeups[:2]))
+      lines.append("")
+  lines.append("## Baseline parameters (tuned on the val split)")
+  lines.append("")
+  for name, entry in tuned.items():
+    score = entry.get("val_score")
+    lines.append(f"- {name}: {entry['params']}"
+                 + (f" (val {entry['metric']} {score:.4g}, {entry['grid_size']} candidates)"
+                    if score is not None else " (no grid: defaults)"))
+  lines.append("")
+  lines.append("## The paper, for reference")
+  lines.append("")
+  lines.append(evaluation.markdown_table(
+      ["loss", "PSNR (dB)", "mean normal error (°)"],
+      [[LOSS_LABELS[k], f"{PAPER_PSNR_DB[k]:.2f}", f"{PAPER_MEAN_NORMAL_DEG[k]:.3f}"]
+       for k in LOSSES]))
+  lines.append("Averages over the paper's 32 test maps (1024², full GDCNet trained ~20 h); the "
+               "8-bit input gives about 58.9 dB. Note the paper's 'average' normal error is the "
+               "capped mean of Eq. 9.")
+  return "\n".join(lines) + "\n"
+
+
+def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict[str, Any]:
+  """Trains the losses, evaluates them with the baselines and writes the report (module docstring).
+
+  Returns {"training": loss → results, "sets": [{"key", "title", "summary", ...}],
+  "tuned": baseline → tuning, "seconds": wall time, "report": path of report.md,
+  "report_text": its text, "dataset_dir": the dataset used}.
+  """
+  start = time.perf_counter()
+  workdir = Path(workdir).absolute()
+  workdir.mkdir(parents=True, exist_ok=True)
+  unknown = set(config.losses) - set(LOSSES)
+  if unknown:
+    raise ValueError(f"unknown loss(es) {sorted(unknown)} in config.losses; use {LOSSES}")
+  ab = config.ablation
+  dataset_dir = ensure_dataset(config, workdir)
+  training = train_losses(config, workdir, dataset_dir)
+  labels = method_labels(config.losses, config.get("bound_all", False))
+
+  val_images = evaluation.load_split(dataset_dir, "val", int(ab.tune_crop) or None, "center",
+                                     int(ab.tune_max_images) or None)
+  baseline_methods = evaluation.baseline_methods(
+      list(ab.baselines), tune=True, val_images=val_images, metric=ab.tune_metric,
+      cache_path=workdir / evaluation.TUNED_PARAMS_JSON, source=f"{dataset_dir}:val")
+  tuned = io.read_json(workdir / evaluation.TUNED_PARAMS_JSON) if ab.baselines else {}
+  tuned = {m.name: tuned[m.name] for m in baseline_methods if m.name in tuned}
+  model_methods = [evaluation.checkpoint_method(loss, res["best_model"], tile=int(ab.tile) or None)
+                   for loss, res in training.items()]
+  methods = baseline_methods + model_methods
+
+  sets, csv_rows = [], []
+  for key, title, images in test_sets(config, dataset_dir):
+    out_dir = workdir / f"eval_{key}"
+    report = evaluation.run(images, methods, out_dir, num_closeups=int(ab.closeups),
+                            closeup_px=int(ab.closeup_px), labels=labels, title=title)
+    closeups = [str(p) for p in report["files"] if Path(p).parent.name == "closeups"]
+    sets.append({"key": key, "title": title, "dir": out_dir.name, "images": len(images),
+                 "summary": report["summary"], "closeups": closeups})
+    for row in report["summary"]:
+      csv_rows.append({"test_set": key, "label": labels.get(row["method"], row["method"]), **row})
+
+  plot_training_curves(workdir / "training_curves.png",
+                       {loss: Path(res["workdir"]) for loss, res in training.items()}, labels)
+  io.write_csv(workdir / "ablation.csv", csv_rows,
+               ["test_set", "method", "label", "images", *evaluation.METRIC_KEYS])
+  io.write_csv(workdir / "training.csv",
+               [{"loss": loss, "bounded": res["bounded"], "steps": res["step"],
+                 "best_step": res["best_step"], "stopped_early": res["stopped_early"],
+                 "seconds": res["seconds"],
+                 **{f"val_{k}": (res.get("best") or {}).get(k) for k in
+                    ("loss", "psnr_db", "capped_mean_deg", "mean_deg", "max_deg", "bad_percent")}}
+                for loss, res in training.items()])
+  seconds = time.perf_counter() - start
+  report_text = report_markdown(config, training, sets, labels, tuned, seconds)
+  io.write_text(workdir / "report.md", report_text)
+  results = {"training": training, "sets": sets, "tuned": tuned, "seconds": seconds,
+             "report": str(workdir / "report.md"), "report_text": report_text,
+             "dataset_dir": str(dataset_dir)}
+  io.write_json(workdir / "results.json", _jsonable(results))
+  return results
+
+
+def _jsonable(value):
+  """Numbers, strings, lists and dicts only (numpy scalars → float, inf → str)."""
+  if isinstance(value, dict):
+    return {str(k): _jsonable(v) for k, v in value.items()}
+  if isinstance(value, (list, tuple)):
+    return [_jsonable(v) for v in value]
+  if isinstance(value, (np.floating, float)):
+    value = float(value)
+    return value if np.isfinite(value) else str(value)
+  if isinstance(value, np.integer):
+    return int(value)
+  return value

@@ -1,0 +1,224 @@
+"""Restoring float height maps from 8-bit ones with a trained GDCNet, tiled.
+
+    ĥ = h_g + clip(Φ(h_g), −c, c)      c = 0.5 − 1e-3 for the bounded model
+
+Tiling. An output pixel of GDCNet depends on the input within
+``radius = receptive_field(d) // 2 = 2d + 3`` pixels (2d + 3 convolutions of
+3×3). The image is cut into windows of one fixed shape (at most
+``tile × tile``, see "Window size") that overlap by ``2·halo`` with ``halo = radius + HALO_MARGIN``; each window keeps
+only the pixels at least ``halo`` from its inner edges, and the kept regions
+tile the image exactly.
+
+Borders. GDCNet pads with zeros at *every* convolution ('SAME'), so the
+whole-image network sees zero activations beyond the image at every layer.
+Padding the input alone (even with the gray level that normalizes to 0)
+would not reproduce that: a hidden layer outside the image would hold
+relu(bias), not 0. So windows are never padded: they are placed inside the
+image (the last window of a row or column is shifted back to end on the
+image border), and a window edge that lies on an image border is exactly
+where the whole-image network pads too. Inner edges are at least ``halo >
+radius`` away from every kept pixel. Hence every kept pixel is computed from
+exactly the values the whole-image network uses, and tiled and whole-image
+results agree up to the summation order of the convolutions (float32
+rounding; tests/test_inference.py). An image smaller than a tile in some
+axis uses a window of the image's own size in that axis (one window).
+
+Window size. Along each axis the windows shrink from ``tile`` to the
+smallest side that needs no more of them (:func:`window_size`), which cuts
+the computed overlap (1024² with tile 512: 9 windows of 399², 1.37× the
+image's pixels, instead of 9 of 512², 2.25×).
+
+Compilation. All windows of one call share one shape, and batches are
+padded to ``batch_size`` windows by repeating a window, so the jitted apply
+(one per architecture, cached) compiles once per window shape.
+
+Consistency. 0.5·tanh can reach exactly ±0.5 in float32, and h_g ± 0.5 is a
+rounding tie (half-to-even rounds 2.5 to 2 but 3.5 to 4). Clipping the
+residual to ±(0.5 − 1e-3) keeps round(ĥ) == h_g for every 8-bit h_g: the
+float32 spacing near 255 is 1.5e-5, far below the 1e-3 margin.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gdc_jax import models
+
+# Largest window side the network sees, in pixels. Measured with the default
+# model (width 64, depth 16) on 2 CPU cores: the cost per window pixel is flat
+# (64 µs of CPU time at 384², 399², 555²), so a larger tile only saves overlap:
+# 1024² took 91 CPU-s with tile 512 (9 windows of 399²) and 79 CPU-s with tile
+# 768 (4 of 555²), at 0.59 / 0.75 GB peak RSS. 768 keeps a batch of two
+# windows near 1 GB of activations.
+DEFAULT_TILE = 768
+DEFAULT_BATCH_SIZE = 2
+# Extra overlap beyond the exact dependency radius 2d + 3 (pixels).
+HALO_MARGIN = 8
+# The bounded residual is clipped to ±RESIDUAL_CLIP so h_g + Φ never ties.
+RESIDUAL_CLIP = models.RESIDUAL_BOUND - 1e-3
+# Smallest image side the restorer accepts: a height map needs two pixels in
+# each direction for a slope (normals, meshes); smaller inputs are refused.
+MIN_SIDE = 2
+
+
+class Window(NamedTuple):
+  """One network window along one axis: input [start, start + size), kept [keep_lo, keep_hi)."""
+
+  start: int
+  keep_lo: int
+  keep_hi: int
+
+
+def halo(depth: int) -> int:
+  """Overlap kept on each inner side of a window: receptive_field(d) // 2 + HALO_MARGIN."""
+  return models.receptive_field(depth) // 2 + HALO_MARGIN
+
+
+def window_size(length: int, tile: int, halo_px: int) -> int:
+  """Side of the windows along an axis: the smallest ≤ tile that needs no more windows.
+
+  With n = ceil((L − 2·halo) / (tile − 2·halo)) windows, a side of
+  ceil((L − 2·halo) / n) + 2·halo still covers L, and wastes less overlap
+  than windows of the full tile (a 1024-pixel axis takes 3 windows of 399
+  instead of 3 of 512 for tile 512, halo 43).
+  """
+  if length <= tile:
+    return length
+  if tile <= 2 * halo_px:
+    raise ValueError(f"tile {tile} must exceed twice the halo ({2 * halo_px} px)")
+  n = -(-(length - 2 * halo_px) // (tile - 2 * halo_px))
+  return -(-(length - 2 * halo_px) // n) + 2 * halo_px
+
+
+def windows_1d(length: int, tile: int, halo_px: int) -> list[Window]:
+  """Windows of size min(tile, length) covering [0, length) along one axis.
+
+  Window k starts at min(k·(tile − 2·halo), length − tile); the kept ranges
+  are disjoint, cover [0, length), and stay ≥ halo_px from every inner
+  window edge (edges on the image border need no halo).
+  """
+  if length <= tile:
+    return [Window(0, 0, length)]
+  step = tile - 2 * halo_px
+  if step <= 0:
+    raise ValueError(f"tile {tile} must exceed twice the halo ({2 * halo_px} px)")
+  starts = []
+  s = 0
+  while True:
+    starts.append(min(s, length - tile))
+    if s + tile >= length:
+      break
+    s += step
+  out = []
+  lo = 0
+  for k, start in enumerate(starts):
+    hi = length if k == len(starts) - 1 else start + tile - halo_px
+    out.append(Window(start, lo, hi))
+    lo = hi
+  return out
+
+
+@functools.lru_cache(maxsize=8)
+def _jitted_apply(config: models.ModelConfig):
+  """One jitted Φ per architecture: (params, gray [B, h, w, 1]) → residual [B, h, w, 1]."""
+  model = models.make_model(config)
+
+  def apply(params, gray):
+    residual = model.apply({"params": params}, gray)
+    if config.bounded:
+      residual = jnp.clip(residual, -RESIDUAL_CLIP, RESIDUAL_CLIP)
+    return residual
+
+  return jax.jit(apply)
+
+
+def as_model_config(config) -> models.ModelConfig:
+  return config if isinstance(config, models.ModelConfig) else models.ModelConfig.from_config(config)
+
+
+def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
+            batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, mask=None) -> np.ndarray:
+  """ĥ = h_g + Φ(h_g) for one image or a batch, by tiled, batched inference.
+
+  Args:
+    gray: 8-bit height maps in gray levels, [H, W] or [N, H, W], uint8 or
+      float (values as gray levels, 0..255).
+    params: GDCNet params (the 'params' collection).
+    config: the architecture, a ModelConfig or a ConfigDict/mapping with its fields.
+    tile: window side in pixels (> 2·halo(depth)); memory grows with
+      batch_size · tile² · width.
+    batch_size: windows per call of the network.
+    progress: show a tqdm bar when there is more than one batch.
+    mask: optional validity, same shape as gray (bool); outside it the
+      residual is 0, i.e. ĥ = h_g. The network still sees every pixel.
+
+  Returns:
+    float32 ĥ with the shape of gray. For a bounded model round(ĥ) == h_g
+    everywhere (|Φ| ≤ RESIDUAL_CLIP < 0.5).
+
+  Raises:
+    ValueError: wrong rank, a side below MIN_SIDE, non-finite values, or a
+      tile too small for the halo.
+  """
+  config = as_model_config(config)
+  gray = np.asarray(gray)
+  if gray.ndim not in (2, 3):
+    raise ValueError(f"expected gray of shape [H, W] or [N, H, W], got {gray.shape}")
+  single = gray.ndim == 2
+  images = gray[None] if single else gray
+  n, height, width = images.shape
+  if n == 0:
+    raise ValueError("empty batch of images")
+  if min(height, width) < MIN_SIDE:
+    raise ValueError(
+        f"image of {width}x{height} pixels is smaller than the minimum {MIN_SIDE}x{MIN_SIDE}")
+  images = images.astype(np.float32)
+  if not np.all(np.isfinite(images)):
+    raise ValueError("gray levels contain NaN or Inf")
+  if mask is not None:
+    mask = np.asarray(mask, bool)
+    if mask.shape != gray.shape:
+      raise ValueError(f"mask shape {mask.shape} differs from gray shape {gray.shape}")
+    mask = mask[None] if single else mask
+  batch_size = max(1, int(batch_size))
+
+  halo_px = halo(config.depth)
+  win_h, win_w = window_size(height, tile, halo_px), window_size(width, tile, halo_px)
+  rows = windows_1d(height, win_h, halo_px)
+  cols = windows_1d(width, win_w, halo_px)
+  jobs = [(i, r, c) for i in range(n) for r in rows for c in cols]
+  batches = [jobs[k:k + batch_size] for k in range(0, len(jobs), batch_size)]
+
+  apply = _jitted_apply(config)
+  params = jax.device_put(params)
+  residual = np.zeros(images.shape, np.float32)
+  iterator = batches
+  if progress and len(batches) > 1:
+    from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+    iterator = tqdm(batches, desc="restore", unit="batch", leave=False)
+  for batch in iterator:
+    stack = np.empty((batch_size, win_h, win_w, 1), np.float32)
+    for k, (i, r, c) in enumerate(batch):
+      stack[k, ..., 0] = images[i, r.start:r.start + win_h, c.start:c.start + win_w]
+    stack[len(batch):] = stack[0]  # fixed batch shape: one compilation
+    out = np.asarray(apply(params, stack))
+    for k, (i, r, c) in enumerate(batch):
+      residual[i, r.keep_lo:r.keep_hi, c.keep_lo:c.keep_hi] = out[
+          k, r.keep_lo - r.start:r.keep_hi - r.start, c.keep_lo - c.start:c.keep_hi - c.start, 0]
+  if mask is not None:
+    residual = np.where(mask, residual, np.float32(0.0))
+  restored = images + residual
+  return restored[0] if single else restored
+
+
+def restore_whole(gray, params, config) -> np.ndarray:
+  """ĥ of one [H, W] image in a single network call (reference for tests; memory ∝ H·W)."""
+  config = as_model_config(config)
+  gray = np.asarray(gray, np.float32)
+  residual = np.asarray(_jitted_apply(config)(params, gray[None, ..., None]))[0, ..., 0]
+  return gray + residual

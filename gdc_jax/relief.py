@@ -1,0 +1,160 @@
+"""From height maps to objects: printable relief solids and displaced meshes.
+
+Relief solid (for slicers and CNC software). The top surface is the height
+field mesh of :func:`gdc_jax.geometry.heightfield_mesh`, lifted by the base
+thickness; the solid is closed by four walls down to z = 0 and a flat bottom
+fanned from one centre vertex:
+
+    top:    H·W vertices  (x, y, z) = (s·j, s·(H − 1 − i), base + z_scale·h[i, j])
+    bottom: 2·(H + W) − 4 boundary vertices at z = 0, plus 1 centre vertex
+    faces:  2·(H − 1)·(W − 1) top + 2·B wall + B bottom,   B = 2·(H + W) − 4
+
+with s the pixel size. Rows are flipped (y = H − 1 − i) so that the solid
+seen from +z reads like the image (image rows run downwards, y runs up);
+the face winding is flipped with them so every normal points outwards. The
+surface alone (``surface_only``) is the top without the base offset.
+
+Displacement (the paper's bottle, Fig. 13): every vertex of a base mesh
+moves along its unit vertex normal by amount · h(u, v) / 255, with h
+sampled bilinearly at the vertex's texture coordinates (u right, v up, as in
+OBJ: pixel (row, col) = ((1 − v)·(H − 1), u·(W − 1)), clamped to the
+image). Midpoint subdivision first (each step ×4 faces, UVs interpolated)
+gives the detail vertices to live on. Normals are area-weighted averages of
+face normals over vertices that share a position, so vertices split at a UV
+seam move together.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gdc_jax import geometry
+
+
+def boundary_indices(rows: int, cols: int) -> np.ndarray:
+  """Grid indices i·W + j of the border, once around: top row, right column, bottom, left."""
+  idx = np.arange(rows * cols).reshape(rows, cols)
+  return np.concatenate([idx[0, :-1], idx[:-1, -1], idx[-1, :0:-1], idx[:0:-1, 0]])
+
+
+def relief_vertex_count(rows: int, cols: int, surface_only: bool = False) -> int:
+  """Vertices of :func:`relief_solid`: H·W (+ 2·(H + W) − 4 + 1 for the solid)."""
+  return rows * cols + (0 if surface_only else 2 * (rows + cols) - 4 + 1)
+
+
+def relief_solid(height_gray, *, z_scale: float = 1.0, base: float = 1.0, pixel_size: float = 1.0,
+                 surface_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+  """Closed relief solid (or its top surface) of a height map, see module docstring.
+
+  Args:
+    height_gray: [H, W] finite heights in gray levels, H, W ≥ 2.
+    z_scale: mesh units per gray level.
+    base: thickness under the lowest possible level (mesh units, > 0 for a solid).
+    pixel_size: mesh units between neighbouring pixels.
+    surface_only: only the top surface, z = z_scale·h (no base, walls, bottom).
+
+  Returns:
+    vertices [V, 3] float64 and faces [F, 3] int64 with outward normals;
+    V = relief_vertex_count(H, W, surface_only).
+  """
+  height = np.asarray(height_gray, np.float64)
+  if height.ndim != 2 or min(height.shape) < 2:
+    raise ValueError(f"a relief needs a [H, W] height map with H, W >= 2, got {height.shape}")
+  if not np.all(np.isfinite(height)):
+    raise ValueError("height map contains NaN or Inf")
+  rows, cols = height.shape
+  vertices, faces = geometry.heightfield_mesh(height, z_scale)
+  vertices[:, :2] *= pixel_size
+  vertices[:, 1] = (rows - 1) * pixel_size - vertices[:, 1]
+  faces = faces[:, ::-1]  # the row flip mirrors the surface; keep normals up
+  if surface_only:
+    return vertices, np.ascontiguousarray(faces)
+  if base + z_scale * np.min(height) <= 0:
+    raise ValueError(f"base thickness {base} leaves no solid under the lowest point "
+                     f"(z = {base + z_scale * np.min(height):g})")
+  vertices[:, 2] += base
+  ring = boundary_indices(rows, cols)
+  b = len(ring)
+  bottom = vertices[ring].copy()
+  bottom[:, 2] = 0.0
+  centre = np.array([[(cols - 1) * pixel_size / 2, (rows - 1) * pixel_size / 2, 0.0]])
+  bottom_idx = rows * cols + np.arange(b)
+  centre_idx = rows * cols + b
+  nxt = np.roll(np.arange(b), -1)
+  # The ring runs clockwise seen from +z (after the row flip). Wall quad
+  # between ring[k] → ring[k+1] and its bottom copies, wound outwards.
+  walls = np.concatenate([
+      np.stack([ring, ring[nxt], bottom_idx], axis=-1),
+      np.stack([ring[nxt], bottom_idx[nxt], bottom_idx], axis=-1)])
+  floor = np.stack([np.full(b, centre_idx), bottom_idx, bottom_idx[nxt]], axis=-1)
+  vertices = np.concatenate([vertices, bottom, centre])
+  faces = np.concatenate([faces, walls, floor]).astype(np.int64)
+  return vertices, faces
+
+
+def bilinear_sample(image, uv) -> np.ndarray:
+  """Bilinear samples of image [H, W] at texture coordinates uv [V, 2] (u right, v up), [V]."""
+  image = np.asarray(image, np.float64)
+  uv = np.asarray(uv, np.float64)
+  rows, cols = image.shape
+  x = np.clip(uv[:, 0], 0.0, 1.0) * (cols - 1)
+  y = (1.0 - np.clip(uv[:, 1], 0.0, 1.0)) * (rows - 1)
+  j0 = np.clip(np.floor(x).astype(np.int64), 0, max(cols - 2, 0))
+  i0 = np.clip(np.floor(y).astype(np.int64), 0, max(rows - 2, 0))
+  j1, i1 = np.minimum(j0 + 1, cols - 1), np.minimum(i0 + 1, rows - 1)
+  fx, fy = x - j0, y - i0
+  top = image[i0, j0] * (1 - fx) + image[i0, j1] * fx
+  low = image[i1, j0] * (1 - fx) + image[i1, j1] * fx
+  return top * (1 - fy) + low * fy
+
+
+def shared_vertex_normals(vertices, faces) -> np.ndarray:
+  """Unit area-weighted vertex normals, pooled over vertices at the same position, [V, 3]."""
+  vertices = np.asarray(vertices, np.float64)
+  faces = np.asarray(faces)
+  _, position_id = np.unique(vertices, axis=0, return_inverse=True)
+  position_id = position_id.reshape(-1)
+  tri = vertices[faces]
+  area_normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |·| = 2·area
+  pooled = np.zeros((position_id.max() + 1, 3))
+  for corner in range(3):
+    np.add.at(pooled, position_id[faces[:, corner]], area_normal)
+  normal = pooled[position_id]
+  length = np.linalg.norm(normal, axis=-1, keepdims=True)
+  return np.where(length > 0, normal / np.maximum(length, 1e-300), 0.0)
+
+
+def displace(vertices, faces, uv, height_gray, *, amount: float = 1.0,
+             subdivisions: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """Displacement mapping of a base mesh by a height map through its UVs.
+
+      p' = p + amount · h(u, v) / 255 · n(p)
+
+  Args:
+    vertices [V, 3], faces [F, 3], uv [V, 2]: the base mesh.
+    height_gray: [H, W] finite heights in gray levels (255 = full amount).
+    amount: displacement in mesh units of the white level 255.
+    subdivisions: midpoint subdivision steps before displacing (×4 faces each).
+
+  Returns:
+    displaced vertices [V', 3], faces [F', 3], uv [V', 2].
+  """
+  import trimesh  # pylint: disable=g-import-not-at-top
+
+  height = np.asarray(height_gray, np.float64)
+  if height.ndim != 2 or min(height.shape) < 2:
+    raise ValueError(f"displacement needs a [H, W] height map with H, W >= 2, got {height.shape}")
+  if not np.all(np.isfinite(height)):
+    raise ValueError("height map contains NaN or Inf")
+  vertices = np.asarray(vertices, np.float64)
+  faces = np.asarray(faces, np.int64)
+  uv = np.asarray(uv, np.float64)
+  if uv.shape != (len(vertices), 2):
+    raise ValueError(f"uv must be [V, 2] = [{len(vertices)}, 2], got {uv.shape}")
+  for _ in range(int(subdivisions)):
+    vertices, faces, attributes = trimesh.remesh.subdivide(
+        vertices, faces, vertex_attributes={"uv": uv})
+    uv = attributes["uv"]
+  normal = shared_vertex_normals(vertices, faces)
+  offset = amount * bilinear_sample(height, uv) / 255.0
+  return vertices + offset[:, None] * normal, faces, uv

@@ -1,0 +1,106 @@
+"""Lit renderings of height maps, where false contours show.
+
+A height map is shaded as the surface z = z_scale · h(x, y) seen from
+straight above (orthographic view v = (0, 0, 1)) under one distant light:
+
+    I = ambient + diffuse · max(0, n·l) + specular · max(0, n·b)^shininess
+    b = (l + v) / ‖l + v‖                               (Blinn half vector)
+
+with n the unit normal of :func:`gdc_jax.geometry.normals` (Eq. 3, forward
+differences). Frame as in geometry: x along columns, y along rows (down the
+image), z up. The light direction is given by its azimuth (degrees from +x
+towards −y, i.e. counter-clockwise on screen; 135° = from the upper left)
+and elevation (degrees above the horizon). A grazing light (low
+elevation) turns every 1-level step of an 8-bit map into a visible band.
+
+Normals live on the [H − 1, W − 1] grid; the rendering repeats the last row
+and column so it has the map's shape [H, W].
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gdc_jax import geometry
+
+DEFAULT_AZIMUTH_DEG = 135.0
+DEFAULT_ELEVATION_DEG = 25.0
+AMBIENT = 0.08
+DIFFUSE = 0.82
+SPECULAR = 0.25
+SHININESS = 40.0
+BACKGROUND = 0.0
+
+
+def light_direction(azimuth_deg: float = DEFAULT_AZIMUTH_DEG,
+                    elevation_deg: float = DEFAULT_ELEVATION_DEG) -> np.ndarray:
+  """Unit vector towards the light, l = (cos e·cos a, −cos e·sin a, sin e), [3]."""
+  a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
+  return np.array([np.cos(e) * np.cos(a), -np.cos(e) * np.sin(a), np.sin(e)], np.float32)
+
+
+@jax.jit
+def _intensity(height, light, half, z_scale, ambient, diffuse, specular, shininess, mask):
+  n = geometry.normals(height, z_scale)  # [H-1, W-1, 3]
+  lambert = jnp.maximum(n @ light, 0.0)
+  blinn = jnp.maximum(n @ half, 0.0) ** shininess
+  intensity = ambient + diffuse * lambert + specular * blinn
+  if mask is not None:
+    intensity = jnp.where(geometry.forward_mask(mask), intensity, BACKGROUND)
+  intensity = jnp.pad(intensity, ((0, 1), (0, 1)), mode="edge")
+  return jnp.clip(intensity, 0.0, 1.0)
+
+
+def shade(height_gray, *, z_scale: float = 1.0, azimuth_deg: float = DEFAULT_AZIMUTH_DEG,
+          elevation_deg: float = DEFAULT_ELEVATION_DEG, ambient: float = AMBIENT,
+          diffuse: float = DIFFUSE, specular: float = SPECULAR, shininess: float = SHININESS,
+          mask=None) -> np.ndarray:
+  """Lambertian + Blinn–Phong intensity of a height map, float32 [H, W] in [0, 1].
+
+  Args:
+    height_gray: [H, W] heights in gray levels (H, W ≥ 2).
+    z_scale: z = z_scale · height (exaggeration; 1 = one level per pixel).
+    azimuth_deg, elevation_deg: light direction (see module docstring).
+    ambient, diffuse, specular, shininess: the terms of I above.
+    mask: optional [H, W] validity; pixels whose face reads an invalid
+      pixel are set to BACKGROUND.
+  """
+  height = np.asarray(height_gray, np.float32)
+  if height.ndim != 2 or min(height.shape) < 2:
+    raise ValueError(f"shade needs a [H, W] height map with H, W >= 2, got {height.shape}")
+  light = light_direction(azimuth_deg, elevation_deg)
+  half = light + np.array([0.0, 0.0, 1.0], np.float32)
+  half = half / np.linalg.norm(half)
+  mask = None if mask is None else np.asarray(mask, bool)
+  intensity = _intensity(height, light, half, np.float32(z_scale), np.float32(ambient),
+                         np.float32(diffuse), np.float32(specular), np.float32(shininess), mask)
+  return np.asarray(intensity, np.float32)
+
+
+def to_uint8(intensity) -> np.ndarray:
+  """[0, 1] intensity → uint8 with gamma 2.2 (display encoding)."""
+  encoded = np.power(np.clip(np.asarray(intensity, np.float64), 0.0, 1.0), 1.0 / 2.2)
+  return np.round(encoded * 255.0).astype(np.uint8)
+
+
+def side_by_side(*images, gap_px: int = 8, gap_value: int = 255) -> np.ndarray:
+  """Images [H, W] (same H) joined left to right with white gaps, [H, ΣW + gaps]."""
+  images = [np.asarray(im) for im in images]
+  rows = {im.shape[0] for im in images}
+  if len(rows) != 1:
+    raise ValueError(f"images differ in height: {sorted(rows)}")
+  gap = np.full((images[0].shape[0], gap_px), gap_value, images[0].dtype)
+  parts = []
+  for k, im in enumerate(images):
+    if k:
+      parts.append(gap)
+    parts.append(im)
+  return np.concatenate(parts, axis=1)
+
+
+def before_after(gray, restored, **shade_kwargs) -> np.ndarray:
+  """uint8 rendering: the 8-bit input (false contours) left, the restored map right, [H, 2W + gap]."""
+  return side_by_side(to_uint8(shade(gray, **shade_kwargs)),
+                      to_uint8(shade(restored, **shade_kwargs)))

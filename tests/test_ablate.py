@@ -1,0 +1,102 @@
+"""Tests of the loss ablation (gdc_jax.ablation, experiments/ablate_losses.py) with a micro config.
+
+One micro run (width 8, depth 2, 2 steps per loss, 40-48 px images) is shared
+by the tests of this module; it takes well under a minute on 2 CPU cores.
+"""
+
+import numpy as np
+import pytest
+
+from experiments.configs import ablation_micro
+from gdc_jax import ablation, checkpoint, evaluation, io
+import tiny_dataset
+
+BASELINE_ROWS = ["8bit", "gaussian", "box"]
+
+
+@pytest.fixture(scope="module")
+def micro_run(tmp_path_factory):
+  root = tmp_path_factory.mktemp("ablation")
+  dataset = tiny_dataset.make_dataset(root / "dataset", resolution=48,
+                                      splits=("train",) * 4 + ("val",) * 2 + ("test",) * 2)
+  ood = root / "heightmaps"
+  ood.mkdir()
+  height = tiny_dataset.relief(40, 11)[0] * 7.0 + 100.0
+  height[:2, :2] = np.nan  # no data
+  io.write_height(ood / "a.npy", height)
+  io.write_height(ood / "b.exr", tiny_dataset.relief(40, 12)[0])
+  config = ablation_micro.get_config()
+  config.dataset_dir = str(dataset)
+  config.ablation.ood_dir = str(ood)
+  workdir = root / "work"
+  return ablation.run_ablation(config, workdir), workdir, config
+
+
+def test_ablation_writes_every_table_and_figure(micro_run):
+  results, workdir, _ = micro_run
+  for name in ("report.md", "ablation.csv", "training.csv", "training_curves.png",
+               "results.json", evaluation.TUNED_PARAMS_JSON):
+    assert (workdir / name).is_file(), name
+  for key in ("in_domain", "out_of_domain"):
+    folder = workdir / f"eval_{key}"
+    for name in ("summary.md", "summary.csv", "per_image.md", "per_image.csv",
+                 "psnr_histogram.png"):
+      assert (folder / name).is_file(), f"{folder.name}/{name}"
+    assert list((folder / "closeups").glob("*.png")), f"{folder.name} has no close-up"
+  assert [s["key"] for s in results["sets"]] == ["in_domain", "out_of_domain"]
+
+
+def test_tables_have_a_row_per_loss_and_baseline(micro_run):
+  results, workdir, _ = micro_run
+  rows = io.read_csv(workdir / "ablation.csv")
+  for key in ("in_domain", "out_of_domain"):
+    methods = [r["method"] for r in rows if r["test_set"] == key]
+    assert methods == BASELINE_ROWS + list(ablation.LOSSES), key
+    for row in rows:
+      assert np.isfinite(float(row["psnr_db"])) and float(row["images"]) == 2
+  training = io.read_csv(workdir / "training.csv")
+  assert [r["loss"] for r in training] == list(ablation.LOSSES)
+  report = results["report_text"]
+  assert report == (workdir / "report.md").read_text()
+  for label in ablation.method_labels(ablation.LOSSES, False).values():
+    assert report.count(f"| {label} |") == 3  # training table + two test sets
+  for header in ("PSNR (dB)", "capped mean (°)", "mean (°)", "max (°)", "bad faces (%)"):
+    assert header in report
+  assert "in-domain: test split" in report and "out-of-domain" in report
+
+
+def test_only_the_normal_loss_is_bounded(micro_run):
+  _, workdir, _ = micro_run
+  for loss in ablation.LOSSES:
+    model_config, metadata = checkpoint.load_model_config(workdir / "runs" / loss)
+    assert model_config.bounded == (loss == "normal"), loss
+    assert metadata["loss"] == loss
+
+
+def test_bound_all_and_loss_configs(micro_run):
+  _, _, config = micro_run
+  assert ablation.is_bounded("height", True) and not ablation.is_bounded("height", False)
+  derived = ablation.loss_config(config, "gradient", "/data/x")
+  assert (derived.loss, derived.bounded, derived.dataset_dir) == ("gradient", False, "/data/x")
+  assert config.loss == "normal"  # the shared config is untouched
+  assert "unbounded" in ablation.method_labels(["height"], False)["height"]
+  assert "unbounded" not in ablation.method_labels(["height"], True)["height"]
+
+
+def test_ood_dir_resolution(tmp_path):
+  assert ablation.resolve_ood_dir("") is None
+  assert ablation.resolve_ood_dir(str(tmp_path)) == tmp_path
+  auto = ablation.resolve_ood_dir("auto")
+  assert auto is None or auto == ablation.default_ood_dir()
+  with pytest.raises(FileNotFoundError):
+    ablation.resolve_ood_dir(str(tmp_path / "missing"))
+
+
+def test_generates_a_dataset_with_data_gen_when_none_is_given(tmp_path):
+  config = ablation_micro.get_config()
+  config.generate_resolution = 32
+  dataset = ablation.ensure_dataset(config, tmp_path)
+  assert dataset == tmp_path / "dataset"
+  splits = {s["split"] for s in io.read_json(dataset / "manifest.json")["samples"]}
+  assert splits == {"train", "val", "test"}
+  assert ablation.ensure_dataset(config, tmp_path) == dataset  # made once

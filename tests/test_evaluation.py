@@ -1,0 +1,171 @@
+"""Tests of gdc_jax.evaluation and experiments/evaluate.py (tiny maps, ~15 s in all)."""
+
+import subprocess
+from pathlib import Path
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from gdc_jax import baselines, checkpoint, evaluation, io, metrics, models, quantize
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def smooth_map(size=40, seed=0, lo=-3.0, hi=7.0):
+  """A smooth float map in arbitrary units (mapped to [0, 255] by the loader)."""
+  rng = np.random.default_rng(seed)
+  y, x = np.mgrid[0:size, 0:size] / size
+  h = np.sin(2.0 * x + rng.uniform(0, 3)) + np.cos(1.5 * y + rng.uniform(0, 3)) + x * y
+  return (lo + (hi - lo) * (h - h.min()) / (h.max() - h.min())).astype(np.float32)
+
+
+@pytest.fixture
+def npy_folder(tmp_path):
+  folder = tmp_path / "maps"
+  folder.mkdir()
+  for k in range(2):
+    io.write_height(folder / f"map{k}.npy", smooth_map(seed=k))
+  return folder
+
+
+def test_normalize_height_maps_valid_pixels_linearly_and_masks_nan():
+  height = np.array([[1.0, 2.0], [np.nan, 3.0]], np.float32)
+  mapped, mask = evaluation.normalize_height(height)
+  np.testing.assert_array_equal(mask, [[True, True], [False, True]])
+  np.testing.assert_allclose(mapped, [[0.0, 127.5], [0.0, 255.0]])
+
+
+def test_normalize_height_refuses_flat_and_empty_maps():
+  with pytest.raises(ValueError, match="flat"):
+    evaluation.normalize_height(np.full((3, 3), 5.0))
+  with pytest.raises(ValueError, match="no finite"):
+    evaluation.normalize_height(np.full((3, 3), np.nan))
+
+
+def test_make_test_image_quantizes_and_crops():
+  truth = np.linspace(0, 255, 64 * 64, dtype=np.float32).reshape(64, 64)
+  image = evaluation.make_test_image("a", truth, crop=16)
+  np.testing.assert_array_equal(image.truth, truth[:16, :16])
+  np.testing.assert_array_equal(image.gray, np.round(truth[:16, :16]))
+  mask = np.zeros((64, 64), bool)
+  mask[40:60, 30:50] = True
+  centred = evaluation.make_test_image("b", truth, mask, crop=16, anchor="center")
+  assert centred.mask.all()  # centred on the mask's centroid (50, 40)
+  np.testing.assert_array_equal(centred.truth, truth[42:58, 32:48])
+  assert evaluation.make_test_image("c", truth, mask, crop=16, anchor="top-left") is None
+
+
+def test_load_folder_reads_every_height_format_alike(tmp_path):
+  height = smooth_map(32, seed=3, lo=0.0, hi=200.0)
+  height[0, :4] = np.nan
+  io.write_height(tmp_path / "a.npy", height)
+  io.write_height(tmp_path / "b.exr", height)
+  io.write_height(tmp_path / "c.tif", height)
+  io.write_height(tmp_path / "d.png", np.nan_to_num(height))  # 16-bit: no NaN
+  io.write_png(tmp_path / "e.png", quantize.to_uint(np.nan_to_num(height)))  # 8-bit: skipped
+  images = {im.name: im for im in evaluation.load_folder(tmp_path)}
+  assert sorted(images) == ["a", "b", "c", "d"]
+  for name in "bc":
+    np.testing.assert_array_equal(images[name].truth, images["a"].truth)
+    np.testing.assert_array_equal(images[name].mask, images["a"].mask)
+  assert not images["a"].mask[0, :4].any() and images["a"].mask.sum() == 32 * 32 - 4
+  assert images["d"].mask.all()
+  # The 16-bit PNG holds heights to 1/257 level; NaNs became 0 (the new minimum).
+  valid = images["a"].mask
+  d = images["d"].truth
+  assert d.max() == pytest.approx(255.0) and d.min() == 0.0
+  np.testing.assert_allclose(d[valid] / 255.0 * 200.0, np.nan_to_num(height)[valid], atol=0.01)
+  assert len(evaluation.load_folder(tmp_path, max_images=2)) == 2
+
+
+def test_identity_method_gives_the_8bit_psnr(npy_folder):
+  images = evaluation.load_folder(npy_folder)
+  result = evaluation.evaluate(images, [], num_closeups=0)
+  assert result.methods == ["8bit"] and result.images == ["map0", "map1"]
+  for row, image in zip(result.rows, images):
+    gray = np.round(image.truth)
+    assert row["psnr_db"] == pytest.approx(metrics.psnr(gray, image.truth), abs=1e-9)
+    assert row["capped_mean_deg"] == pytest.approx(
+        metrics.normal_errors(gray, image.truth)["capped_mean_deg"], abs=1e-6)
+    # 40² map spanning 0..255: uniform rounding error, MSE ≈ 1/12, PSNR ≈ 58.9 dB.
+    assert 58.0 < row["psnr_db"] < 60.0
+  summary = evaluation.summarize(result)
+  assert summary[0]["psnr_db"] == pytest.approx(np.mean([r["psnr_db"] for r in result.rows]))
+
+
+def test_untrained_checkpoint_restores_the_input(tmp_path, npy_folder):
+  config = models.ModelConfig(width=4, depth=1, bounded=True)
+  params = models.init_params(models.make_model(config), jax.random.key(0), patch=8)
+  checkpoint.save_model(tmp_path / "model", params, config, {"loss": "normal"})
+  method = evaluation.checkpoint_method("untrained", tmp_path / "model")
+  assert method.info["loss"] == "normal" and method.jitted
+  images = evaluation.load_folder(npy_folder)
+  result = evaluation.evaluate(images, [method], num_closeups=0)
+  by = {(r["image"], r["method"]): r for r in result.rows}
+  for image in result.images:  # zero output convolution: Φ = 0, ĥ = h_g
+    assert by[(image, "untrained")]["psnr_db"] == pytest.approx(by[(image, "8bit")]["psnr_db"])
+
+
+def test_parse_named_path():
+  assert evaluation.parse_named_path("normal=runs/a") == ("normal", "runs/a")
+  assert evaluation.parse_named_path("runs/tiny/") == ("tiny", "runs/tiny/")
+  with pytest.raises(ValueError):
+    evaluation.parse_named_path("=runs/a")
+
+
+def test_tune_baselines_caches_and_reuses(tmp_path, npy_folder, monkeypatch):
+  val = evaluation.load_folder(npy_folder)
+  cache = tmp_path / "tuned.json"
+  tuned = evaluation.tune_baselines(["gaussian", "box"], val, "psnr", cache, source="v")
+  assert tuned["gaussian"]["params"]["sigma_px"] in baselines.BASELINES["gaussian"].grid["sigma_px"]
+  assert tuned["box"]["val_score"] is None  # no grid: defaults
+  monkeypatch.setattr(baselines, "tune", lambda *a, **k: pytest.fail("re-tuned a cached baseline"))
+  again = evaluation.tune_baselines(["gaussian"], val, "psnr", cache, source="v")
+  assert again["gaussian"] == tuned["gaussian"]
+  assert set(io.read_json(cache)) == {"gaussian", "box"}
+
+
+def test_report_writes_tables_and_figures(tmp_path, npy_folder):
+  images = evaluation.load_folder(npy_folder, crop=32)
+  methods = [evaluation.baseline_method("gaussian", {"sigma_px": 0.75})]
+  report = evaluation.run(images, methods, tmp_path / "out", num_closeups=1, closeup_px=16,
+                          labels={"gaussian": "Gaussian σ 0.75"})
+  out = tmp_path / "out"
+  for name in ("summary.md", "summary.csv", "per_image.md", "per_image.csv",
+               "psnr_histogram.png", "methods.json", "closeups/map0.png"):
+    assert (out / name).is_file(), name
+  assert not (out / "closeups" / "map1.png").exists()
+  summary = io.read_csv(out / "summary.csv")
+  assert [r["method"] for r in summary] == ["8bit", "gaussian"]
+  assert set(summary[0]) == {"method", "images", *evaluation.METRIC_KEYS}
+  per_image = io.read_csv(out / "per_image.csv")
+  assert [(r["image"], r["method"]) for r in per_image] == [
+      ("map0", "8bit"), ("map0", "gaussian"), ("map1", "8bit"), ("map1", "gaussian")]
+  text = (out / "summary.md").read_text()
+  assert "Gaussian σ 0.75" in text and "| 8bit |" in text
+  per_image_md = (out / "per_image.md").read_text()
+  assert "map1" in per_image_md and "Avg PSNR" in per_image_md
+  assert len(report["files"]) == 7
+
+
+def test_closeup_window_finds_the_terraces():
+  # Left half steep (no visible terraces), right half nearly flat: 8-bit errors on the right.
+  y, x = np.mgrid[0:48, 0:96].astype(np.float32)
+  truth = np.where(x < 48, 5.0 * x, 240.0 + 0.05 * x + 0.03 * y)
+  image = evaluation.make_test_image("t", truth)
+  top, left, side = evaluation.closeup_window(image, 24)
+  assert side == 24 and left >= 48
+
+
+def test_evaluate_main_on_a_folder(tmp_path, npy_folder):
+  out = tmp_path / "eval"
+  proc = subprocess.run(
+      [sys.executable, "-m", "experiments.evaluate", f"--folder={npy_folder}", "--crop=24",
+       "--baselines=gaussian", "--notune", f"--out_dir={out}", "--closeups=1",
+       "--closeup_px=16"], cwd=REPO, capture_output=True, text=True, timeout=120)
+  assert proc.returncode == 0, proc.stderr[-2000:]
+  assert "| gaussian |" in proc.stdout
+  assert (out / "summary.csv").is_file() and (out / "psnr_histogram.png").is_file()
+  assert not (out / evaluation.TUNED_PARAMS_JSON).exists()

@@ -1,0 +1,150 @@
+"""Tiled inference: agreement with the whole image, consistency, compiling once."""
+
+import functools
+
+import jax
+import ml_collections
+import numpy as np
+import pytest
+from hypothesis import given, settings
+import hypothesis.strategies as st
+
+from gdc_jax import inference
+from gdc_jax import models
+
+TINY = models.ModelConfig(width=8, depth=2)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))  # one compile instead of op-by-op init
+def _perturbed_params(config, seed=0, scale=0.3):
+  """Random params (the zero-initialised output conv would make Φ = 0 everywhere)."""
+  params = models.init_params(models.make_model(config), jax.random.key(seed), patch=8)
+  leaves, tree = jax.tree_util.tree_flatten(params)
+  keys = jax.random.split(jax.random.key(seed + 1), len(leaves))
+  leaves = [x + scale * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)]
+  return jax.tree_util.tree_unflatten(tree, leaves)
+
+
+def _relief(shape, seed=0):
+  """8-bit relief with slopes and flats, uint8 [H, W]."""
+  rng = np.random.default_rng(seed)
+  y, x = np.mgrid[:shape[0], :shape[1]]
+  h = 128 + 0.4 * x - 0.3 * y + 20 * np.sin(x / 7.0) * np.cos(y / 5.0)
+  h = h + rng.normal(0, 2, shape)
+  return np.clip(np.round(h), 0, 255).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def tiny_params():
+  return _perturbed_params(TINY)
+
+
+@pytest.mark.parametrize("shape,tile", [((61, 83), 32), ((61, 83), 33), ((40, 200), 64),
+                                        ((31, 31), 64), ((2, 2), 32)])
+def test_tiled_agrees_with_whole_image(tiny_params, shape, tile):
+  gray = _relief(shape)
+  whole = inference.restore_whole(gray, tiny_params, TINY)
+  tiled = inference.restore(gray, tiny_params, TINY, tile=tile, batch_size=3)
+  assert tiled.shape == gray.shape and tiled.dtype == np.float32
+  assert np.abs(whole - gray).max() > 0.1  # the residual is not trivially zero
+  np.testing.assert_allclose(tiled, whole, rtol=0, atol=1e-5)
+
+
+def test_batch_of_images_agrees_with_single_images(tiny_params):
+  gray = np.stack([_relief((45, 50), seed=s) for s in range(3)])
+  batch = inference.restore(gray, tiny_params, TINY, tile=32, batch_size=4)
+  assert batch.shape == gray.shape
+  for k in range(3):
+    np.testing.assert_allclose(batch[k], inference.restore_whole(gray[k], tiny_params, TINY),
+                               rtol=0, atol=1e-5)
+
+
+def test_padding_only_the_input_would_not_reproduce_the_borders(tiny_params):
+  """Why windows are never padded: hidden layers outside the image hold relu(bias), not 0."""
+  gray = _relief((24, 24)).astype(np.float32)
+  whole = inference.restore_whole(gray, tiny_params, TINY)
+  padded = np.pad(gray, 8, constant_values=TINY.input_offset)
+  naive = inference.restore_whole(padded, tiny_params, TINY)[8:-8, 8:-8]
+  assert np.abs(naive - whole).max() > 1e-3
+
+
+def test_uint8_and_float_inputs_agree_and_config_dict_is_accepted(tiny_params):
+  gray = _relief((20, 30))
+  config = ml_collections.ConfigDict(dict(width=8, depth=2, bounded=True, patch_size=64))
+  a = inference.restore(gray, tiny_params, TINY, tile=32)
+  b = inference.restore(gray.astype(np.float32), tiny_params, config, tile=32)
+  np.testing.assert_array_equal(a, b)
+
+
+def test_bounded_output_requantizes_to_the_input_even_when_saturated():
+  """0.5·tanh saturates to exactly ±0.5 in float32; the clip keeps round(ĥ) == h_g."""
+  params = jax.tree_util.tree_map(lambda x: x, _perturbed_params(TINY))
+  params["output"]["kernel"] = params["output"]["kernel"] * 1e4
+  gray = np.tile(np.arange(256, dtype=np.uint8), (6, 1))  # every level, odd and even
+  raw = jax.jit(models.make_model(TINY).apply)({"params": params}, gray[None, ..., None] * 1.0)
+  assert np.abs(np.asarray(raw)).max() == 0.5  # the tie is real without the clip
+  restored = inference.restore(gray, params, TINY, tile=32)
+  np.testing.assert_array_equal(np.round(restored), gray)
+  assert np.abs(restored - gray).max() <= inference.RESIDUAL_CLIP + 1e-4  # + float32 rounding of g + Φ
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(2, 300), st.integers(40, 120), st.integers(0, 15))
+def test_windows_cover_the_axis_once_and_keep_the_halo(length, tile, halo_px):
+  windows = inference.windows_1d(length, tile, halo_px)
+  size = min(tile, length)
+  assert windows[0].keep_lo == 0 and windows[-1].keep_hi == length
+  for a, b in zip(windows, windows[1:]):
+    assert a.keep_hi == b.keep_lo
+  for w in windows:
+    assert 0 <= w.start and w.start + size <= length
+    assert w.keep_lo < w.keep_hi
+    if w.start > 0:
+      assert w.keep_lo - w.start >= halo_px
+    if w.start + size < length:
+      assert w.start + size - w.keep_hi >= halo_px
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 3000), st.integers(40, 600), st.integers(0, 19))
+def test_window_size_shrinks_without_adding_windows(length, tile, halo_px):
+  size = inference.window_size(length, tile, halo_px)
+  assert size <= min(tile, length)
+  if length > tile:
+    assert size > 2 * halo_px
+    assert (len(inference.windows_1d(length, size, halo_px))
+            <= len(inference.windows_1d(length, tile, halo_px)))
+
+
+def test_many_tiles_compile_once():
+  config = models.ModelConfig(width=4, depth=1, input_offset=100.0)  # a fresh jit cache entry
+  params = _perturbed_params(config)
+  gray = _relief((70, 90))
+  inference.restore(gray, params, config, tile=40, batch_size=3)  # 4 x 5 windows, last batch padded
+  inference.restore(_relief((70, 90), seed=1), params, config, tile=40, batch_size=3)
+  assert inference._jitted_apply(config)._cache_size() == 1  # pylint: disable=protected-access
+
+
+def test_mask_keeps_the_8bit_value_outside(tiny_params):
+  gray = _relief((30, 30))
+  mask = np.zeros(gray.shape, bool)
+  mask[5:20, 8:25] = True
+  restored = inference.restore(gray, tiny_params, TINY, tile=32, mask=mask)
+  np.testing.assert_array_equal(restored[~mask], gray[~mask])
+  assert np.abs(restored[mask] - gray[mask]).max() > 0.1
+
+
+@pytest.mark.parametrize("shape", [(1, 40), (40, 1), (0, 5)])
+def test_images_below_the_minimum_side_are_refused(tiny_params, shape):
+  with pytest.raises(ValueError, match="minimum 2x2"):
+    inference.restore(np.zeros(shape, np.uint8), tiny_params, TINY)
+
+
+def test_tile_must_exceed_the_halo(tiny_params):
+  with pytest.raises(ValueError, match="halo"):
+    inference.restore(_relief((100, 100)), tiny_params, TINY, tile=2 * inference.halo(2))
+
+
+def test_halo_exceeds_the_dependency_radius():
+  for depth in (1, 2, 16):
+    assert inference.halo(depth) > models.receptive_field(depth) // 2
