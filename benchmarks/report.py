@@ -1,0 +1,101 @@
+"""Ratios against the peer and the limit, the printed table, the JSON file."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+LIMIT_PART = "matmul"
+
+
+def matmul_limit(rows: list[dict]) -> float | None:
+  """The best float32 matmul rate measured (GFLOP/s), or None."""
+  rates = [r["gflops_per_s"] for r in rows if r["part"] == LIMIT_PART]
+  return max(rates) if rates else None
+
+
+def add_ratios(rows: list[dict], limit_gflops: float | None = None,
+               base: str = "jax", peer: str = "torch") -> list[dict]:
+  """Adds 'fraction_of_limit' (GFLOP/s ÷ limit) and, to `base` rows with a
+  `peer` row of the same name, 'time_ratio_vs_torch' = base time ÷ peer time
+  (< 1: JAX is faster)."""
+  peers = {r["name"]: r for r in rows if r["framework"] == peer}
+  for row in rows:
+    if limit_gflops and "gflops_per_s" in row and row["part"] != LIMIT_PART:
+      row["fraction_of_limit"] = row["gflops_per_s"] / limit_gflops
+    if row["framework"] == base and row["name"] in peers:
+      row["time_ratio_vs_torch"] = row["median_s"] / peers[row["name"]]["median_s"]
+  return rows
+
+
+def _fmt(value, spec: str) -> str:
+  if value is None or (isinstance(value, float) and math.isnan(value)):
+    return "-"
+  return format(value, spec)
+
+
+def format_table(rows: list[dict]) -> str:
+  """One line per result: time (median, spread), FLOPs, GFLOP/s, fraction of limit, ratio."""
+  header = (f"{'name':44} {'fw':13} {'median s':>9} {'spread':>7} {'n':>2} {'GFLOP':>9} "
+            f"{'GFLOP/s':>8} {'limit':>6} {'rate':>14} {'jax/torch':>9}")
+  lines = [header, "-" * len(header)]
+  for r in rows:
+    if "mpx_per_s" in r:
+      rate = f"{r['mpx_per_s']:.3f} Mpx/s"
+    elif "pixels_per_s" in r:
+      rate = f"{r['pixels_per_s'] / 1e3:.1f} kpx/s"
+    else:
+      rate = ""
+    lines.append(
+        f"{r['name'][:44]:44} {r['framework'][:13]:13} {r['median_s']:9.4f} "
+        f"{r['spread']:7.1%} {r['repeats']:2d} {_fmt(r.get('flops', None) and r['flops'] / 1e9, '9.2f')} "
+        f"{_fmt(r.get('gflops_per_s'), '8.1f')} {_fmt(r.get('fraction_of_limit'), '6.0%')} "
+        f"{rate:>14} {_fmt(r.get('time_ratio_vs_torch'), '9.2f')}")
+  return "\n".join(lines)
+
+
+def machine_info(threads: int, torch=None) -> dict[str, Any]:
+  """Versions, CPU, thread count and load average (the runs are only as quiet as the machine)."""
+  import platform  # pylint: disable=g-import-not-at-top
+  import jax  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+
+  info = {"platform": platform.platform(), "processor": _cpu_model(), "threads": threads,
+          "jax": jax.__version__, "jax_backend": jax.default_backend(),
+          "jax_devices": [str(d) for d in jax.devices()], "numpy": np.__version__,
+          "torch": getattr(torch, "__version__", None),
+          "xla_flags": os.environ.get("XLA_FLAGS", "")}
+  if hasattr(os, "getloadavg"):
+    info["load_average_start"] = list(os.getloadavg())
+  return info
+
+
+def _cpu_model() -> str:
+  try:
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+      if line.startswith("model name"):
+        return line.split(":", 1)[1].strip()
+  except OSError:
+    pass
+  import platform  # pylint: disable=g-import-not-at-top
+  return platform.processor()
+
+
+def write_json(path: str | Path, machine: dict, rows: list[dict], notes: list[str]) -> Path:
+  """{"machine", "notes", "results"} as indented JSON (parent folders created)."""
+  path = Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  path.write_text(json.dumps({"machine": machine, "notes": notes, "results": rows}, indent=2,
+                             default=_json_default) + "\n")
+  return path
+
+
+def _json_default(value):
+  if hasattr(value, "tolist"):
+    return value.tolist()
+  if hasattr(value, "_asdict"):
+    return value._asdict()
+  raise TypeError(f"not JSON serializable: {type(value)}")

@@ -1,0 +1,147 @@
+"""Benchmarks of GDCNet: JAX against PyTorch and against the machine's matmul rate.
+
+Usage:
+  python -m benchmarks.run --out bench.json              # everything (tens of minutes on 2 cores)
+  python -m benchmarks.run --quick                       # smoke run, seconds
+  python -m benchmarks.run --parts inference --widths 64 --sizes 1024x1024 --tile 1024
+  python -m benchmarks.run --xla_flags="--xla_cpu_multi_thread_eigen=false"
+
+Parts (--parts, comma-separated):
+  matmul     (e) float32 n × n matmul with jax, numpy, torch: the limit
+  inference  (a) gdc_jax.inference.restore, megapixels/s, per width and size
+  train      (b) the jitted train_step of experiments/configs/<name>.py, pixels/s
+  datagen    (c) seconds per sample for the mitsuba render and the bas-relief
+PyTorch (d) is the peer of inference and train when it is installed (the
+`bench` extra); otherwise those rows are skipped with a note.
+
+Timings are medians over --repeats calls after warm-up; 'spread' is
+(max − min)/median. Images over 4 Mpx run --big_repeats times (one call of
+3600×2500 at width 64 takes minutes on 2 cores). FLOPs are counted by hand
+(benchmarks/flops.py): for inference, the useful FLOPs of the image's pixels
+(the overlap of tiles costs time but is not counted, 'executed_flops' has it).
+XLA flags are set here, for this process only (--xla_flags), never by the
+library.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+QUICK = dict(sizes="64x64,160x96", widths="8,16", depth=2, train_configs="tiny", repeats=2,
+             matmul_n=512, datagen_resolution=64, spp=1, tile=64)
+
+
+def parse_sizes(text: str) -> list[tuple[int, int]]:
+  """'256x256,3600x2500' (width x height, as images are named) → [(height, width), ...]."""
+  sizes = []
+  for item in text.split(","):
+    w, h = item.lower().split("x")
+    sizes.append((int(h), int(w)))
+  return sizes
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument("--parts", default="matmul,inference,train,datagen")
+  parser.add_argument("--sizes", default="256x256,1024x1024,3600x2500", help="WxH,...")
+  parser.add_argument("--widths", default="32,64")
+  parser.add_argument("--depth", type=int, default=16)
+  parser.add_argument("--tile", type=int, default=None,
+                      help="window side for restore (default: gdc_jax.inference.DEFAULT_TILE)")
+  parser.add_argument("--batch_size", type=int, default=None,
+                      help="windows per call (default: gdc_jax.inference.DEFAULT_BATCH_SIZE)")
+  parser.add_argument("--train_configs", default="default,tiny")
+  parser.add_argument("--repeats", type=int, default=5)
+  parser.add_argument("--big_repeats", type=int, default=1)
+  parser.add_argument("--matmul_n", type=int, default=4096)
+  parser.add_argument("--datagen_resolution", type=int, default=1024)
+  parser.add_argument("--spp", type=int, default=16)
+  parser.add_argument("--no_torch", action="store_true", help="skip the PyTorch peer")
+  parser.add_argument("--xla_flags", default=None, help="XLA_FLAGS for this process")
+  parser.add_argument("--quick", action="store_true", help="tiny sizes and nets: a smoke run")
+  parser.add_argument("--out", default=None, help="write the results as JSON here")
+  args = parser.parse_args(argv)
+  if args.quick:
+    defaults = {a.dest: a.default for a in parser._actions}  # pylint: disable=protected-access
+    for key, value in QUICK.items():
+      if getattr(args, key) == defaults[key]:
+        setattr(args, key, value)
+  return args
+
+
+def run(args: argparse.Namespace) -> dict:
+  """Runs the selected parts; returns {"machine", "notes", "results", "table"}."""
+  if args.xla_flags is not None:
+    if "jax" in sys.modules:
+      print("warning: jax already imported; --xla_flags may not take effect", file=sys.stderr)
+    os.environ["XLA_FLAGS"] = args.xla_flags
+  from benchmarks import report  # pylint: disable=g-import-not-at-top
+  from benchmarks import suite  # pylint: disable=g-import-not-at-top
+  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
+
+  parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+  unknown = set(parts) - {"matmul", "inference", "train", "datagen"}
+  if unknown:
+    raise SystemExit(f"unknown parts {sorted(unknown)}")
+  threads = suite.thread_count()
+  torch = None if args.no_torch else suite.setup_torch(threads)
+  notes = []
+  if torch is None:
+    notes.append("PyTorch peer skipped: " + ("--no_torch" if args.no_torch else
+                 "torch is not installed (pip install -e '.[bench]')"))
+  machine = report.machine_info(threads, torch)
+  tile = args.tile or inference.DEFAULT_TILE
+  batch_size = args.batch_size or inference.DEFAULT_BATCH_SIZE
+  rows = []
+  start = time.perf_counter()
+  if "matmul" in parts:
+    rows += suite.bench_matmul(args.matmul_n, args.repeats, torch)
+  if "inference" in parts:
+    widths = [int(w) for w in args.widths.split(",")]
+    rows += suite.bench_inference(parse_sizes(args.sizes), widths, args.depth, tile, batch_size,
+                                  args.repeats, args.big_repeats, torch)
+  if "train" in parts:
+    rows += suite.bench_train([c.strip() for c in args.train_configs.split(",")], args.repeats,
+                              torch)
+  if "datagen" in parts:
+    try:
+      rows += suite.bench_datagen(args.datagen_resolution, args.spp, args.repeats)
+    except ImportError as e:
+      notes.append(f"datagen skipped: {e}")
+  limit = report.matmul_limit(rows)
+  if limit is None and any("gflops_per_s" in r for r in rows):
+    notes.append("no matmul part: fractions of the limit not computed")
+  report.add_ratios(rows, limit)
+  machine["limit_gflops_per_s"] = limit
+  machine["wall_s"] = time.perf_counter() - start
+  if hasattr(os, "getloadavg"):
+    machine["load_average_end"] = list(os.getloadavg())
+  return {"machine": machine, "notes": notes, "results": rows, "table": report.format_table(rows)}
+
+
+def main(argv=None) -> int:
+  args = parse_args(argv)
+  from benchmarks import report  # pylint: disable=g-import-not-at-top
+
+  result = run(args)
+  machine = result["machine"]
+  print(f"{machine['processor']}, {machine['threads']} threads, jax {machine['jax']} "
+        f"({machine['jax_backend']}), torch {machine['torch']}, XLA_FLAGS={machine['xla_flags']!r}")
+  print(f"load average at start {machine.get('load_average_start')}, "
+        f"at end {machine.get('load_average_end')}; limit "
+        f"{machine['limit_gflops_per_s'] or float('nan'):.1f} GFLOP/s")
+  print(result["table"])
+  for note in result["notes"]:
+    print("note:", note)
+  if args.out:
+    path = report.write_json(args.out, machine, result["results"], result["notes"])
+    print(f"wrote {path}")
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,266 @@
+"""The measurements of benchmarks.run: matmul limit, inference, train step, data generation.
+
+Every function returns a list of result rows (plain dicts, JSON-ready). Rows
+of one measurement carry the same 'name' for both frameworks, so
+:func:`benchmarks.report.add_ratios` can pair them.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+from benchmarks import flops as flops_lib
+from benchmarks import torch_peer
+from benchmarks.timing import time_calls
+
+
+def thread_count() -> int:
+  """CPUs this process may run on (JAX's CPU client uses them all)."""
+  return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def setup_torch(threads: int):
+  """torch with `threads` intra-op threads, or None when it is not installed."""
+  if not torch_peer.available():
+    return None
+  import torch  # pylint: disable=g-import-not-at-top
+  torch.set_num_threads(threads)
+  return torch
+
+
+def _row(part: str, name: str, framework: str, timing, flops: int | None = None,
+         **extra) -> dict[str, Any]:
+  row = {"part": part, "name": name, "framework": framework, **timing.to_dict(), **extra}
+  if flops is not None:
+    row["flops"] = int(flops)
+    row["gflops_per_s"] = flops / timing.median_s / 1e9
+  return row
+
+
+# ----------------------------------------------------------------------------
+# (e) the limit
+
+
+def bench_matmul(n: int, repeats: int, torch=None) -> list[dict]:
+  """float32 n × n matmul rate with jax (jit), numpy and torch (if given)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+
+  rng = np.random.default_rng(0)
+  a, b = (rng.standard_normal((n, n), dtype=np.float32) for _ in range(2))
+  flops = flops_lib.matmul_flops(n)
+  rows = []
+  matmul = jax.jit(jnp.matmul)
+  ja, jb = jnp.asarray(a), jnp.asarray(b)
+  rows.append(_row("matmul", f"matmul {n}", "jax",
+                   time_calls(lambda: matmul(ja, jb).block_until_ready(), repeats), flops))
+  rows.append(_row("matmul", f"matmul {n}", "numpy", time_calls(lambda: a @ b, repeats), flops))
+  if torch is not None:
+    ta, tb = torch.from_numpy(a), torch.from_numpy(b)
+    rows.append(_row("matmul", f"matmul {n}", "torch", time_calls(lambda: ta @ tb, repeats), flops))
+  return rows
+
+
+# ----------------------------------------------------------------------------
+# (a) inference
+
+
+def bench_params(width: int, depth: int, seed: int = 0):
+  """GDCNet params with a non-zero output conv (so the output is not trivially 0)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  from gdc_jax import models  # pylint: disable=g-import-not-at-top
+
+  model = models.GDCNet(width=width, depth=depth)
+  params = models.init_params(model, jax.random.key(seed), patch=8)
+  out = dict(params["output"])
+  out["kernel"] = 0.01 * jax.random.normal(jax.random.key(seed + 1), out["kernel"].shape)
+  return dict(params, output=out)
+
+
+def tiling_plan(height: int, width_px: int, depth: int, tile: int, batch_size: int) -> dict:
+  """Windows gdc_jax.inference.restore runs for one image, and the pixels it computes."""
+  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
+
+  halo = inference.halo(depth)
+  rows = inference.windows_1d(height, tile, halo)
+  cols = inference.windows_1d(width_px, tile, halo)
+  win_h, win_w = min(tile, height), min(tile, width_px)
+  windows = len(rows) * len(cols)
+  calls = -(-windows // batch_size)
+  return {"rows": rows, "cols": cols, "win_h": win_h, "win_w": win_w, "windows": windows,
+          "calls": calls, "computed_px": calls * batch_size * win_h * win_w}
+
+
+def torch_restore(model, gray: np.ndarray, depth: int, tile: int, batch_size: int) -> np.ndarray:
+  """gdc_jax.inference.restore's tiling (same windows, same batches) with the torch peer."""
+  plan = tiling_plan(*gray.shape, depth, tile, batch_size)
+  win_h, win_w = plan["win_h"], plan["win_w"]
+  jobs = [(r, c) for r in plan["rows"] for c in plan["cols"]]
+  residual = np.zeros(gray.shape, np.float32)
+  for k0 in range(0, len(jobs), batch_size):
+    batch = jobs[k0:k0 + batch_size]
+    stack = np.empty((batch_size, win_h, win_w, 1), np.float32)
+    for k, (r, c) in enumerate(batch):
+      stack[k, ..., 0] = gray[r.start:r.start + win_h, c.start:c.start + win_w]
+    stack[len(batch):] = stack[0]
+    out = torch_peer.apply_nhwc(model, stack)
+    for k, (r, c) in enumerate(batch):
+      residual[r.keep_lo:r.keep_hi, c.keep_lo:c.keep_hi] = out[
+          k, r.keep_lo - r.start:r.keep_hi - r.start, c.keep_lo - c.start:c.keep_hi - c.start, 0]
+  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
+  clip = inference.RESIDUAL_CLIP
+  return gray + np.clip(residual, -clip, clip)
+
+
+def bench_inference(sizes, widths, depth: int, tile: int, batch_size: int, repeats: int,
+                    big_repeats: int, torch=None, big_px: int = 4_000_000) -> list[dict]:
+  """Megapixels/s of gdc_jax.inference.restore (and of the torch peer on the same windows).
+
+  Images of more than `big_px` pixels are timed `big_repeats` times; every
+  measurement is warmed up on one window batch (compiles the same shape).
+  """
+  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
+  from gdc_jax import models  # pylint: disable=g-import-not-at-top
+
+  rows = []
+  for width in widths:
+    params = bench_params(width, depth)
+    config = models.ModelConfig(width=width, depth=depth)
+    peer = None
+    if torch is not None:
+      peer = torch_peer.to_channels_last(torch_peer.make_model(width, depth).eval())
+      torch_peer.load_flax_params(peer, params, depth)
+    for height, width_px in sizes:
+      gray = np.random.default_rng(height * width_px).integers(0, 256, (height, width_px))
+      gray = gray.astype(np.float32)
+      plan = tiling_plan(height, width_px, depth, tile, batch_size)
+      warm = gray[:plan["win_h"], :plan["win_w"]]
+      count = big_repeats if height * width_px > big_px else repeats
+      useful = flops_lib.gdcnet_forward_flops(width, depth, height, width_px)
+      executed = flops_lib.gdcnet_forward_flops(width, depth, plan["win_h"], plan["win_w"],
+                                                plan["calls"] * batch_size)
+      name = f"infer w{width} {width_px}x{height}"
+      common = dict(width=width, depth=depth, size=[height, width_px], tile=tile,
+                    batch_size=batch_size, windows=plan["windows"], executed_flops=executed)
+      run = lambda: inference.restore(gray, params, config, tile=tile, batch_size=batch_size)  # pylint: disable=cell-var-from-loop
+      inference.restore(warm, params, config, tile=tile, batch_size=batch_size)
+      timing = time_calls(run, count, warmup=0)  # the warm call compiled the window shape
+      rows.append(_row("inference", name, "jax", timing, useful,
+                       mpx_per_s=height * width_px / timing.median_s / 1e6,
+                       executed_gflops_per_s=executed / timing.median_s / 1e9, **common))
+      if peer is not None:
+        run_peer = lambda: torch_restore(peer, gray, depth, tile, batch_size)  # pylint: disable=cell-var-from-loop
+        torch_restore(peer, warm, depth, tile, batch_size)
+        timing = time_calls(run_peer, count, warmup=0)
+        rows.append(_row("inference", name, "torch", timing, useful,
+                         mpx_per_s=height * width_px / timing.median_s / 1e6,
+                         executed_gflops_per_s=executed / timing.median_s / 1e9, **common))
+  return rows
+
+
+# ----------------------------------------------------------------------------
+# (b) train step
+
+
+def _config(name: str):
+  import importlib  # pylint: disable=g-import-not-at-top
+  return importlib.import_module(f"experiments.configs.{name}").get_config()
+
+
+def _train_batch(batch: int, patch: int, seed: int = 0) -> dict[str, np.ndarray]:
+  rng = np.random.default_rng(seed)
+  truth = rng.uniform(0, 255, (batch, patch, patch, 1)).astype(np.float32)
+  return {"gray": np.round(truth), "truth": truth,
+          "mask": (rng.random((batch, patch, patch, 1)) < 0.9).astype(np.float32)}
+
+
+def bench_train(config_names, repeats: int, torch=None) -> list[dict]:
+  """Pixels/s of gdc_jax.train's jitted train_step (and a torch Adam step of the same net)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  from jax.sharding import NamedSharding, PartitionSpec as P  # pylint: disable=g-import-not-at-top
+  from gdc_jax import models  # pylint: disable=g-import-not-at-top
+  from gdc_jax import train  # pylint: disable=g-import-not-at-top
+
+  rows = []
+  for config_name in config_names:
+    config = _config(config_name)
+    model = models.make_model(config)
+    optimizer = train.make_optimizer(config)
+    mesh = train.make_mesh()
+    step = train.jit_train_step(config, model, optimizer, mesh)
+    holder = {"state": train.create_train_state(jax.random.key(0), model, optimizer,
+                                                patch=config.patch)}
+    batch_np = _train_batch(config.batch, config.patch)
+    batch = train.shard_full_batch(batch_np, NamedSharding(mesh, P(train.DATA_AXIS)))
+
+    def run():
+      holder["state"], metrics = step(holder["state"], batch)
+      jax.block_until_ready((holder["state"], metrics))
+
+    pixels = config.batch * config.patch ** 2
+    flops = flops_lib.gdcnet_train_flops(config.width, config.depth, config.patch, config.batch)
+    name = f"train {config_name} (w{config.width} d{config.depth} {config.batch}x{config.patch}²)"
+    common = dict(config=config_name, width=config.width, depth=config.depth,
+                  batch=config.batch, patch=config.patch)
+    timing = time_calls(run, repeats, warmup=2)
+    rows.append(_row("train", name, "jax", timing, flops,
+                     pixels_per_s=pixels / timing.median_s, **common))
+    if torch is not None:
+      timing = _time_torch_train(torch, config, repeats, batch_np)
+      rows.append(_row("train", name, "torch", timing, flops,
+                       pixels_per_s=pixels / timing.median_s, loss="height (MSE)", **common))
+  return rows
+
+
+def _time_torch_train(torch, config, repeats: int, batch_np: dict):
+  """Adam step of the torch peer on a masked height MSE (the convolutions dominate any loss)."""
+  model = torch_peer.to_channels_last(torch_peer.make_model(config.width, config.depth))
+  optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, betas=(config.adam_b1,
+                               config.adam_b2), eps=config.adam_eps)
+  nchw = lambda x: torch.from_numpy(x).permute(0, 3, 1, 2).contiguous(  # pylint: disable=unnecessary-lambda-assignment
+      memory_format=torch.channels_last)
+  gray, truth, mask = nchw(batch_np["gray"]), nchw(batch_np["truth"]), nchw(batch_np["mask"])
+
+  def run():
+    optimizer.zero_grad(set_to_none=True)
+    residual = model(gray)
+    loss = torch.sum(mask * (gray + residual - truth) ** 2) / torch.clamp(mask.sum(), min=1.0)
+    loss.backward()
+    optimizer.step()
+
+  return time_calls(run, repeats, warmup=2)
+
+
+# ----------------------------------------------------------------------------
+# (c) data generation
+
+
+def bench_datagen(resolution: int, spp: int, repeats: int, seed: int = 0) -> list[dict]:
+  """Seconds per sample: the mitsuba render and the bas-relief, separately."""
+  from data_gen import basrelief  # pylint: disable=g-import-not-at-top
+  from data_gen import render as render_lib  # pylint: disable=g-import-not-at-top
+  from data_gen import scene as scene_lib  # pylint: disable=g-import-not-at-top
+  from data_gen import shapes as shapes_lib  # pylint: disable=g-import-not-at-top
+
+  source = shapes_lib.make_source(None)
+  scene = scene_lib.make_scene(source, seed, 0, 1)
+  posed = render_lib.pose_scene(source, scene)
+  renderer = render_lib.Renderer(posed)
+  camera = scene_lib.frame_camera(posed.points, scene["views"][0])
+  holder = {}
+
+  def render():
+    holder["image"] = renderer.render(camera, resolution, spp, seed=scene["render_seed"])
+
+  def relief():
+    image = holder["image"]
+    basrelief.relief_from_normals(image.normals, image.coverage, image.depth, image.pixel_size)
+
+  common = dict(resolution=resolution, spp=spp, variant=renderer.variant)
+  name = f"datagen {resolution}² spp {spp}"
+  return [_row("datagen", name + " render", "numpy+mitsuba", time_calls(render, repeats), **common),
+          _row("datagen", name + " basrelief", "numpy+mitsuba", time_calls(relief, repeats),
+               **common)]

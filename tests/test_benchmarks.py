@@ -1,0 +1,135 @@
+"""benchmarks/: FLOP counts, timing, report and JSON, the torch peer (fast)."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from benchmarks import flops
+from benchmarks import report
+from benchmarks import run as run_lib
+from benchmarks import suite
+from benchmarks import timing
+from benchmarks import torch_peer
+from gdc_jax import models
+
+
+def test_forward_flops_match_a_hand_count_for_a_tiny_net():
+  # width 2, depth 1, 4×5 pixels: head 1→2, conv0, conv1, body 2→2, output 2→1.
+  per_pixel = 2 * 9 * (1 * 2 + 3 * 2 * 2 + 2 * 1)  # = 288
+  assert flops.gdcnet_forward_flops(2, 1, 4, 5) == per_pixel * 20 == 5760
+  assert flops.gdcnet_forward_flops(2, 1, 4, 5, batch=3) == 3 * 5760
+
+
+def test_train_flops_are_three_passes_less_the_head_input_gradient():
+  forward = flops.gdcnet_forward_flops(2, 1, 4, 4, batch=2)
+  assert flops.gdcnet_train_flops(2, 1, 4, 2) == 3 * forward - 2 * (2 * 9 * 1 * 2 * 16)
+
+
+def test_forward_flops_match_xla_cost_analysis():
+  model = models.GDCNet(width=4, depth=1)
+  params = models.init_params(model, jax.random.key(0), patch=8)
+  compiled = jax.jit(lambda p, x: model.apply({"params": p}, x)).lower(
+      params, np.zeros((1, 16, 16, 1), np.float32)).compile()
+  cost = compiled.cost_analysis()
+  cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+  counted = flops.gdcnet_forward_flops(4, 1, 16, 16)
+  # XLA skips the taps that fall on the zero padding ((3·16 − 2)/(3·16) of them
+  # per axis are inside) and adds the elementwise ops (bias, relu, skips, tanh).
+  inside = counted * (46 / 48) ** 2
+  assert inside <= cost["flops"] <= 1.1 * inside
+
+
+def test_timing_reports_median_and_spread():
+  calls = []
+  t = timing.time_calls(lambda: calls.append(1), repeats=3, warmup=2)
+  assert len(calls) == 5 and t.repeats == 3 and t.warmup == 2
+  assert t.min_s <= t.median_s <= t.max_s
+  assert t.to_dict()["spread"] == pytest.approx((t.max_s - t.min_s) / t.median_s)
+
+
+def _rows():
+  t = timing.Timing(median_s=2.0, min_s=1.9, max_s=2.2, repeats=3, warmup=1)
+  fast = timing.Timing(median_s=1.0, min_s=1.0, max_s=1.0, repeats=3, warmup=1)
+  return [suite._row("matmul", "matmul 8", "jax", fast, flops=100e9),
+          suite._row("inference", "infer", "jax", fast, flops=50e9, mpx_per_s=1.0),
+          suite._row("inference", "infer", "torch", t, flops=50e9, mpx_per_s=0.5)]
+
+
+def test_ratios_against_the_limit_and_the_peer():
+  rows = _rows()
+  limit = report.matmul_limit(rows)
+  assert limit == pytest.approx(100.0)
+  report.add_ratios(rows, limit)
+  jax_row, torch_row = rows[1], rows[2]
+  assert jax_row["fraction_of_limit"] == pytest.approx(0.5)
+  assert torch_row["fraction_of_limit"] == pytest.approx(0.25)
+  assert jax_row["time_ratio_vs_torch"] == pytest.approx(0.5)
+  assert "time_ratio_vs_torch" not in torch_row
+  table = report.format_table(rows)
+  assert "infer" in table and "0.50" in table and "50%" in table
+
+
+def test_json_writer_round_trip(tmp_path):
+  rows = report.add_ratios(_rows(), 100.0)
+  path = report.write_json(tmp_path / "sub" / "bench.json", {"threads": 2, "arr": np.arange(2)},
+                           rows, ["a note"])
+  data = json.loads(path.read_text())
+  assert data["machine"] == {"threads": 2, "arr": [0, 1]}
+  assert data["notes"] == ["a note"]
+  assert data["results"][1]["time_ratio_vs_torch"] == pytest.approx(0.5)
+  assert data["results"][0]["spread"] == 0.0
+
+
+def test_sizes_are_width_by_height_and_quick_fills_defaults():
+  assert run_lib.parse_sizes("3600x2500,64x32") == [(2500, 3600), (32, 64)]
+  args = run_lib.parse_args(["--quick", "--widths", "4"])
+  assert args.widths == "4" and args.depth == run_lib.QUICK["depth"]
+  assert args.tile == run_lib.QUICK["tile"]
+
+
+def test_tiling_plan_counts_the_windows_restore_runs():
+  plan = suite.tiling_plan(100, 40, depth=1, tile=64, batch_size=4)
+  assert (plan["win_h"], plan["win_w"]) == (64, 40)
+  assert plan["windows"] == 2 and plan["calls"] == 1
+  assert plan["computed_px"] == 4 * 64 * 40
+
+
+def test_run_without_torch_notes_the_skip(tmp_path):
+  args = run_lib.parse_args(["--quick", "--parts", "matmul", "--no_torch", "--repeats", "1",
+                             "--matmul_n", "32"])
+  result = run_lib.run(args)
+  assert any("PyTorch peer skipped" in n for n in result["notes"])
+  assert {r["framework"] for r in result["results"]} == {"jax", "numpy"}
+
+
+def _tiny_params(width=4, depth=2):
+  model = models.GDCNet(width=width, depth=depth)
+  params = models.init_params(model, jax.random.key(0), patch=8)
+  leaves, tree = jax.tree_util.tree_flatten(params)
+  keys = jax.random.split(jax.random.key(1), len(leaves))
+  leaves = [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)]
+  return model, jax.tree_util.tree_unflatten(tree, leaves)
+
+
+@pytest.mark.skipif(not torch_peer.available(), reason="torch not installed (bench extra)")
+def test_torch_peer_matches_the_jax_model_with_copied_weights():
+  model, params = _tiny_params()
+  gray = np.random.default_rng(0).uniform(0, 255, (2, 12, 9, 1)).astype(np.float32)
+  expected = np.asarray(model.apply({"params": params}, gray))
+  peer = torch_peer.to_channels_last(torch_peer.make_model(4, 2).eval())
+  torch_peer.load_flax_params(peer, params, depth=2)
+  np.testing.assert_allclose(torch_peer.apply_nhwc(peer, gray), expected, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.skipif(not torch_peer.available(), reason="torch not installed (bench extra)")
+def test_torch_tiled_restore_matches_gdc_jax_restore():
+  from gdc_jax import inference
+  model, params = _tiny_params(depth=1)
+  config = models.ModelConfig(width=4, depth=1)
+  gray = np.random.default_rng(1).integers(0, 256, (70, 50)).astype(np.float32)
+  peer = torch_peer.to_channels_last(torch_peer.make_model(4, 1).eval())
+  torch_peer.load_flax_params(peer, params, depth=1)
+  expected = inference.restore(gray, params, config, tile=48, batch_size=3)
+  np.testing.assert_allclose(suite.torch_restore(peer, gray, 1, 48, 3), expected, atol=1e-4)
