@@ -323,6 +323,15 @@ def _build_superquadric(p, res):
   return _lat_long_mesh(point, 2 * res, 2 * res)
 
 
+def _torus_grid_faces(n_u: int, n_v: int) -> np.ndarray:
+  """Triangles of an n_u × n_v grid of vertices that wraps in both directions (a torus)."""
+  idx = np.arange(n_u * n_v).reshape(n_u, n_v)
+  iu, iv = np.roll(idx, -1, 0), np.roll(idx, -1, 1)
+  iuv = np.roll(iu, -1, 1)
+  return np.concatenate([np.stack([idx, iu, iuv], -1).reshape(-1, 3),
+                         np.stack([idx, iuv, iv], -1).reshape(-1, 3)])
+
+
 def _torus(rng, res):
   major = float(rng.uniform(0.6, 1.0))
   return {"major": major, "minor": float(rng.uniform(0.15, 0.45) * major),
@@ -338,12 +347,7 @@ def _build_torus(p, res):
   ring = p["major"] + p["minor"] * np.cos(vv)
   vertices = np.stack([ring * np.cos(uu), ring * np.sin(uu),
                        p["squash"] * p["minor"] * np.sin(vv)], -1).reshape(-1, 3)
-  idx = np.arange(n_u * n_v).reshape(n_u, n_v)
-  iu, iv = np.roll(idx, -1, 0), np.roll(idx, -1, 1)
-  iuv = np.roll(iu, -1, 1)
-  faces = np.concatenate([np.stack([idx, iu, iuv], -1).reshape(-1, 3),
-                          np.stack([idx, iuv, iv], -1).reshape(-1, 3)])
-  return vertices, faces
+  return vertices, _torus_grid_faces(n_u, n_v)
 
 
 def _bevelled_box(rng, res):
@@ -479,12 +483,7 @@ def _build_torus_knot(prm, res):
   v = np.linspace(0, 2 * np.pi, n_v, endpoint=False)
   vertices = (c[:, None] + tube * (np.cos(v)[None, :, None] * normal[:, None]
                                    + np.sin(v)[None, :, None] * binormal[:, None])).reshape(-1, 3)
-  idx = np.arange(n_u * n_v).reshape(n_u, n_v)
-  iu, iv = np.roll(idx, -1, 0), np.roll(idx, -1, 1)
-  iuv = np.roll(iu, -1, 1)
-  faces = np.concatenate([np.stack([idx, iu, iuv], -1).reshape(-1, 3),
-                          np.stack([idx, iuv, iv], -1).reshape(-1, 3)])
-  return vertices, faces
+  return vertices, _torus_grid_faces(n_u, n_v)
 
 
 # family name → (parameter sampler, builder); builders take (params, resolution).

@@ -35,6 +35,7 @@ import numpy as np
 
 from gdc_jax import checkpoint
 from gdc_jax import io
+from gdc_jax import quantize
 from gdc_jax import relief
 from gdc_jax import shading
 
@@ -142,7 +143,7 @@ def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
          "unchanged (use --force to round it to 8 bits and restore)")
     return GrayInput(heights, mask, True)
   warn(f"{name}: --force: rounding the {kind} image to 8 bits before restoring")
-  return GrayInput(np.clip(np.round(heights), 0, 255).astype(np.uint8), mask, False)
+  return GrayInput(quantize.to_uint(heights), mask, False)
 
 
 def read_input_frames(path: Path, max_pixels: int) -> list[np.ndarray]:
