@@ -38,9 +38,10 @@ def _fmt(value, spec: str) -> str:
 
 
 def format_table(rows: list[dict]) -> str:
-  """One line per result: time (median, spread), FLOPs, GFLOP/s, fraction of limit, ratio."""
+  """One line per result: time (median, spread), FLOPs, GFLOP/s, fraction of limit, ratio,
+  peak resident memory during the timed calls (GB, where measured)."""
   header = (f"{'name':44} {'fw':13} {'median s':>9} {'spread':>7} {'n':>2} {'GFLOP':>9} "
-            f"{'GFLOP/s':>8} {'limit':>6} {'rate':>14} {'jax/torch':>9}")
+            f"{'GFLOP/s':>8} {'limit':>6} {'rate':>14} {'jax/torch':>9} {'peak GB':>7}")
   lines = [header, "-" * len(header)]
   for r in rows:
     if "mpx_per_s" in r:
@@ -53,7 +54,8 @@ def format_table(rows: list[dict]) -> str:
         f"{r['name'][:44]:44} {r['framework'][:13]:13} {r['median_s']:9.4f} "
         f"{r['spread']:7.1%} {r['repeats']:2d} {_fmt(r.get('flops', None) and r['flops'] / 1e9, '9.2f')} "
         f"{_fmt(r.get('gflops_per_s'), '8.1f')} {_fmt(r.get('fraction_of_limit'), '6.0%')} "
-        f"{rate:>14} {_fmt(r.get('time_ratio_vs_torch'), '9.2f')}")
+        f"{rate:>14} {_fmt(r.get('time_ratio_vs_torch'), '9.2f')} "
+        f"{_fmt(r.get('peak_rss_bytes') and r['peak_rss_bytes'] / 1e9, '7.2f')}")
   return "\n".join(lines)
 
 

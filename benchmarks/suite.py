@@ -14,7 +14,7 @@ import numpy as np
 
 from benchmarks import flops as flops_lib
 from benchmarks import torch_peer
-from benchmarks.timing import time_calls
+from benchmarks.timing import PeakRss, time_calls
 
 
 def thread_count() -> int:
@@ -38,6 +38,13 @@ def _row(part: str, name: str, framework: str, timing, flops: int | None = None,
     row["flops"] = int(flops)
     row["gflops_per_s"] = flops / timing.median_s / 1e9
   return row
+
+
+def _rss(peak: PeakRss) -> dict[str, Any]:
+  """Peak resident memory during the timed calls, and its rise above the start (bytes)."""
+  if peak.peak_bytes is None:
+    return {}
+  return {"peak_rss_bytes": peak.peak_bytes, "rss_rise_bytes": peak.peak_bytes - peak.start_bytes}
 
 
 # ----------------------------------------------------------------------------
@@ -84,20 +91,17 @@ def tiling_plan(height: int, width_px: int, depth: int, tile: int, batch_size: i
   """Windows gdc_jax.inference.restore runs for one image, and the pixels it computes."""
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top
 
-  halo = inference.halo(depth)
-  rows = inference.windows_1d(height, tile, halo)
-  cols = inference.windows_1d(width_px, tile, halo)
-  win_h, win_w = min(tile, height), min(tile, width_px)
-  windows = len(rows) * len(cols)
-  calls = -(-windows // batch_size)
-  return {"rows": rows, "cols": cols, "win_h": win_h, "win_w": win_w, "windows": windows,
-          "calls": calls, "computed_px": calls * batch_size * win_h * win_w}
+  plan = inference.plan_windows(height, width_px, depth, tile, batch_size)
+  calls = -(-plan.windows // plan.batch_size)
+  return {"rows": plan.rows, "cols": plan.cols, "win_h": plan.win_h, "win_w": plan.win_w,
+          "windows": plan.windows, "batch_size": plan.batch_size, "calls": calls,
+          "computed_px": calls * plan.batch_size * plan.win_h * plan.win_w}
 
 
 def torch_restore(model, gray: np.ndarray, depth: int, tile: int, batch_size: int) -> np.ndarray:
   """gdc_jax.inference.restore's tiling (same windows, same batches) with the torch peer."""
   plan = tiling_plan(*gray.shape, depth, tile, batch_size)
-  win_h, win_w = plan["win_h"], plan["win_w"]
+  win_h, win_w, batch_size = plan["win_h"], plan["win_w"], plan["batch_size"]
   jobs = [(r, c) for r in plan["rows"] for c in plan["cols"]]
   residual = np.zeros(gray.shape, np.float32)
   for k0 in range(0, len(jobs), batch_size):
@@ -137,27 +141,33 @@ def bench_inference(sizes, widths, depth: int, tile: int, batch_size: int, repea
       gray = np.random.default_rng(height * width_px).integers(0, 256, (height, width_px))
       gray = gray.astype(np.float32)
       plan = tiling_plan(height, width_px, depth, tile, batch_size)
-      warm = gray[:plan["win_h"], :plan["win_w"]]
+      # One batch of windows of the timed shape: compiles (JAX) or primes (oneDNN) that shape.
+      warm = np.stack([gray[:plan["win_h"], :plan["win_w"]]] * plan["batch_size"])
       count = big_repeats if height * width_px > big_px else repeats
       useful = flops_lib.gdcnet_forward_flops(width, depth, height, width_px)
       executed = flops_lib.gdcnet_forward_flops(width, depth, plan["win_h"], plan["win_w"],
-                                                plan["calls"] * batch_size)
+                                                plan["calls"] * plan["batch_size"])
       name = f"infer w{width} {width_px}x{height}"
       common = dict(width=width, depth=depth, size=[height, width_px], tile=tile,
-                    batch_size=batch_size, windows=plan["windows"], executed_flops=executed)
+                    batch_size=plan["batch_size"], windows=plan["windows"],
+                    window=[plan["win_h"], plan["win_w"]], executed_flops=executed)
       run = lambda: inference.restore(gray, params, config, tile=tile, batch_size=batch_size)  # pylint: disable=cell-var-from-loop
       inference.restore(warm, params, config, tile=tile, batch_size=batch_size)
-      timing = time_calls(run, count, warmup=0)  # the warm call compiled the window shape
+      with PeakRss() as rss:
+        timing = time_calls(run, count, warmup=0)  # the warm call compiled the window shape
       rows.append(_row("inference", name, "jax", timing, useful,
                        mpx_per_s=height * width_px / timing.median_s / 1e6,
-                       executed_gflops_per_s=executed / timing.median_s / 1e9, **common))
+                       executed_gflops_per_s=executed / timing.median_s / 1e9,
+                       **_rss(rss), **common))
       if peer is not None:
         run_peer = lambda: torch_restore(peer, gray, depth, tile, batch_size)  # pylint: disable=cell-var-from-loop
-        torch_restore(peer, warm, depth, tile, batch_size)
-        timing = time_calls(run_peer, count, warmup=0)
+        torch_peer.apply_nhwc(peer, warm[..., None])
+        with PeakRss() as rss:
+          timing = time_calls(run_peer, count, warmup=0)
         rows.append(_row("inference", name, "torch", timing, useful,
                          mpx_per_s=height * width_px / timing.median_s / 1e6,
-                         executed_gflops_per_s=executed / timing.median_s / 1e9, **common))
+                         executed_gflops_per_s=executed / timing.median_s / 1e9,
+                         **_rss(rss), **common))
   return rows
 
 

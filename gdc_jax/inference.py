@@ -28,9 +28,14 @@ smallest side that needs no more of them (:func:`window_size`), which cuts
 the computed overlap (1024² with tile 512: 9 windows of 399², 1.37× the
 image's pixels, instead of 9 of 512², 2.25×).
 
-Compilation. All windows of one call share one shape, and batches are
-padded to ``batch_size`` windows by repeating a window, so the jitted apply
-(one per architecture, cached) compiles once per window shape.
+Compilation. All windows of one call share one shape, and the batches of
+one call share one size: at most ``batch_size`` windows, shrunk to the
+fewest that keep the number of network calls (:func:`plan_windows`; a
+single-window image runs alone), the last batch padded by repeating a
+window. So the jitted apply (one per architecture, cached) compiles once per
+window shape and batch size. It is compiled with
+:func:`gdc_jax.compile_options.compiler_options` (XLA's Eigen convolutions on
+CPU, which are faster here than its YNNPACK default).
 
 Consistency. 0.5·tanh can reach exactly ±0.5 in float32, and h_g ± 0.5 is a
 rounding tie (half-to-even rounds 2.5 to 2 but 3.5 to 4). Clipping the
@@ -47,16 +52,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gdc_jax import compile_options
 from gdc_jax import models
 
-# Largest window side the network sees, in pixels. Measured with the default
-# model (width 64, depth 16) on 2 CPU cores: the cost per window pixel is flat
-# (64 µs of CPU time at 384², 399², 555²), so a larger tile only saves overlap:
-# 1024² took 91 CPU-s with tile 512 (9 windows of 399²) and 79 CPU-s with tile
-# 768 (4 of 555²), at 0.59 / 0.75 GB peak RSS. 768 keeps a batch of two
-# windows near 1 GB of activations.
-DEFAULT_TILE = 768
-DEFAULT_BATCH_SIZE = 2
+# Largest window side the network sees, and most windows per call. Measured
+# with width 64, depth 16 on 2 CPU cores (python -m benchmarks.run, medians):
+# the cost per window pixel is about flat from 256² to 1024² windows, so a
+# larger tile mostly saves overlap (2·halo = 86 px at d = 16). A 1024² image
+# took 38.5 s with tile 768, batch 2 (4 windows of 555², 1.18× its pixels)
+# and 33.2 s with tile 1024, batch 1 (one window), at 1.31 / 1.65 GB peak
+# RSS; 3600×2500 takes 12 windows of 891×965 (1.15× its pixels) instead of
+# 24 of 690×672 (1.24×). One window per call bounds the activations at about
+# tile² · width · 4 bytes per live layer.
+DEFAULT_TILE = 1024
+DEFAULT_BATCH_SIZE = 1
 # Extra overlap beyond the exact dependency radius 2d + 3 (pixels).
 HALO_MARGIN = 8
 # The bounded residual is clipped to ±RESIDUAL_CLIP so h_g + Φ never ties.
@@ -123,6 +132,37 @@ def windows_1d(length: int, tile: int, halo_px: int) -> list[Window]:
   return out
 
 
+class Plan(NamedTuple):
+  """The windows restore runs: one shape win_h × win_w, batches of batch_size windows."""
+
+  win_h: int
+  win_w: int
+  rows: list[Window]
+  cols: list[Window]
+  batch_size: int
+
+  @property
+  def windows(self) -> int:
+    return len(self.rows) * len(self.cols)
+
+
+def plan_windows(height: int, width: int, depth: int, tile: int = DEFAULT_TILE,
+                 batch_size: int = DEFAULT_BATCH_SIZE, images: int = 1) -> Plan:
+  """Windows and batch size for `images` images of height × width pixels.
+
+  The batch size is shrunk to the fewest windows per call that keeps the
+  number of calls: J windows in batches of at most B take ceil(J / B) calls,
+  and ceil(J / calls) windows per call then pad at most calls − 1 windows
+  (a single-window image runs alone, not beside a padded copy of itself).
+  """
+  halo_px = halo(depth)
+  win_h, win_w = window_size(height, tile, halo_px), window_size(width, tile, halo_px)
+  rows, cols = windows_1d(height, win_h, halo_px), windows_1d(width, win_w, halo_px)
+  jobs = images * len(rows) * len(cols)
+  calls = -(-jobs // max(1, int(batch_size)))
+  return Plan(win_h, win_w, rows, cols, -(-jobs // calls))
+
+
 @functools.lru_cache(maxsize=8)
 def _jitted_apply(config: models.ModelConfig):
   """One jitted Φ per architecture: (params, gray [B, h, w, 1]) → residual [B, h, w, 1]."""
@@ -134,7 +174,7 @@ def _jitted_apply(config: models.ModelConfig):
       residual = jnp.clip(residual, -RESIDUAL_CLIP, RESIDUAL_CLIP)
     return residual
 
-  return jax.jit(apply)
+  return compile_options.jit(apply)
 
 
 def as_model_config(config) -> models.ModelConfig:
@@ -152,7 +192,7 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
     config: the architecture, a ModelConfig or a ConfigDict/mapping with its fields.
     tile: window side in pixels (> 2·halo(depth)); memory grows with
       batch_size · tile² · width.
-    batch_size: windows per call of the network.
+    batch_size: most windows per call of the network (see plan_windows).
     progress: show a tqdm bar when there is more than one batch.
     mask: optional validity, same shape as gray (bool); outside it the
       residual is 0, i.e. ĥ = h_g. The network still sees every pixel.
@@ -187,11 +227,9 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
     mask = mask[None] if single else mask
   batch_size = max(1, int(batch_size))
 
-  halo_px = halo(config.depth)
-  win_h, win_w = window_size(height, tile, halo_px), window_size(width, tile, halo_px)
-  rows = windows_1d(height, win_h, halo_px)
-  cols = windows_1d(width, win_w, halo_px)
-  jobs = [(i, r, c) for i in range(n) for r in rows for c in cols]
+  plan = plan_windows(height, width, config.depth, tile, batch_size, n)
+  win_h, win_w, batch_size = plan.win_h, plan.win_w, plan.batch_size
+  jobs = [(i, r, c) for i in range(n) for r in plan.rows for c in plan.cols]
   batches = [jobs[k:k + batch_size] for k in range(0, len(jobs), batch_size)]
 
   apply = _jitted_apply(config)

@@ -53,6 +53,7 @@ from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from gdc_jax import checkpoint
+from gdc_jax import compile_options
 from gdc_jax import data
 from gdc_jax import io
 from gdc_jax import losses
@@ -243,8 +244,8 @@ def jit_train_step(config, model, optimizer, mesh):
       train_step, model=model, optimizer=optimizer,
       loss_fn=make_loss_fn(config.loss, config.get("height_weight", 0.0)),
       saturation_threshold=config.get("saturation_threshold", 0.49))
-  return jax.jit(step, in_shardings=(replicated, NamedSharding(mesh, P(DATA_AXIS))),
-                 out_shardings=(replicated, replicated), donate_argnums=0)
+  return compile_options.jit(step, in_shardings=(replicated, NamedSharding(mesh, P(DATA_AXIS))),
+                             out_shardings=(replicated, replicated), donate_argnums=0)
 
 
 def jit_eval_step(config, model, mesh):
@@ -252,8 +253,8 @@ def jit_eval_step(config, model, mesh):
   step = functools.partial(eval_step, model=model,
                            loss_fn=make_loss_fn(config.loss, config.get("height_weight", 0.0)))
   replicated = NamedSharding(mesh, P())
-  return jax.jit(step, in_shardings=(replicated, NamedSharding(mesh, P(DATA_AXIS))),
-                 out_shardings=replicated)
+  return compile_options.jit(step, in_shardings=(replicated, NamedSharding(mesh, P(DATA_AXIS))),
+                             out_shardings=replicated)
 
 
 # ----------------------------------------------------------------------------

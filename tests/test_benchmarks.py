@@ -1,6 +1,7 @@
 """benchmarks/: FLOP counts, timing, report and JSON, the torch peer (fast)."""
 
 import json
+import time
 
 import jax
 import numpy as np
@@ -91,9 +92,21 @@ def test_sizes_are_width_by_height_and_quick_fills_defaults():
 
 def test_tiling_plan_counts_the_windows_restore_runs():
   plan = suite.tiling_plan(100, 40, depth=1, tile=64, batch_size=4)
-  assert (plan["win_h"], plan["win_w"]) == (64, 40)
-  assert plan["windows"] == 2 and plan["calls"] == 1
-  assert plan["computed_px"] == 4 * 64 * 40
+  # Two windows of 63 rows (shrunk from the tile as restore does, halo 19) and 40 columns.
+  assert (plan["win_h"], plan["win_w"]) == (63, 40)
+  # Two windows: one call of two, not a call of four padded with copies.
+  assert plan["windows"] == 2 and plan["calls"] == 1 and plan["batch_size"] == 2
+  assert plan["computed_px"] == 2 * 63 * 40
+
+
+def test_peak_rss_sees_a_large_allocation():
+  with timing.PeakRss(interval_s=0.005) as peak:
+    block = np.ones(64 * 2 ** 20 // 8)  # 64 MiB, touched
+    time.sleep(0.05)
+    del block
+  if peak.start_bytes is None:
+    pytest.skip("no /proc/self/statm on this platform")
+  assert peak.peak_bytes - peak.start_bytes >= 48 * 2 ** 20
 
 
 def test_run_without_torch_notes_the_skip(tmp_path):

@@ -116,6 +116,20 @@ def test_window_size_shrinks_without_adding_windows(length, tile, halo_px):
             <= len(inference.windows_1d(length, tile, halo_px)))
 
 
+@pytest.mark.parametrize("shape,tile,batch_size,windows,batch", [
+    ((31, 31), 64, 2, 1, 1),   # one window runs alone, not beside a padded copy
+    ((70, 90), 40, 3, 20, 3),  # 20 windows: 7 calls of 3 (one padded)
+    ((70, 45), 40, 3, 8, 3),   # 8 windows: 3 calls of 3
+    ((70, 40), 40, 3, 4, 2),   # 4 windows: 2 calls of 2 rather than 2 calls of 3
+])
+def test_plan_shrinks_the_batch_to_the_fewest_windows_per_call(shape, tile, batch_size,
+                                                               windows, batch):
+  plan = inference.plan_windows(*shape, depth=1, tile=tile, batch_size=batch_size)
+  assert plan.windows == windows and plan.batch_size == batch
+  calls = -(-windows // batch_size)
+  assert -(-windows // plan.batch_size) == calls
+
+
 def test_many_tiles_compile_once():
   config = models.ModelConfig(width=4, depth=1, input_offset=100.0)  # a fresh jit cache entry
   params = _perturbed_params(config)

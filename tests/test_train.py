@@ -169,7 +169,11 @@ def test_training_on_four_devices_matches_one(full_run, tmp_path):
   assert proc.returncode == 0, proc.stderr[-3000:]
   final = json.loads(proc.stdout.split("RESULT", 1)[1])
   assert final["psnr_db"] == pytest.approx(full_results["final"]["psnr_db"], abs=1e-3)
-  _assert_trees_close(_params(tmp_path, config), _params(full_dir, config), rtol=1e-4, atol=2e-5)
+  # Adam moves each weight by about lr per step whatever the gradient's size, so
+  # a weight whose gradient is near zero (the output bias) can differ by a
+  # fraction of lr = 1e-3 when 4 devices sum the batch in another order. A
+  # sharding bug (a wrong mean, a missed shard) moves weights by O(lr · steps).
+  _assert_trees_close(_params(tmp_path, config), _params(full_dir, config), rtol=1e-4, atol=1e-4)
 
 
 def test_early_stopping_fires_on_a_plateau(dataset_dir, tmp_path):
