@@ -1,21 +1,39 @@
 """Speed of GDCNet against PyTorch and against the machine's matmul limit.
 
 Entry point: ``python -m benchmarks.run`` (see benchmarks/run.py); modules:
-flops (hand-counted FLOPs), timing (medians and spread), torch_peer (the same
-network in PyTorch, weights copied from Flax), suite (the measurements),
-report (ratios, table, JSON).
+flops (hand-counted FLOPs), timing (medians, spread, peak resident memory),
+torch_peer (the same network in PyTorch, weights copied from Flax), suite
+(the measurements), report (ratios, table, JSON). The PyTorch peer runs
+exactly the windows and batches of gdc_jax.inference.restore
+(inference.plan_windows), so the time ratio compares the two networks on the
+same work.
 
 What the measurements said on a 2-core AVX2 CPU (AMD EPYC, no AVX-512, no
-bf16 units; jax 0.10.2, torch 2.13.0+cpu):
-  * Per pixel, one network call runs at about the same GFLOP/s from 128² to
-    1024² windows and from batch 1 to 4, so the inference lever is the tile
-    overlap: restore's windows overlap by 2·halo = 86 px at d = 16, and with
-    512² windows a 1024² image costs 9 windows (2.25× its pixels); a 1024²
-    window costs 1.
-  * XLA CPU lowers the 3×3 convolutions to its Eigen kernel; the library
-    fusion flags (--xla_cpu_experimental_{ynn,xnn,onednn}_fusion_type=
-    INDIVIDUAL_CONVOLUTION, --xla_cpu_use_onednn) leave the convolutions
-    unchanged in the optimized HLO of this jaxlib, so no flag is set.
-  * dtype=bfloat16 is no faster on this CPU (no native bf16), so float32
-    stays the default; bf16 is for accelerators (not measured here).
+bf16 units, 8 MB L3, about 7 GB/s of memory bandwidth; jax 0.10.2, torch
+2.13.0+cpu), and what was kept:
+  * XLA CPU sends 3×3 convolutions of 32+ channels to YNNPACK by default;
+    its own Eigen convolution is faster for GDCNet (one 256² conv: C = 32
+    39 → 66 GFLOP/s, C = 64 66 → 76; the default train step 51.5 → 16.9 s).
+    Kept: gdc_jax/compile_options.py compiles GDCNet's jitted functions with
+    that option, per computation (no XLA_FLAGS).
+  * restore padded every batch to batch_size windows, so a one-window image
+    ran beside a copy of itself (2× the work at 256² with batch 2). Kept:
+    inference.plan_windows shrinks the batch to the fewest windows per call.
+  * Per pixel, a network call costs about the same from 256² to 1024²
+    windows, so the tile lever is the overlap (2·halo = 86 px at d = 16).
+    Kept: tile 1024, batch 1 (a 1024² image is one window: 38.5 → 33.2 s at
+    width 64; 3600×2500 computes 1.15× its pixels instead of 1.24×).
+  * Tried, not kept: the --xla_cpu_experimental_{xnn,onednn}_fusion_type
+    and --xla_cpu_use_onednn options (no change to the compiled
+    convolutions); YNNPACK's fused convolution + elementwise (bias, relu)
+    (slower: 25 and 64 GFLOP/s for the w32 / w64 network); Winograd
+    F(2×2, 3×3) and F(4×4, 3×3) written as XLA ops (the transforms are
+    memory-bound at this bandwidth: 80–125 ms against 61 ms for one direct
+    256²×64 conv); im2col and shifted-matmul forms (14–22 GFLOP/s);
+    bfloat16 (no native bf16 here).
+  * What is left at 256² (one window, no overlap to save): the 3×3 kernels
+    themselves. XLA's Eigen convolution reaches about 81 GFLOP/s at C = 64
+    and 66 at C = 32 against oneDNN's 84–90 in PyTorch, and the bias/relu and
+    residual passes between convolutions (opaque library calls, so nothing
+    fuses into them) cost about 17% (w32) and 10% (w64) of a 256² call.
 """

@@ -5,9 +5,16 @@
 Tiling. An output pixel of GDCNet depends on the input within
 ``radius = receptive_field(d) // 2 = 2d + 3`` pixels (2d + 3 convolutions of
 3×3). The image is cut into windows of one fixed shape (at most
-``tile × tile``, see "Window size") that overlap by ``2·halo`` with ``halo = radius + HALO_MARGIN``; each window keeps
-only the pixels at least ``halo`` from its inner edges, and the kept regions
-tile the image exactly.
+``tile × tile``, see "Window size") that overlap by ``2·halo`` with
+``halo = radius + HALO_MARGIN``; each window keeps only the pixels at least
+``halo`` from its inner edges, and the kept regions tile the image exactly.
+
+Why ``halo = radius`` is exact: window padding corrupts the activations
+after l convolutions only within l pixels of an inner edge, and a kept pixel
+needs those activations only within (2d + 3 − l) pixels of itself; a kept
+pixel at least 2d + 3 pixels inside (the input pixel 2d + 3 away still in
+the window) never reads a corrupted one. HALO_MARGIN is 0, and a halo one
+pixel smaller breaks the agreement (both tested).
 
 Borders. GDCNet pads with zeros at *every* convolution ('SAME'), so the
 whole-image network sees zero activations beyond the image at every layer.
@@ -16,8 +23,8 @@ would not reproduce that: a hidden layer outside the image would hold
 relu(bias), not 0. So windows are never padded: they are placed inside the
 image (the last window of a row or column is shifted back to end on the
 image border), and a window edge that lies on an image border is exactly
-where the whole-image network pads too. Inner edges are at least ``halo >
-radius`` away from every kept pixel. Hence every kept pixel is computed from
+where the whole-image network pads too. Every kept pixel has at least
+``halo ≥ radius`` window pixels beyond it towards each inner edge. Hence every kept pixel is computed from
 exactly the values the whole-image network uses, and tiled and whole-image
 results agree up to the summation order of the convolutions (float32
 rounding; tests/test_inference.py). An image smaller than a tile in some
@@ -66,8 +73,11 @@ from gdc_jax import models
 # tile² · width · 4 bytes per live layer.
 DEFAULT_TILE = 1024
 DEFAULT_BATCH_SIZE = 1
-# Extra overlap beyond the exact dependency radius 2d + 3 (pixels).
-HALO_MARGIN = 8
+# Extra overlap beyond the exact dependency radius 2d + 3 (pixels). 0: the
+# radius is exact (module doc); each extra pixel costs 2 pixels of overlap
+# per window seam (3600×2500 at tile 1024: 1.118× its pixels at margin 0,
+# 1.146× at the former margin of 8).
+HALO_MARGIN = 0
 # The bounded residual is clipped to ±RESIDUAL_CLIP so h_g + Φ never ties.
 RESIDUAL_CLIP = models.RESIDUAL_BOUND - 1e-3
 # Smallest image side the restorer accepts: a height map needs two pixels in

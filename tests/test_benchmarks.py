@@ -92,11 +92,11 @@ def test_sizes_are_width_by_height_and_quick_fills_defaults():
 
 def test_tiling_plan_counts_the_windows_restore_runs():
   plan = suite.tiling_plan(100, 40, depth=1, tile=64, batch_size=4)
-  # Two windows of 63 rows (shrunk from the tile as restore does, halo 19) and 40 columns.
-  assert (plan["win_h"], plan["win_w"]) == (63, 40)
+  # Two windows of 55 rows (shrunk from the tile as restore does, halo 5) and 40 columns.
+  assert (plan["win_h"], plan["win_w"]) == (55, 40)
   # Two windows: one call of two, not a call of four padded with copies.
   assert plan["windows"] == 2 and plan["calls"] == 1 and plan["batch_size"] == 2
-  assert plan["computed_px"] == 2 * 63 * 40
+  assert plan["computed_px"] == 2 * 55 * 40
 
 
 def test_peak_rss_sees_a_large_allocation():

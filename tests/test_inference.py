@@ -118,9 +118,9 @@ def test_window_size_shrinks_without_adding_windows(length, tile, halo_px):
 
 @pytest.mark.parametrize("shape,tile,batch_size,windows,batch", [
     ((31, 31), 64, 2, 1, 1),   # one window runs alone, not beside a padded copy
-    ((70, 90), 40, 3, 20, 3),  # 20 windows: 7 calls of 3 (one padded)
-    ((70, 45), 40, 3, 8, 3),   # 8 windows: 3 calls of 3
-    ((70, 40), 40, 3, 4, 2),   # 4 windows: 2 calls of 2 rather than 2 calls of 3
+    ((70, 90), 20, 3, 48, 3),  # 48 windows: 16 calls of 3
+    ((70, 45), 24, 3, 15, 3),  # 15 windows: 5 calls of 3
+    ((60, 60), 40, 3, 4, 2),   # 4 windows: 2 calls of 2 rather than 2 calls of 3
 ])
 def test_plan_shrinks_the_batch_to_the_fewest_windows_per_call(shape, tile, batch_size,
                                                                windows, batch):
@@ -159,6 +159,14 @@ def test_tile_must_exceed_the_halo(tiny_params):
     inference.restore(_relief((100, 100)), tiny_params, TINY, tile=2 * inference.halo(2))
 
 
-def test_halo_exceeds_the_dependency_radius():
+def test_halo_is_the_dependency_radius():
   for depth in (1, 2, 16):
-    assert inference.halo(depth) > models.receptive_field(depth) // 2
+    assert inference.halo(depth) >= models.receptive_field(depth) // 2 == 2 * depth + 3
+
+
+def test_a_halo_one_pixel_short_of_the_radius_breaks_the_agreement(tiny_params, monkeypatch):
+  gray = _relief((61, 83))
+  whole = inference.restore_whole(gray, tiny_params, TINY)
+  monkeypatch.setattr(inference, "HALO_MARGIN", inference.HALO_MARGIN - 1)
+  tiled = inference.restore(gray, tiny_params, TINY, tile=32, batch_size=3)
+  assert np.abs(tiled - whole).max() > 1e-3
