@@ -22,7 +22,9 @@ bf16 units, 8 MB L3, about 7 GB/s of memory bandwidth; jax 0.10.2, torch
   * Per pixel, a network call costs about the same from 256² to 1024²
     windows, so the tile lever is the overlap (2·halo = 86 px at d = 16).
     Kept: tile 1024, batch 1 (a 1024² image is one window: 38.5 → 33.2 s at
-    width 64; 3600×2500 computes 1.15× its pixels instead of 1.24×).
+    width 64), and a halo equal to the exact dependency radius 2d + 3
+    (the former 8-pixel margin cost 16 px per seam): 3600×2500 computes
+    1.12× its pixels instead of 1.24×.
   * Tried, not kept: the --xla_cpu_experimental_{xnn,onednn}_fusion_type
     and --xla_cpu_use_onednn options (no change to the compiled
     convolutions); YNNPACK's fused convolution + elementwise (bias, relu)
