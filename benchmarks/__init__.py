@@ -20,7 +20,7 @@ bf16 units, 8 MB L3, about 7 GB/s of memory bandwidth; jax 0.10.2, torch
     ran beside a copy of itself (2× the work at 256² with batch 2). Kept:
     inference.plan_windows shrinks the batch to the fewest windows per call.
   * Per pixel, a network call costs about the same from 256² to 1024²
-    windows, so the tile lever is the overlap (2·halo = 86 px at d = 16).
+    windows, so the tile lever is the overlap (2·halo = 70 px at d = 16).
     Kept: tile 1024, batch 1 (a 1024² image is one window: 38.5 → 33.2 s at
     width 64), and a halo equal to the exact dependency radius 2d + 3
     (the former 8-pixel margin cost 16 px per seam): 3600×2500 computes

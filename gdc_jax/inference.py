@@ -65,12 +65,13 @@ from gdc_jax import models
 # Largest window side the network sees, and most windows per call. Measured
 # with width 64, depth 16 on 2 CPU cores (python -m benchmarks.run, medians):
 # the cost per window pixel is about flat from 256² to 1024² windows, so a
-# larger tile mostly saves overlap (2·halo = 86 px at d = 16). A 1024² image
+# larger tile mostly saves overlap (2·halo = 70 px at d = 16). A 1024² image
 # took 38.5 s with tile 768, batch 2 (4 windows of 555², 1.18× its pixels)
 # and 33.2 s with tile 1024, batch 1 (one window), at 1.31 / 1.65 GB peak
-# RSS; 3600×2500 takes 12 windows of 891×965 (1.15× its pixels) instead of
-# 24 of 690×672 (1.24×). One window per call bounds the activations at about
-# tile² · width · 4 bytes per live layer.
+# RSS; 3600×2500 takes 12 windows of 880×953 (1.12× its pixels) instead of
+# 24 of 690×672 (1.24×, tile 768 with the former 8-px halo margin). One
+# window per call bounds the activations at about tile² · width · 4 bytes
+# per live layer.
 DEFAULT_TILE = 1024
 DEFAULT_BATCH_SIZE = 1
 # Extra overlap beyond the exact dependency radius 2d + 3 (pixels). 0: the
@@ -235,7 +236,6 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
     if mask.shape != gray.shape:
       raise ValueError(f"mask shape {mask.shape} differs from gray shape {gray.shape}")
     mask = mask[None] if single else mask
-  batch_size = max(1, int(batch_size))
 
   plan = plan_windows(height, width, config.depth, tile, batch_size, n)
   win_h, win_w, batch_size = plan.win_h, plan.win_w, plan.batch_size
