@@ -33,6 +33,14 @@ bf16 units, 8 MB L3, about 7 GB/s of memory bandwidth; jax 0.10.2, torch
     memory-bound at this bandwidth: 80–125 ms against 61 ms for one direct
     256²×64 conv); im2col and shifted-matmul forms (14–22 GFLOP/s);
     bfloat16 (no native bf16 here).
+  * The dilated architecture (gdc_jax.models.DilatedNet, same FLOPs, 127 px
+    receptive field at w32 d8 against 39): XLA's Eigen convolution runs
+    dilation 2–8 at 0.67–0.75× the GFLOP/s of dilation 1 for one 256² conv
+    of C = 32, 0.87–0.94× at 1024²; restore costs 1.15× (256²) and 1.26× (1024²) GDCNet's time
+    per pixel (minima of 11 interleaved calls on a loaded machine; medians
+    1.15× and 1.75×). Space-to-batch (a dilated conv as an undilated one on
+    r² sub-images) ran at 0.8–0.9× the rate of XLA's own dilation. Kept:
+    XLA's dilated convolution.
   * What is left at 256² (one window, no overlap to save): the 3×3 kernels
     themselves. XLA's Eigen convolution reaches about 81 GFLOP/s at C = 64
     and 66 at C = 32 against oneDNN's 84–90 in PyTorch, and the bias/relu and

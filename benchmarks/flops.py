@@ -11,6 +11,10 @@ convolution-sized product per conv, F again) and the input gradients of every
 conv but the head (its input, the gray map, is not differentiated):
 
     F_train = 3·F − 18·H·W·C   per image.
+
+The dilated architecture (gdc_jax.models.DilatedNet) has the same
+convolutions with their taps spread apart, so the same counts hold for it
+(XLA may skip a few more taps that fall on the zero padding).
 """
 
 from __future__ import annotations

@@ -28,6 +28,23 @@ def add_ratios(rows: list[dict], limit_gflops: float | None = None,
       row["fraction_of_limit"] = row["gflops_per_s"] / limit_gflops
     if row["framework"] == base and row["name"] in peers:
       row["time_ratio_vs_torch"] = row["median_s"] / peers[row["name"]]["median_s"]
+  add_architecture_ratios(rows)
+  return rows
+
+
+def _same_work(row: dict) -> tuple:
+  return (row["framework"], row["width"], row["depth"], tuple(row["size"]), row["tile"])
+
+
+def add_architecture_ratios(rows: list[dict], reference: str = "gdcnet") -> list[dict]:
+  """Adds 'time_ratio_vs_gdcnet' = time ÷ GDCNet's time to inference rows of another
+  architecture with a GDCNet row of the same framework, width, depth, size and tile
+  (> 1: the other architecture costs more per pixel)."""
+  inference = [r for r in rows if r["part"] == "inference" and "architecture" in r]
+  gdcnet = {_same_work(r): r for r in inference if r["architecture"] == reference}
+  for row in inference:
+    if row["architecture"] != reference and _same_work(row) in gdcnet:
+      row["time_ratio_vs_gdcnet"] = row["median_s"] / gdcnet[_same_work(row)]["median_s"]
   return rows
 
 
@@ -38,10 +55,11 @@ def _fmt(value, spec: str) -> str:
 
 
 def format_table(rows: list[dict]) -> str:
-  """One line per result: time (median, spread), FLOPs, GFLOP/s, fraction of limit, ratio,
-  peak resident memory during the timed calls (GB, where measured)."""
+  """One line per result: time (median, spread), FLOPs, GFLOP/s, fraction of limit, ratios
+  (to torch, to GDCNet), peak resident memory during the timed calls (GB, where measured)."""
   header = (f"{'name':44} {'fw':13} {'median s':>9} {'spread':>7} {'n':>2} {'GFLOP':>9} "
-            f"{'GFLOP/s':>8} {'limit':>6} {'rate':>14} {'jax/torch':>9} {'peak GB':>7}")
+            f"{'GFLOP/s':>8} {'limit':>6} {'rate':>14} {'jax/torch':>9} {'vs gdcnet':>9} "
+            f"{'peak GB':>7}")
   lines = [header, "-" * len(header)]
   for r in rows:
     if "mpx_per_s" in r:
@@ -55,6 +73,7 @@ def format_table(rows: list[dict]) -> str:
         f"{r['spread']:7.1%} {r['repeats']:2d} {_fmt(r.get('flops', None) and r['flops'] / 1e9, '9.2f')} "
         f"{_fmt(r.get('gflops_per_s'), '8.1f')} {_fmt(r.get('fraction_of_limit'), '6.0%')} "
         f"{rate:>14} {_fmt(r.get('time_ratio_vs_torch'), '9.2f')} "
+        f"{_fmt(r.get('time_ratio_vs_gdcnet'), '9.2f')} "
         f"{_fmt(r.get('peak_rss_bytes') and r['peak_rss_bytes'] / 1e9, '7.2f')}")
   return "\n".join(lines)
 

@@ -4,11 +4,15 @@ Usage:
   python -m benchmarks.run --out bench.json              # everything (tens of minutes on 2 cores)
   python -m benchmarks.run --quick                       # smoke run, seconds
   python -m benchmarks.run --parts inference --widths 64 --sizes 1024x1024 --tile 1024
+  python -m benchmarks.run --parts inference --widths 32 --depth 8 --sizes 256x256,1024x1024
   python -m benchmarks.run --xla_flags="--xla_cpu_multi_thread_eigen=false"
 
 Parts (--parts, comma-separated):
   matmul     (e) float32 n × n matmul with jax, numpy, torch: the limit
-  inference  (a) gdc_jax.inference.restore, megapixels/s, per width and size
+  inference  (a) gdc_jax.inference.restore, megapixels/s, per architecture
+             (--architectures), width and size; 'vs gdcnet' is the time
+             ratio of another architecture to GDCNet of the same width,
+             depth and size (the restore cost per pixel)
   train      (b) the jitted train_step of experiments/configs/<name>.py, pixels/s
   datagen    (c) seconds per sample for the mitsuba render and the bas-relief
 PyTorch (d) is the peer of inference and train when it is installed (the
@@ -43,6 +47,14 @@ def parse_sizes(text: str) -> list[tuple[int, int]]:
   return sizes
 
 
+def parse_dilations(args: argparse.Namespace) -> tuple[int, ...]:
+  """--dilations '1,2,4,8' → (1, 2, 4, 8); without it, the default config's."""
+  if args.dilations is None:
+    from experiments.configs import default  # pylint: disable=g-import-not-at-top
+    return tuple(default.get_config().dilations)
+  return tuple(int(r) for r in args.dilations.split(","))
+
+
 def parse_args(argv=None) -> argparse.Namespace:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -50,6 +62,11 @@ def parse_args(argv=None) -> argparse.Namespace:
   parser.add_argument("--sizes", default="256x256,1024x1024,3600x2500", help="WxH,...")
   parser.add_argument("--widths", default="32,64")
   parser.add_argument("--depth", type=int, default=16)
+  parser.add_argument("--architectures", default="gdcnet,dilated",
+                      help="gdc_jax.models.ARCHITECTURES to time, comma-separated")
+  parser.add_argument("--dilations", default=None,
+                      help="block dilations of 'dilated', e.g. 1,2,4,8 (default: "
+                      "experiments/configs/default.py)")
   parser.add_argument("--tile", type=int, default=None,
                       help="window side for restore (default: gdc_jax.inference.DEFAULT_TILE)")
   parser.add_argument("--batch_size", type=int, default=None,
@@ -102,7 +119,9 @@ def run(args: argparse.Namespace) -> dict:
     rows += suite.bench_matmul(args.matmul_n, args.repeats, torch)
   if "inference" in parts:
     widths = [int(w) for w in args.widths.split(",")]
-    rows += suite.bench_inference(parse_sizes(args.sizes), widths, args.depth, tile, batch_size,
+    architectures = [a.strip() for a in args.architectures.split(",") if a.strip()]
+    configs = suite.inference_configs(widths, args.depth, architectures, parse_dilations(args))
+    rows += suite.bench_inference(parse_sizes(args.sizes), configs, tile, batch_size,
                                   args.repeats, args.big_repeats, torch)
   if "train" in parts:
     rows += suite.bench_train([c.strip() for c in args.train_configs.split(",")], args.repeats,

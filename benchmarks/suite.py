@@ -75,80 +75,77 @@ def bench_matmul(n: int, repeats: int, torch=None) -> list[dict]:
 # (a) inference
 
 
-def bench_params(width: int, depth: int, seed: int = 0):
-  """GDCNet params with a non-zero output conv (so the output is not trivially 0)."""
+def bench_params(config, seed: int = 0):
+  """Params of a ModelConfig's network with a non-zero output conv (so Φ is not trivially 0)."""
   import jax  # pylint: disable=g-import-not-at-top
   from gdc_jax import models  # pylint: disable=g-import-not-at-top
 
-  model = models.GDCNet(width=width, depth=depth)
-  params = models.init_params(model, jax.random.key(seed), patch=8)
+  params = models.init_params(models.make_model(config), jax.random.key(seed), patch=8)
   out = dict(params["output"])
   out["kernel"] = 0.01 * jax.random.normal(jax.random.key(seed + 1), out["kernel"].shape)
   return dict(params, output=out)
 
 
-def tiling_plan(height: int, width_px: int, depth: int, tile: int, batch_size: int) -> dict:
+def tiling_plan(height: int, width_px: int, config, tile: int, batch_size: int) -> dict:
   """Windows gdc_jax.inference.restore runs for one image, and the pixels it computes."""
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top
 
-  plan = inference.plan_windows(height, width_px, depth, tile, batch_size)
+  plan = inference.plan_windows(height, width_px, config, tile, batch_size)
   calls = -(-plan.windows // plan.batch_size)
   return {"rows": plan.rows, "cols": plan.cols, "win_h": plan.win_h, "win_w": plan.win_w,
           "windows": plan.windows, "batch_size": plan.batch_size, "calls": calls,
           "computed_px": calls * plan.batch_size * plan.win_h * plan.win_w}
 
 
-def torch_restore(model, gray: np.ndarray, depth: int, tile: int, batch_size: int) -> np.ndarray:
-  """gdc_jax.inference.restore's tiling (same windows, same batches) with the torch peer."""
-  plan = tiling_plan(*gray.shape, depth, tile, batch_size)
-  win_h, win_w, batch_size = plan["win_h"], plan["win_w"], plan["batch_size"]
-  jobs = [(r, c) for r in plan["rows"] for c in plan["cols"]]
-  residual = np.zeros(gray.shape, np.float32)
-  for k0 in range(0, len(jobs), batch_size):
-    batch = jobs[k0:k0 + batch_size]
-    stack = np.empty((batch_size, win_h, win_w, 1), np.float32)
-    for k, (r, c) in enumerate(batch):
-      stack[k, ..., 0] = gray[r.start:r.start + win_h, c.start:c.start + win_w]
-    stack[len(batch):] = stack[0]
-    out = torch_peer.apply_nhwc(model, stack)
-    for k, (r, c) in enumerate(batch):
-      residual[r.keep_lo:r.keep_hi, c.keep_lo:c.keep_hi] = out[
-          k, r.keep_lo - r.start:r.keep_hi - r.start, c.keep_lo - c.start:c.keep_hi - c.start, 0]
+def torch_restore(model, gray: np.ndarray, config, tile: int, batch_size: int) -> np.ndarray:
+  """gdc_jax.inference.restore (its windows, batches and clip) with the torch peer as Φ."""
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top
-  clip = inference.RESIDUAL_CLIP
-  return gray + np.clip(residual, -clip, clip)
+  return inference.restore(gray, None, config, tile=tile, batch_size=batch_size,
+                           apply_fn=lambda _, windows: torch_peer.apply_nhwc(model, windows))
 
 
-def bench_inference(sizes, widths, depth: int, tile: int, batch_size: int, repeats: int,
+def inference_configs(widths, depth: int, architectures=("gdcnet",), dilations=(1, 2, 4, 8)):
+  """The ModelConfigs bench_inference times: every architecture at every width."""
+  from gdc_jax import models  # pylint: disable=g-import-not-at-top
+  return [models.ModelConfig(width=width, depth=depth, architecture=architecture,
+                             dilations=dilations)
+          for width in widths for architecture in architectures]
+
+
+def bench_inference(sizes, configs, tile: int, batch_size: int, repeats: int,
                     big_repeats: int, torch=None, big_px: int = 4_000_000) -> list[dict]:
   """Megapixels/s of gdc_jax.inference.restore (and of the torch peer on the same windows).
 
-  Images of more than `big_px` pixels are timed `big_repeats` times; every
-  measurement is warmed up on one window batch (compiles the same shape).
+  configs: ModelConfigs (see inference_configs). Images of more than
+  `big_px` pixels are timed `big_repeats` times; every measurement is warmed
+  up on one window batch (compiles the same shape). The architectures have
+  the same counted FLOPs at equal width and depth (benchmarks/flops.py).
   """
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top
-  from gdc_jax import models  # pylint: disable=g-import-not-at-top
 
   rows = []
-  for width in widths:
-    params = bench_params(width, depth)
-    config = models.ModelConfig(width=width, depth=depth)
+  for config in configs:
+    width, depth = config.width, config.depth
+    params = bench_params(config)
     peer = None
     if torch is not None:
-      peer = torch_peer.to_channels_last(torch_peer.make_model(width, depth).eval())
+      peer = torch_peer.make_model(width, depth, dilations=config.dilations)
+      peer = torch_peer.to_channels_last(peer.eval())
       torch_peer.load_flax_params(peer, params, depth)
     for height, width_px in sizes:
       gray = np.random.default_rng(height * width_px).integers(0, 256, (height, width_px))
       gray = gray.astype(np.float32)
-      plan = tiling_plan(height, width_px, depth, tile, batch_size)
+      plan = tiling_plan(height, width_px, config, tile, batch_size)
       # One batch of windows of the timed shape: compiles (JAX) or primes (oneDNN) that shape.
       warm = np.stack([gray[:plan["win_h"], :plan["win_w"]]] * plan["batch_size"])
       count = big_repeats if height * width_px > big_px else repeats
       useful = flops_lib.gdcnet_forward_flops(width, depth, height, width_px)
       executed = flops_lib.gdcnet_forward_flops(width, depth, plan["win_h"], plan["win_w"],
                                                 plan["calls"] * plan["batch_size"])
-      name = f"infer w{width} {width_px}x{height}"
-      common = dict(width=width, depth=depth, size=[height, width_px], tile=tile,
+      prefix = "" if config.architecture == "gdcnet" else f"{config.architecture} "
+      name = f"infer {prefix}w{width} {width_px}x{height}"
+      common = dict(architecture=config.architecture, dilations=list(config.dilations),
+                    width=width, depth=depth, size=[height, width_px], tile=tile,
                     batch_size=plan["batch_size"], windows=plan["windows"],
                     window=[plan["win_h"], plan["win_w"]], executed_flops=executed)
       run = lambda: inference.restore(gray, params, config, tile=tile, batch_size=batch_size)  # pylint: disable=cell-var-from-loop
@@ -160,7 +157,7 @@ def bench_inference(sizes, widths, depth: int, tile: int, batch_size: int, repea
                        executed_gflops_per_s=executed / timing.median_s / 1e9,
                        **_rss(rss), **common))
       if peer is not None:
-        run_peer = lambda: torch_restore(peer, gray, depth, tile, batch_size)  # pylint: disable=cell-var-from-loop
+        run_peer = lambda: torch_restore(peer, gray, config, tile, batch_size)  # pylint: disable=cell-var-from-loop
         torch_peer.apply_nhwc(peer, warm[..., None])
         with PeakRss() as rss:
           timing = time_calls(run_peer, count, warmup=0)
@@ -227,7 +224,10 @@ def bench_train(config_names, repeats: int, torch=None) -> list[dict]:
 
 def _time_torch_train(torch, config, repeats: int, batch_np: dict):
   """Adam step of the torch peer on a masked height MSE (the convolutions dominate any loss)."""
-  model = torch_peer.to_channels_last(torch_peer.make_model(config.width, config.depth))
+  from gdc_jax import models  # pylint: disable=g-import-not-at-top
+  dilations = models.ModelConfig.from_config(config).dilations
+  model = torch_peer.to_channels_last(torch_peer.make_model(config.width, config.depth,
+                                                            dilations=dilations))
   optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, betas=(config.adam_b1,
                                config.adam_b2), eps=config.adam_eps)
   nchw = lambda x: torch.from_numpy(x).permute(0, 3, 1, 2).contiguous(  # pylint: disable=unnecessary-lambda-assignment

@@ -2,7 +2,8 @@
 
 The same network as gdc_jax.models.GDCNet (head 1 → C, d blocks
 y + conv(relu(conv(y))), body conv + global skip, output C → 1, 0.5·tanh),
-built from torch.nn.Conv2d with padding 1, which is Flax's 'SAME' for 3×3.
+built from torch.nn.Conv2d with padding 1, which is Flax's 'SAME' for 3×3;
+or as its DilatedNet (block convolutions with dilation r and padding r).
 Weights are copied from a Flax params tree: Flax kernels are HWIO
 [3, 3, C_in, C_out], torch weights OIHW [C_out, C_in, 3, 3].
 
@@ -24,18 +25,25 @@ def available() -> bool:
 
 
 def make_model(width: int = 64, depth: int = 16, bounded: bool = True,
-               input_offset: float = 127.5, input_scale: float = 1.0 / 32.0):
-  """A torch.nn.Module: gray [B, 1, H, W] → residual Φ [B, 1, H, W]."""
+               input_offset: float = 127.5, input_scale: float = 1.0 / 32.0,
+               dilations=()):
+  """A torch.nn.Module: gray [B, 1, H, W] → residual Φ [B, 1, H, W].
+
+  dilations: () for GDCNet; the block cycle of DilatedNet otherwise
+  (gdc_jax.models.block_dilations).
+  """
   import torch  # pylint: disable=g-import-not-at-top
   from torch import nn  # pylint: disable=g-import-not-at-top
+  from gdc_jax import models  # pylint: disable=g-import-not-at-top
 
-  conv = lambda c_in, c_out: nn.Conv2d(c_in, c_out, 3, padding=1)  # pylint: disable=unnecessary-lambda-assignment
+  def conv(c_in, c_out, r=1):
+    return nn.Conv2d(c_in, c_out, 3, padding=r, dilation=r)
 
   class Block(nn.Module):
 
-    def __init__(self):
+    def __init__(self, r):
       super().__init__()
-      self.conv0, self.conv1 = conv(width, width), conv(width, width)
+      self.conv0, self.conv1 = conv(width, width, r), conv(width, width, r)
 
     def forward(self, y):
       return y + self.conv1(torch.relu(self.conv0(y)))
@@ -45,7 +53,7 @@ def make_model(width: int = 64, depth: int = 16, bounded: bool = True,
     def __init__(self):
       super().__init__()
       self.head = conv(1, width)
-      self.blocks = nn.ModuleList([Block() for _ in range(depth)])
+      self.blocks = nn.ModuleList([Block(r) for r in models.block_dilations(depth, dilations)])
       self.body = conv(width, width)
       self.output = conv(width, 1)
 

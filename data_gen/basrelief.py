@@ -55,11 +55,14 @@ optional screening term and the detail boost.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
 import scipy.fft
 import scipy.ndimage
+
+from gdc_jax import errors
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +70,7 @@ class ReliefParams:
   """Compressor parameters (recorded with every sample).
 
   Attributes:
-    alpha: compression strength α of C(x) = ln(1 + αx)/α (slopes in pixel units).
+    alpha: compression strength α ≥ 0 of C(x) = ln(1 + αx)/α (slopes in pixel units; 0: none).
     detail_boost: β ≥ 0; 0 disables the detail boost.
     detail_sigma_px: σ of the Gaussian separating base and detail gradients.
     screen_weight: μ ≥ 0 of the screened Poisson term (0: plain Poisson).
@@ -86,6 +89,23 @@ class ReliefParams:
   depth_jump_rel: float = 0.5
   mask_threshold: float = 0.5
   top_level: float = 255.0
+
+  # (low, high, low is open) of each field: finite numbers in these ranges only.
+  RANGES = {"alpha": (0.0, None, False), "detail_boost": (0.0, None, False),
+            "detail_sigma_px": (0.0, None, True), "screen_weight": (0.0, None, False),
+            "min_nz": (0.0, 1.0, True), "depth_jump_px": (0.0, None, False),
+            "depth_jump_rel": (0.0, None, False), "mask_threshold": (0.0, 1.0, True),
+            "top_level": (0.0, 255.0, True)}
+
+  def __post_init__(self):
+    for field, (low, high, low_open) in self.RANGES.items():
+      value = getattr(self, field)
+      ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and (value > low if low_open else value >= low)
+            and (high is None or value <= high))
+      if not ok:
+        bound = f"{'>' if low_open else '>='} {low:g}" + (f" and <= {high:g}" if high else "")
+        raise errors.ConfigError(f"relief {field} = {value!r}: need a finite number {bound}")
 
   def to_dict(self) -> dict[str, Any]:
     return dataclasses.asdict(self)

@@ -12,8 +12,9 @@ Layout of `<out>/`:
                      record.json   seed, objects, camera, compressor parameters, stats
 
 Splits are by scene: scenes 0..N−1 are train, except every fifth (s % 5 == 4)
-which is val (80/20); scenes N..N+T−1 (`test_scenes`) are test and use only
-held-out meshes.
+which is val (80/20), and with 2 ≤ N < 5 scenes the last one is val (so
+there is always a val scene); scenes N..N+T−1 (`test_scenes`) are test and
+use only held-out meshes.
 
 Resuming: every file is written under a temporary name and renamed
 (gdc_jax.io), and record.json is written last, so a sample is finished iff
@@ -28,11 +29,17 @@ shard to finish (or any rerun) writes the complete manifest.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
+import ctypes
 import dataclasses
+import math
 import multiprocessing
+import os
+import signal
+import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -40,11 +47,13 @@ from data_gen import basrelief
 from data_gen import render as render_lib
 from data_gen import scene as scene_lib
 from data_gen import shapes as shapes_lib
+from gdc_jax import errors
 from gdc_jax import io as gio
 from gdc_jax import quantize
 
 FORMAT = "gdc_jax.dataset/1"
 VAL_EVERY = 5  # scene s is val when s % 5 == 4: an 80/20 split by scene.
+MIN_RESOLUTION = 16  # smaller images hold no patch or validation crop worth the name
 # Temporary files in the dataset root older than this are leftovers of a kill.
 ROOT_LEFTOVER_AGE_S = 600.0
 
@@ -62,30 +71,40 @@ PRESETS: dict[str, dict[str, Any]] = {
 class GenConfig:
   """Everything that determines the samples (the sharding does not).
 
-  Attributes:
+  Attributes (grouped: the scenes, their shapes, the images, the seed; the
+  order does not matter, to_dict is written with sorted keys):
     preset: name of the preset the values came from (recorded only).
     num_scenes: train + val scenes.
     views: viewpoints per scene.
-    resolution: square image side, pixels.
-    spp: samples per pixel (rounded up to a square).
-    seed: global seed; scene s uses SeedSequence([seed, s]).
     test_scenes: extra scenes of held-out meshes (split 'test').
     mesh_dir: folder of meshes, or None for the procedural families.
     skip_bad_meshes: replace unreadable meshes (with a warning) instead of failing.
     mesh_resolution: tessellation of the procedural shapes.
+    resolution: square image side, pixels.
+    spp: samples per pixel (rounded up to a square).
     relief: the compressor parameters.
+    seed: global seed; scene s uses SeedSequence([seed, s]).
   """
   preset: str = "defaults"
   num_scenes: int = 40
   views: int = 2
-  resolution: int = 256
-  spp: int = 16
-  seed: int = 0
   test_scenes: int = 5
   mesh_dir: str | None = None
   skip_bad_meshes: bool = False
   mesh_resolution: int = 48
+  resolution: int = 256
+  spp: int = 16
   relief: basrelief.ReliefParams = basrelief.ReliefParams()
+  seed: int = 0
+
+  def __post_init__(self):
+    for field, low in (("num_scenes", 1), ("views", 1), ("test_scenes", 0), ("spp", 1),
+                       ("resolution", MIN_RESOLUTION), ("mesh_resolution", 4)):
+      value = getattr(self, field)
+      if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise errors.ConfigError(f"{field} = {value!r}: need a whole number >= {low}")
+    if not isinstance(self.relief, basrelief.ReliefParams):
+      raise errors.ConfigError(f"relief = {self.relief!r}: need a basrelief.ReliefParams")
 
   def to_dict(self) -> dict[str, Any]:
     return dataclasses.asdict(self)
@@ -106,8 +125,11 @@ def sample_id(scene: int, view: int) -> str:
 
 
 def split_of(scene: int, num_scenes: int) -> str:
+  """'test' for s ≥ N; else 'val' when s % 5 == 4, or s is the last of 2 ≤ N < 5 scenes; else 'train'."""
   if scene >= num_scenes:
     return "test"
+  if 2 <= num_scenes < VAL_EVERY:
+    return "val" if scene == num_scenes - 1 else "train"
   return "val" if scene % VAL_EVERY == VAL_EVERY - 1 else "train"
 
 
@@ -226,21 +248,25 @@ def _portable_label(label: str, config: GenConfig) -> str:
 
 def shard_scenes(config: GenConfig, shard_index: int = 0, num_shards: int = 1) -> list[int]:
   if not 0 <= shard_index < num_shards:
-    raise ValueError(f"shard_index {shard_index} outside [0, {num_shards})")
+    raise errors.ConfigError(f"shard_index {shard_index} outside [0, num_shards = {num_shards})")
   total = config.num_scenes + config.test_scenes
   return [s for s in range(total) if s % num_shards == shard_index]
 
 
 def check_config(out: Path, config: GenConfig) -> None:
-  """Writes <out>/config.json, or checks that an existing one matches `config`."""
+  """Writes <out>/config.json, or checks that an existing one matches `config`.
+
+  Call it only once every other check of the run has passed (a config.json
+  written by a run that then fails would refuse the corrected rerun).
+  """
   path = out / "config.json"
   wanted = config.to_dict()
   if path.is_file():
     existing = gio.read_json(path)
     if existing != wanted:
       diff = sorted(k for k in set(existing) | set(wanted) if existing.get(k) != wanted.get(k))
-      raise ValueError(f"{out}: dataset was made with a different config (differs in {diff}); "
-                       f"use the same flags to resume, or a new --out")
+      raise errors.ConfigError(f"{out}: dataset was made with a different config (differs in "
+                               f"{diff}); use the same flags to resume, or a new --out")
   else:
     gio.write_json(path, wanted)
 
@@ -292,6 +318,55 @@ def combine_datasets(out: str | Path, parts: list[str]) -> dict[str, Any]:
   return manifest
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent(parent_pid: int) -> None:
+  """Makes this (worker) process get SIGTERM when its parent dies, and leave Ctrl-C to the parent.
+
+  Linux: prctl(PR_SET_PDEATHSIG, SIGTERM) through ctypes; it fires when the
+  thread that started the worker ends, which for the pools below is the
+  main thread. Elsewhere only the check that the parent is still there.
+  """
+  signal.signal(signal.SIGINT, signal.SIG_IGN)
+  if sys.platform.startswith("linux"):
+    with contextlib.suppress(OSError, AttributeError):
+      ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+  if os.getppid() != parent_pid:  # the parent died before prctl
+    os._exit(1)  # pylint: disable=protected-access
+
+
+def _init_worker(parent_pid: int, initializer: Callable | None, initargs: tuple) -> None:
+  die_with_parent(parent_pid)
+  if initializer is not None:
+    initializer(*initargs)
+
+
+@contextlib.contextmanager
+def worker_pool(workers: int, initializer: Callable | None = None,
+                initargs: tuple = ()) -> Iterator[concurrent.futures.ProcessPoolExecutor]:
+  """A spawned ProcessPoolExecutor whose workers never outlive this process.
+
+  They die with it (die_with_parent, even after a SIGKILL), and on any
+  exception in the block, Ctrl-C and SIGTERM included, queued work is
+  cancelled and the workers are terminated before the exception goes on.
+  """
+  pool = concurrent.futures.ProcessPoolExecutor(
+      workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+      initargs=(os.getpid(), initializer, initargs))
+  try:
+    yield pool
+  except BaseException:
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # no public API (3.11)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+      process.terminate()
+    for process in processes:
+      process.join(timeout=10)
+    raise
+  pool.shutdown(wait=True)
+
+
 _WORKER: dict[str, Any] = {}
 
 
@@ -304,6 +379,12 @@ def _worker_init(config: GenConfig) -> None:
 
 def _worker_scene(out: str, scene_index: int) -> SceneResult:
   return generate_scene(Path(out), _WORKER["config"], _WORKER["source"], scene_index)
+
+
+def remove_sample_leftovers(out: Path, sample_ids) -> None:
+  """Temporaries in the folders of these samples (after an interrupted run; nothing writes there)."""
+  for sid in sample_ids:
+    remove_leftovers(out / "samples" / sid)
 
 
 def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, num_shards: int = 1,
@@ -328,10 +409,12 @@ def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, n
   import tqdm  # pylint: disable=g-import-not-at-top
 
   out = Path(out)
+  # Every check before anything is written: the shard, the mesh folder, the config.
+  scenes = shard_scenes(config, shard_index, num_shards)
+  source = shapes_lib.make_source(config.mesh_dir, config.skip_bad_meshes, config.mesh_resolution)
   (out / "samples").mkdir(parents=True, exist_ok=True)
   check_config(out, config)
   remove_leftovers(out, min_age_s=ROOT_LEFTOVER_AGE_S)
-  scenes = shard_scenes(config, shard_index, num_shards)
   total = len(scenes) * config.views
   done = sum(is_finished(out, sample_id(s, v)) for s in scenes for v in range(config.views))
   pending = [s for s in scenes if not all(is_finished(out, sample_id(s, v)) for v in range(config.views))]
@@ -346,7 +429,6 @@ def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, n
 
   try:
     if workers <= 1:
-      source = shapes_lib.make_source(config.mesh_dir, config.skip_bad_meshes, config.mesh_resolution)
       render_lib.select_variant()
 
       def tick(sid):
@@ -357,14 +439,15 @@ def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, n
       for s in pending:
         account(generate_scene(out, config, source, s, on_sample=tick))
     else:
-      context = multiprocessing.get_context("spawn")
-      with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init,
-                                                  initargs=(config,)) as pool:
+      with worker_pool(workers, _worker_init, (config,)) as pool:
         futures = [pool.submit(_worker_scene, str(out), s) for s in pending]
         for future in concurrent.futures.as_completed(futures):
           result = future.result()
           account(result)
           bar.update(len(result.finished))
+  except BaseException:
+    remove_sample_leftovers(out, [sample_id(s, v) for s in pending for v in range(config.views)])
+    raise
   finally:
     bar.close()
   manifest = write_manifest(out, config)

@@ -11,16 +11,19 @@ Presets (flags given explicitly override them):
             and once more with any shard index afterwards to rebuild the full
             manifest (finished samples are skipped).
 
-A rerun with the same flags resumes: finished samples are skipped.
+A rerun with the same flags resumes: finished samples are skipped. Every
+flag and the mesh folder are checked before anything is written. Errors are
+one line (exit 1; --debug or GDC_DEBUG=1 for the traceback), Ctrl-C exits
+130; --workers processes end with this one.
 """
 
 from __future__ import annotations
 
-from absl import app
 from absl import flags
 
 from data_gen import basrelief
 from data_gen import dataset
+from gdc_jax import errors
 
 _OUT = flags.DEFINE_string("out", None, "Dataset folder (created).", required=True)
 _PRESET = flags.DEFINE_enum("preset", "defaults", sorted(dataset.PRESETS), "Preset of the values below.")
@@ -36,7 +39,7 @@ _SKIP_BAD = flags.DEFINE_bool("skip_bad_meshes", False, "Skip unreadable meshes 
 _SEED = flags.DEFINE_integer("seed", 0, "Global seed.")
 _SHARD_INDEX = flags.DEFINE_integer("shard_index", 0, "This shard: scenes with s % num_shards == index.")
 _NUM_SHARDS = flags.DEFINE_integer("num_shards", 1, "Number of shards.")
-_WORKERS = flags.DEFINE_integer("workers", 1, "Processes (each renders whole scenes).")
+_WORKERS = flags.DEFINE_integer("workers", 1, "Processes (each renders whole scenes).", lower_bound=1)
 _ALPHA = flags.DEFINE_float("alpha", None, "Gradient compression α (default: ReliefParams).")
 _DETAIL_BOOST = flags.DEFINE_float("detail_boost", None, "Detail boost β (default: ReliefParams).")
 _SCREEN = flags.DEFINE_float("screen_weight", None, "Screened-Poisson weight μ (default: ReliefParams).")
@@ -58,4 +61,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  app.run(main)
+  errors.run(main, "data_gen.make_dataset")

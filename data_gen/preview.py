@@ -1,9 +1,10 @@
 """A picture of generated reliefs: shaded float heights beside their 8-bit versions.
 
-Shading is Lambertian on gdc_jax.geometry.normals with a low, grazing light,
-so that the terraces ("false contours") of the 8-bit heights show:
-
-  I = max(0, n · l),  l = (cos θ cos φ, cos θ sin φ, sin θ),  θ = elevation.
+Shading is gdc_jax.shading.shade (Lambertian + Blinn–Phong on
+gdc_jax.geometry.normals, a low, grazing light from the upper left), so the
+terraces ("false contours") of the 8-bit heights show as they do in
+`gdc restore --preview`. The zoom is centred on the relief's mask centroid
+(gdc_jax.evaluation.crop_origin, anchor "center").
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ from typing import Sequence
 
 import numpy as np
 
+from gdc_jax import evaluation
 from gdc_jax import geometry
 from gdc_jax import io as gio
+from gdc_jax import shading
 
 
 def relief_z_scale(height_gray: np.ndarray, slope: float = 1.0) -> float:
@@ -23,15 +26,6 @@ def relief_z_scale(height_gray: np.ndarray, slope: float = 1.0) -> float:
   magnitude = np.hypot(np.asarray(fx), np.asarray(fy))
   magnitude = magnitude[magnitude > 0]
   return slope / float(np.percentile(magnitude, 90)) if magnitude.size else 1.0
-
-
-def shade(height_gray: np.ndarray, elevation_deg: float = 25.0, azimuth_deg: float = 135.0,
-          z_scale: float = 1.0) -> np.ndarray:
-  """Lambertian shading of a height map, [H − 1, W − 1] float in [0, 1]."""
-  theta, phi = np.radians(elevation_deg), np.radians(azimuth_deg)
-  light = np.array([np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), np.sin(theta)])
-  n = np.asarray(geometry.normals(np.asarray(height_gray, np.float32), z_scale))
-  return np.clip(n @ light, 0.0, 1.0)
 
 
 def pick_samples(dataset_dir: str | Path, count: int = 3) -> list[tuple[Path, dict]]:
@@ -55,17 +49,14 @@ def write_preview(samples: Sequence[tuple[Path, dict]], out_png: str | Path,
     height = gio.read_height(Path(dataset_dir) / entry["height"])
     gray = gio.read_raster(Path(dataset_dir) / entry["gray"]).astype(np.float32)
     side = crop or max(height.shape[0] // 4, 16)
-    ys, xs = np.nonzero(height > 0)
-    cy, cx = (int(np.median(ys)), int(np.median(xs))) if len(ys) else (height.shape[0] // 2,) * 2
-    y0 = int(np.clip(cy - side // 2, 0, height.shape[0] - side))
-    x0 = int(np.clip(cx - side // 2, 0, height.shape[1] - side))
+    y0, x0 = evaluation.crop_origin(height > 0, side, anchor="center")
     zoom = (slice(y0, y0 + side), slice(x0, x0 + side))
     z = relief_z_scale(height)
-    panels = [(shade(height, z_scale=z), f"{sid} float32"), (shade(gray, z_scale=z), "8-bit"),
-              (shade(height[zoom], z_scale=z), f"float32, zoom {side}²"),
-              (shade(gray[zoom], z_scale=z), f"8-bit, zoom {side}²")]
-    for ax, (image, title) in zip(row, panels):
-      ax.imshow(image, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
+    panels = [(height, f"{sid} float32"), (gray, "8-bit"),
+              (height[zoom], f"float32, zoom {side}²"), (gray[zoom], f"8-bit, zoom {side}²")]
+    for ax, (panel, title) in zip(row, panels):
+      ax.imshow(shading.shade(panel, z_scale=z), cmap="gray", vmin=0, vmax=1,
+                interpolation="nearest")
       ax.set_title(title)
       ax.axis("off")
   fig.tight_layout()

@@ -23,6 +23,7 @@ the file name; nothing unchecked is handed to mitsuba.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 from pathlib import Path
 from typing import Any, Protocol
@@ -144,13 +145,54 @@ class ShapeSource(Protocol):
 # ----------------------------------------------------------------------------
 # Real meshes
 
+# The held-out rule for folders without their own train/test structure: a file
+# is a test mesh iff sha256(HOLDOUT_SALT + relative path) (first 4 bytes, big
+# endian) mod 100 < HOLDOUT_PERCENT. Never change these: it would move test
+# meshes into training. The salt was picked once, the first of
+# "gdc_jax.holdout.v0:".."v399:" whose test part of ../shared/data/meshes is
+# about 20% (21 of 109) and mixes its categories like the whole folder (scans,
+# characters, CAD parts, ModelNet, animals); see tests/test_shapes.py.
+HOLDOUT_SALT = "gdc_jax.holdout.v0:"
+HOLDOUT_PERCENT = 20
+
+
+def holdout_split(relative_path: str) -> str:
+  """'test' or 'train' for a mesh file, from a hash of its path relative to the folder.
+
+  The path is taken in POSIX form ('a/b.obj'), so the split does not depend on
+  the platform, the folder's location, the other files or their order.
+  """
+  digest = hashlib.sha256((HOLDOUT_SALT + Path(relative_path).as_posix()).encode("utf-8")).digest()
+  return "test" if int.from_bytes(digest[:4], "big") % 100 < HOLDOUT_PERCENT else "train"
+
+
+def split_mesh_files(files: list[str]) -> tuple[list[str], list[str], str]:
+  """(train, test, rule) for relative mesh paths.
+
+  A folder with its own split (a 'test' directory anywhere in a path, as in
+  ModelNet's <class>/{train,test}/) keeps it (rule 'folders'): that split is
+  the dataset's published one. Otherwise holdout_split decides (rule 'hash').
+  """
+  in_test = ["test" in Path(f).parts[:-1] for f in files]
+  if any(in_test):
+    return ([f for f, t in zip(files, in_test) if not t], [f for f, t in zip(files, in_test) if t],
+            "folders")
+  split = [holdout_split(f) for f in files]
+  return ([f for f, s in zip(files, split) if s == "train"],
+          [f for f, s in zip(files, split) if s == "test"], "hash")
+
 
 class MeshFolder:
   """Meshes under a folder: ModelNet layout (<class>/{train,test}/*.off) or any tree.
 
-  Files in a ``test`` folder form the held-out pool used for the test split;
-  when there is none, every tenth file (sorted by path) is held out instead,
-  so that test objects never appear in training scenes.
+  Training scenes draw from the train pool, test scenes (`held_out`) from the
+  test pool (split_mesh_files: a ``test`` folder when the tree has one, else
+  the path hash of holdout_split), so test objects never appear in training
+  scenes. A folder too small to have both pools (a few files) uses its one
+  pool for both, with a warning; describe() records `disjoint`.
+
+  `subset` restricts the folder to one pool ('train' or 'test': both kinds of
+  scene then draw from it) or keeps both ('all').
 
   `skip_bad`: a file that fails to load is logged and replaced by the next
   file of the same pool (deterministically) instead of raising.
@@ -158,32 +200,41 @@ class MeshFolder:
 
   CACHE_SIZE = 16
 
-  def __init__(self, root: str | Path, skip_bad: bool = False):
+  SUBSETS = ("all", "train", "test")
+
+  def __init__(self, root: str | Path, skip_bad: bool = False, subset: str = "all"):
+    from absl import logging  # pylint: disable=g-import-not-at-top
+
     self.root = Path(root)
     if not self.root.is_dir():
       raise MeshError(f"{self.root}: mesh folder does not exist")
+    if subset not in self.SUBSETS:
+      raise ValueError(f"MeshFolder subset {subset!r}; use one of {self.SUBSETS}")
     files = sorted(p.relative_to(self.root).as_posix() for p in self.root.rglob("*")
                    if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
     if not files:
       raise MeshError(f"{self.root}: no mesh files ({', '.join(MESH_SUFFIXES)}) found")
-    in_test = ["test" in Path(f).parts[:-1] for f in files]
-    if any(in_test):
-      self.test_files = [f for f, t in zip(files, in_test) if t]
-      self.train_files = [f for f, t in zip(files, in_test) if not t]
-    else:
-      self.test_files = files[9::10]
-      self.train_files = [f for i, f in enumerate(files) if i % 10 != 9]
-    if not self.train_files:  # a folder of test meshes only: use them for both.
-      self.train_files = list(self.test_files)
-    if not self.test_files:
-      self.test_files = list(self.train_files)
+    self.train_files, self.test_files, self.split_rule = split_mesh_files(files)
+    if subset != "all":
+      chosen = self.train_files if subset == "train" else self.test_files
+      if not chosen:
+        raise MeshError(f"{self.root}: no {subset} meshes ({self.split_rule} split of {len(files)} files)")
+      self.train_files = self.test_files = list(chosen)
+    self.subset = subset
+    self.disjoint = bool(self.train_files) and bool(self.test_files) and subset == "all"
+    if not (self.train_files and self.test_files):
+      logging.warning("%s: %d mesh files give no %s meshes; both kinds of scene use the same %d",
+                      self.root, len(files), "train" if not self.train_files else "test", len(files))
+      self.train_files = self.test_files = files
     self.skip_bad = skip_bad
     self._bad: set[str] = set()
     self._cache: dict[str, Shape] = {}
 
   def describe(self) -> dict[str, Any]:
     return {"kind": "mesh_folder", "root": str(self.root), "train_files": len(self.train_files),
-            "test_files": len(self.test_files)}
+            "test_files": len(self.test_files), "split_rule": self.split_rule,
+            "holdout": f"sha256({HOLDOUT_SALT!r} + path) % 100 < {HOLDOUT_PERCENT}",
+            "subset": self.subset, "disjoint": self.disjoint}
 
   def sample_spec(self, rng: np.random.Generator, held_out: bool = False) -> dict[str, Any]:
     pool = self.test_files if held_out else self.train_files

@@ -1,6 +1,7 @@
 """Evaluates checkpoints and classical baselines on a test set: a thin main over gdc_jax.evaluation.
 
-  # A dataset's test split, two checkpoints, baselines tuned on its val split:
+  # A dataset's test split, two checkpoints, baselines tuned on its val split
+  # (tuning and scoring on one split is refused: --allow_tuning_on_the_scored_split):
   python -m experiments.evaluate --dataset_dir runs/tiny/dataset --split test \
       --checkpoint normal=runs/tiny --checkpoint height=runs/height \
       --baselines nlm,bm3d,box --out_dir runs/eval
@@ -15,6 +16,11 @@ Writes to --out_dir: summary.md/.csv (averages), per_image.md/.csv,
 psnr_histogram.png (the paper's Fig. 7), closeups/*.png (lit renderings) and
 tuned_params.json (the baselines' tuned parameters, reused by later runs on
 the same validation images).
+
+The baselines are tuned on the val split of --tune_dataset (default
+--dataset_dir). Scoring them on that same split would flatter them, so
+`--split val` with tuning on the same dataset is refused unless
+--allow_tuning_on_the_scored_split says it is meant.
 """
 
 from pathlib import Path
@@ -23,6 +29,7 @@ from absl import app
 from absl import flags
 from absl import logging
 
+from gdc_jax import errors
 from gdc_jax import evaluation
 
 _DATASET = flags.DEFINE_string("dataset_dir", None, "A data_gen dataset to test on (with --split).")
@@ -36,6 +43,10 @@ _TUNE = flags.DEFINE_boolean("tune", True, "Tune the baselines on validation ima
 _TUNE_DATASET = flags.DEFINE_string("tune_dataset", None,
                                     "Dataset whose val split tunes the baselines "
                                     "(default: --dataset_dir).")
+_ALLOW_SAME_SPLIT = flags.DEFINE_boolean(
+    "allow_tuning_on_the_scored_split", False,
+    "Allow tuning the baselines on the very images they are scored on (--split val of the "
+    "tuning dataset); their scores are then optimistic.")
 _TUNE_METRIC = flags.DEFINE_string("tune_metric", "psnr", "Tuning metric: psnr, normal, ...")
 _TUNE_MAX = flags.DEFINE_integer("tune_max_images", 4, "Validation images used for tuning.")
 _TUNE_CROP = flags.DEFINE_integer("tune_crop", 128, "Side of the validation crops (0: whole).")
@@ -51,11 +62,30 @@ _OUT = flags.DEFINE_string("out_dir", None, "Output folder.")
 flags.mark_flags_as_required(["out_dir"])
 
 
+def check_tuning_split(dataset_dir: str | None, split: str, tune_dataset: str | None,
+                       tuning: bool, allowed: bool) -> None:
+  """Refuses to tune the baselines on the split they are scored on (unless allowed).
+
+  Tuning uses the val split of tune_dataset (default dataset_dir); scoring
+  uses `split` of dataset_dir.
+  """
+  if not (tuning and dataset_dir and split == "val") or allowed:
+    return
+  tune = Path(tune_dataset or dataset_dir).resolve()
+  if tune == Path(dataset_dir).resolve():
+    raise app.UsageError(
+        f"--split val of {dataset_dir} is also where the baselines are tuned: they would be "
+        "scored on their own tuning images. Score --split test, tune on another "
+        "--tune_dataset, pass --notune, or --allow_tuning_on_the_scored_split")
+
+
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
   if bool(_DATASET.value) == bool(_FOLDER.value):
     raise app.UsageError("give exactly one of --dataset_dir and --folder")
+  check_tuning_split(_DATASET.value, _SPLIT.value, _TUNE_DATASET.value,
+                     bool(_BASELINES.value and _TUNE.value), _ALLOW_SAME_SPLIT.value)
   crop = _CROP.value or None
   if _FOLDER.value:
     images = evaluation.load_folder(_FOLDER.value, crop, _ANCHOR.value or "top-left",
@@ -92,4 +122,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  app.run(main)
+  errors.run(main, "experiments.evaluate")

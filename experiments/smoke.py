@@ -1,19 +1,21 @@
 """Smoke run: fit a tiny GDCNet to one generated surface and report PSNR.
 
-    python -m experiments.smoke [--steps 150] [--size 64]
+    python -m experiments.smoke [--steps 150] [--size 64] [--loss height]
 
-A self-contained check that the model, a loss and optax work together on
-this machine; the real experiments are train.py and ablate_losses.py.
+A self-contained check that the model, a loss and the library's optimizer and
+train step (gdc_jax.train, configured by experiments/configs/tiny.py with a
+constant learning rate) work together on this machine; the real experiments
+are train.py and ablate_losses.py.
 """
 
-from absl import app
+import functools
+
 from absl import flags
 import jax
-import jax.numpy as jnp
 import numpy as np
-import optax
 
-from gdc_jax import losses, metrics, models, quantize
+from experiments.configs import tiny
+from gdc_jax import errors, metrics, models, quantize, train
 
 _STEPS = flags.DEFINE_integer("steps", 150, "Adam steps.")
 _SIZE = flags.DEFINE_integer("size", 64, "Surface side in pixels.")
@@ -29,28 +31,34 @@ def smooth_surface(size: int, seed: int = 0) -> np.ndarray:
   return (20 + 215 * (h - h.min()) / (h.max() - h.min())).astype(np.float32)
 
 
+def smoke_config(loss: str):
+  """tiny.py (width 16, depth 4, bounded, Adam at 1e-3) with a constant learning rate."""
+  config = tiny.get_config()
+  config.loss = loss
+  config.schedule = "constant"
+  return config
+
+
 def main(argv):
   del argv
+  config = smoke_config(_LOSS.value)
   truth = smooth_surface(_SIZE.value)
   gray = np.asarray(quantize.quantize(truth))
-  model = models.GDCNet(width=16, depth=4, bounded=True)
-  params = models.init_params(model, jax.random.key(0))
-  opt = optax.adam(1e-3, b1=0.9, b2=0.999, eps=1e-8)
-  opt_state = opt.init(params)
-  loss_fn = losses.get_loss(_LOSS.value)
-  g, t = jnp.asarray(gray)[None, ..., None], jnp.asarray(truth)[None, ..., None]
-
-  @jax.jit
-  def step(params, opt_state):
-    loss, grads = jax.value_and_grad(lambda p: loss_fn(model.apply({"params": p}, g), g, t))(params)
-    updates, opt_state = opt.update(grads, opt_state, params)
-    return optax.apply_updates(params, updates), opt_state, loss
-
+  batch = {"gray": gray[None, ..., None], "truth": truth[None, ..., None],
+           "mask": np.ones_like(truth)[None, ..., None]}
+  model = models.make_model(config)
+  optimizer = train.make_optimizer(config)
+  state = train.init_train_state(config, model, optimizer, train.make_mesh())
+  step = jax.jit(functools.partial(
+      train.train_step, model=model, optimizer=optimizer,
+      loss_fn=train.make_loss_fn(config.loss, config.height_weight),
+      saturation_threshold=config.saturation_threshold), donate_argnums=0)
   for i in range(_STEPS.value):
-    params, opt_state, loss = step(params, opt_state)
+    state, step_metrics = step(state, batch)
     if i % 50 == 0 or i == _STEPS.value - 1:
-      print(f"step {i:4d}  {_LOSS.value} loss {float(loss):.5f}")
-  restored = np.asarray(g + model.apply({"params": params}, g))[0, ..., 0]
+      print(f"step {i:4d}  {config.loss} loss {float(step_metrics['loss']):.5f}")
+  residual = model.apply({"params": state.params}, batch["gray"])
+  restored = np.asarray(batch["gray"] + residual)[0, ..., 0]
   before = metrics.evaluate_pair(gray, truth)
   after = metrics.evaluate_pair(restored, truth)
   print(f"8-bit input : PSNR {before['psnr_db']:.2f} dB, capped-mean normal error "
@@ -60,4 +68,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-  app.run(main)
+  errors.run(main, "experiments.smoke")

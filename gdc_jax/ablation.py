@@ -15,11 +15,12 @@ with :mod:`gdc_jax.evaluation` on
   * the in-domain test set: the dataset's ``test`` split (held-out meshes),
     or ``val`` when the dataset has no test split, and
   * the out-of-domain set: a folder of real height maps
-    (``config.ablation.ood_dir``; 'auto' means ``<repo>/../shared/data/heightmaps``
-    when it exists), each mapped to [0, 255] and cropped.
+    (``config.ablation.ood_dir``, '' for none), each mapped to [0, 255] and cropped.
+
+The dataset is ``config.dataset_dir``; experiments.ablate_losses makes one
+with data_gen when the config leaves it empty, and resolves ood_dir 'auto'.
 
 Workdir layout (:func:`run_ablation`):
-  dataset/                the procedural dataset (when config.dataset_dir is empty)
   runs/<loss>/            one training workdir per loss (resumable; best_model/ inside)
   tuned_params.json       the baselines' parameters tuned on the val split
   eval_<set>/             gdc_jax.evaluation outputs per test set (tables, Fig. 7, close-ups)
@@ -40,8 +41,10 @@ from typing import Any, Mapping, Sequence
 import ml_collections
 import numpy as np
 
+from gdc_jax import data
 from gdc_jax import evaluation
 from gdc_jax import io
+from gdc_jax import train
 
 LOSSES = ("height", "laplacian", "gradient", "normal")
 # The paper's names for the loss columns of Table 1 and their equations.
@@ -54,26 +57,16 @@ LOSS_LABELS = {
 # The paper's averages over its 32 test maps (Table 1 and Sec. 4): PSNR dB, mean normal error °.
 PAPER_PSNR_DB = {"height": 67.65, "laplacian": 58.43, "gradient": 66.13, "normal": 68.96}
 PAPER_MEAN_NORMAL_DEG = {"height": 3.253, "laplacian": 4.961, "gradient": 3.362, "normal": 2.728}
-OOD_AUTO = "auto"
-
-
-def repo_root() -> Path:
-  """The repository holding this package (gdc_jax/..)."""
-  return Path(__file__).resolve().parent.parent
-
-
-def default_ood_dir() -> Path:
-  """<repo>/../shared/data/heightmaps: the project's real height maps."""
-  return repo_root().parent / "shared" / "data" / "heightmaps"
+OOD_AUTO = "auto"  # config.ablation.ood_dir: a main's default folder, if it exists
 
 
 def resolve_ood_dir(setting: str) -> Path | None:
-  """The out-of-domain folder: 'auto' → default_ood_dir() if it exists; '' → none."""
+  """The out-of-domain folder of config.ablation.ood_dir ('' → none); it must exist."""
   if not setting:
     return None
   if setting == OOD_AUTO:
-    path = default_ood_dir()
-    return path if path.is_dir() else None
+    raise ValueError("config.ablation.ood_dir = 'auto' is resolved by experiments.ablate_losses; "
+                     "give the library a folder or ''")
   path = Path(setting)
   if not path.is_dir():
     raise FileNotFoundError(f"config.ablation.ood_dir = {setting!r} is not a folder")
@@ -90,49 +83,21 @@ def loss_config(config: ml_collections.ConfigDict, loss: str,
   """The training config of one loss: the shared config with loss, bound and dataset set."""
   out = ml_collections.ConfigDict(config.to_dict())
   out.loss = loss
-  out.bounded = is_bounded(loss, config.get("bound_all", False))
+  out.bounded = is_bounded(loss, config.bound_all)
   out.dataset_dir = str(dataset_dir)
   return out
-
-
-def ensure_dataset(config: ml_collections.ConfigDict, workdir: Path) -> Path:
-  """config.dataset_dir, or a small procedural dataset made once with data_gen in <workdir>/dataset.
-
-  Generated from config.generate_scenes scenes (80/20 train/val by scene) ×
-  config.generate_views views at config.generate_resolution², plus
-  config.generate_test_scenes scenes of held-out shapes (split 'test').
-  """
-  if config.get("dataset_dir"):
-    return Path(config.dataset_dir)
-  from data_gen import dataset as data_gen_dataset  # pylint: disable=g-import-not-at-top
-
-  target = workdir / "dataset"
-  if (target / "manifest.json").is_file():
-    return target
-  gen = data_gen_dataset.GenConfig.from_preset(
-      "defaults", num_scenes=int(config.generate_scenes),
-      views=int(config.get("generate_views", 1)),
-      resolution=int(config.generate_resolution),
-      test_scenes=int(config.get("generate_test_scenes", 0)), seed=int(config.seed))
-  start = time.perf_counter()
-  data_gen_dataset.generate_dataset(gen, target, workers=int(config.get("generate_workers", 1)),
-                                    progress=bool(config.get("progress_bar", False)))
-  logging.info("generated the dataset in %s in %.1f s", target, time.perf_counter() - start)
-  return target
 
 
 def train_losses(config: ml_collections.ConfigDict, workdir: Path,
                  dataset_dir: Path) -> dict[str, dict[str, Any]]:
   """Trains one model per loss in <workdir>/runs/<loss>; returns loss → results (+ seconds)."""
-  from gdc_jax import train  # pylint: disable=g-import-not-at-top
-
   out = {}
   for loss in config.losses:
     run_dir = workdir / "runs" / loss
     start = time.perf_counter()
     results = train.train_and_evaluate(loss_config(config, loss, dataset_dir), str(run_dir))
     results = dict(results, seconds=time.perf_counter() - start,
-                   bounded=is_bounded(loss, config.get("bound_all", False)), workdir=str(run_dir))
+                   bounded=is_bounded(loss, config.bound_all), workdir=str(run_dir))
     logging.info("trained %s in %.0f s: best step %s", loss, results["seconds"],
                  results["best_step"])
     out[loss] = results
@@ -237,7 +202,7 @@ def report_markdown(config: ml_collections.ConfigDict, training: Mapping[str, Ma
       f"{config.batch}, lr {config.lr:g} ({config.schedule}), at most {config.steps} steps, "
       f"early stopping on val {config.early_stopping_metric} (patience {config.patience}); "
       f"seed {config.seed}. Bound: normal loss tanh-bounded"
-      + (", all losses bounded (bound_all)" if config.get("bound_all") else
+      + (", all losses bounded (bound_all)" if config.bound_all else
          ", height/Laplacian/gradient unbounded as in the paper") + ".")
   lines.append(f"Total wall time {seconds / 60:.1f} min.")
   lines.append("")
@@ -308,10 +273,13 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
   unknown = set(config.losses) - set(LOSSES)
   if unknown:
     raise ValueError(f"unknown loss(es) {sorted(unknown)} in config.losses; use {LOSSES}")
+  if not config.dataset_dir:
+    raise data.DatasetError("config.dataset_dir is empty: make a dataset with data_gen "
+                            "(experiments.ablate_losses does) and set it")
   ab = config.ablation
-  dataset_dir = ensure_dataset(config, workdir)
+  dataset_dir = Path(config.dataset_dir)
   training = train_losses(config, workdir, dataset_dir)
-  labels = method_labels(config.losses, config.get("bound_all", False))
+  labels = method_labels(config.losses, config.bound_all)
 
   val_images = evaluation.load_split(dataset_dir, "val", int(ab.tune_crop) or None, "center",
                                      int(ab.tune_max_images) or None)

@@ -15,9 +15,9 @@ Training state (optimizer, rng, data position) is checkpointed separately by
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -43,25 +43,14 @@ def save_model(path: str | os.PathLike, params, model_config: models.ModelConfig
   path = Path(path).absolute()
   if not path.parent.is_dir():
     raise CheckpointError(f"{path}: folder {path.parent} does not exist")
-  staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-  try:
+  with io.atomic_directory(path) as staging:
     checkpointer = ocp.StandardCheckpointer()
-    checkpointer.save(staging / PARAMS_DIR, jax.device_get(params))
-    checkpointer.wait_until_finished()
-    checkpointer.close()
-    record = {"model": model_config.to_dict(), "metadata": metadata or {}}
-    io.write_json(staging / MODEL_JSON, record)
-    if path.exists():
-      old = path.with_name(f".{path.name}.old")
-      shutil.rmtree(old, ignore_errors=True)
-      os.replace(path, old)
-      os.replace(staging, path)
-      shutil.rmtree(old, ignore_errors=True)
-    else:
-      os.replace(staging, path)
-  except BaseException:
-    shutil.rmtree(staging, ignore_errors=True)
-    raise
+    try:
+      checkpointer.save(staging / PARAMS_DIR, jax.device_get(params))
+      checkpointer.wait_until_finished()
+    finally:
+      checkpointer.close()
+    io.write_json(staging / MODEL_JSON, {"model": model_config.to_dict(), "metadata": metadata or {}})
   return path
 
 
@@ -77,22 +66,58 @@ def resolve_model_dir(path: str | os.PathLike) -> Path:
       "--workdir runs/tiny` and pass that workdir")
 
 
+# What each ModelConfig field annotation accepts from JSON (bool is not a number here).
+_FIELD_KINDS = {
+    "int": ("a whole number", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "float": ("a finite number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+              and math.isfinite(v)),
+    "bool": ("true or false", lambda v: isinstance(v, bool)),
+    "str": ("a string", lambda v: isinstance(v, str)),
+    "tuple[int, ...]": ("a list of whole numbers", lambda v: isinstance(v, (list, tuple)) and all(
+        isinstance(x, int) and not isinstance(x, bool) for x in v)),
+}
+
+
 def load_model_config(path: str | os.PathLike) -> tuple[models.ModelConfig, dict]:
-  """(ModelConfig, metadata) of a model directory."""
+  """(ModelConfig, metadata) of a model directory, each field checked against its type.
+
+  Raises:
+    CheckpointError: naming model.json and the field (missing record, unknown
+      or wrongly typed field, NaN or Inf, a value ModelConfig refuses).
+  """
   model_dir = resolve_model_dir(path)
-  record = io.read_json(model_dir / MODEL_JSON)
+  json_path = model_dir / MODEL_JSON
   try:
-    return models.ModelConfig(**record["model"]), dict(record.get("metadata", {}))
-  except (KeyError, TypeError) as e:
-    raise CheckpointError(f"{model_dir / MODEL_JSON}: malformed model record ({e})") from e
+    record = io.read_json(json_path)
+  except io.FormatError as e:
+    raise CheckpointError(str(e)) from e
+  if not isinstance(record, dict) or not isinstance(record.get("model"), dict):
+    raise CheckpointError(f"{json_path}: malformed model record (no \"model\" object)")
+  metadata = record.get("metadata", {})
+  if not isinstance(metadata, dict):
+    raise CheckpointError(f"{json_path}: field \"metadata\" must be an object, "
+                          f"got {type(metadata).__name__}")
+  fields = {f.name: str(f.type) for f in dataclasses.fields(models.ModelConfig)}
+  for name, value in record["model"].items():
+    if name not in fields:
+      raise CheckpointError(f"{json_path}: unknown field model.{name} (known: {', '.join(fields)})")
+    kind = _FIELD_KINDS.get(fields[name])
+    if kind is not None and not kind[1](value):
+      raise CheckpointError(f"{json_path}: field model.{name} must be {kind[0]}, got {value!r}")
+  try:
+    return models.ModelConfig(**record["model"]), dict(metadata)
+  except (TypeError, ValueError) as e:
+    raise CheckpointError(f"{json_path}: malformed model record ({e})") from e
 
 
 def load_model(path: str | os.PathLike, expect: models.ModelConfig | None = None):
   """Returns (params, ModelConfig, metadata) of a saved model.
 
-  The params are restored against the tree of a freshly initialized model of
-  the recorded architecture, so a checkpoint whose arrays do not fit (another
-  width/depth, or a tampered record) fails with a CheckpointError.
+  The stored array shapes (orbax metadata) are compared with those of a
+  freshly initialized model of the recorded architecture first, so params
+  of another width/depth (or a tampered record) fail as a mismatch; params
+  that fit but cannot be read (a file missing or truncated) or hold NaN/Inf
+  fail as corrupt. Both are CheckpointErrors naming the folder.
 
   Args:
     path: a model directory or a training workdir with best_model/.
@@ -105,23 +130,43 @@ def load_model(path: str | os.PathLike, expect: models.ModelConfig | None = None
         f"{model_dir}: checkpoint architecture {config} differs from the expected {expect}")
   model = models.make_model(config)
   abstract = jax.eval_shape(lambda: models.init_params(model, jax.random.key(0), patch=8))
+  want = jax.tree_util.tree_map(lambda s: tuple(s.shape), abstract)
+  params_dir = model_dir / PARAMS_DIR
   checkpointer = ocp.StandardCheckpointer()
   try:
-    params = checkpointer.restore(model_dir / PARAMS_DIR, abstract)
-  except Exception as e:  # orbax raises ValueError/KeyError/FileNotFoundError.
-    raise CheckpointError(
-        f"{model_dir}: params do not match the architecture recorded in {MODEL_JSON} "
-        f"(width {config.width}, depth {config.depth}): {type(e).__name__}: {str(e)[:300]}") from e
+    try:
+      stored = checkpointer.metadata(params_dir)
+    except Exception as e:  # orbax raises many kinds for a missing or damaged folder
+      raise _corrupt(params_dir, e) from e
+    tree = stored if isinstance(stored, dict) else getattr(  # the array tree, by orbax version
+        getattr(stored, "item_metadata", None), "tree", None)
+    if not isinstance(tree, dict):
+      raise _corrupt(params_dir, "no readable array metadata")
+    got = jax.tree_util.tree_map(lambda m: tuple(getattr(m, "shape", ())), tree)
+    if got != want:
+      raise CheckpointError(_mismatch(model_dir, config, got, want))
+    try:
+      params = checkpointer.restore(params_dir, abstract)
+    except Exception as e:
+      raise _corrupt(params_dir, e) from e
   finally:
     checkpointer.close()
-  got = jax.tree_util.tree_map(np.shape, params)
-  want = jax.tree_util.tree_map(lambda s: tuple(s.shape), abstract)
-  if got != want:
-    flat_got = dict(jax.tree_util.tree_leaves_with_path(got, is_leaf=lambda x: isinstance(x, tuple)))
-    flat_want = jax.tree_util.tree_leaves_with_path(want, is_leaf=lambda x: isinstance(x, tuple))
-    diffs = [f"{jax.tree_util.keystr(k)}: {flat_got.get(k)} != {v}" for k, v in flat_want
-             if flat_got.get(k) != v]
-    raise CheckpointError(
-        f"{model_dir}: params do not fit the architecture in {MODEL_JSON} (width {config.width}, "
-        f"depth {config.depth}); first mismatch {diffs[0] if diffs else 'in tree structure'}")
+  if not all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(params)):
+    raise CheckpointError(f"{params_dir}: params hold NaN or Inf values (a corrupt checkpoint?)")
   return params, config, metadata
+
+
+def _corrupt(params_dir: Path, error: Exception | str) -> CheckpointError:
+  why = error if isinstance(error, str) else f"{type(error).__name__}: {str(error)[:300]}"
+  return CheckpointError(f"{params_dir}: params are missing or corrupt (a file missing or "
+                         f"truncated?): {why}")
+
+
+def _mismatch(model_dir: Path, config: models.ModelConfig, got, want) -> str:
+  is_shape = lambda x: isinstance(x, tuple)
+  flat_got = dict(jax.tree_util.tree_leaves_with_path(got, is_leaf=is_shape))
+  flat_want = jax.tree_util.tree_leaves_with_path(want, is_leaf=is_shape)
+  diffs = [f"{jax.tree_util.keystr(k)}: {flat_got.get(k)} != {v}" for k, v in flat_want
+           if flat_got.get(k) != v]
+  return (f"{model_dir}: params do not fit the architecture in {MODEL_JSON} (width {config.width}, "
+          f"depth {config.depth}); first mismatch {diffs[0] if diffs else 'in tree structure'}")

@@ -1,56 +1,95 @@
 """The `gdc` command: restore | mesh | displace | shade.
 
     gdc restore IN -o OUT [--checkpoint DIR] [--mesh M.stl --z-scale S --base T] [--preview P.png]
-    gdc mesh HEIGHT -o M.stl [--z-scale S --base T --pixel-size P] [--surface-only]
+    gdc restore IN... -o OUTDIR/ [--format png|exr|tif|npy] [--mesh stl] [--preview png]
+    gdc mesh HEIGHT -o M.stl [--z-scale S --base T --pixel-size P --max-error E] [--surface-only]
     gdc displace BASE.obj HEIGHT -o OUT.obj [--amount A] [--subdivide N]
     gdc shade HEIGHT -o P.png [--z-scale S --azimuth A --elevation E]
 
-Heights are in gray levels (0..255). Outputs go by extension: .png (16-bit,
-gray·257), .exr (float32), .tif/.tiff (float32), .npy; meshes .stl, .ply,
-.obj, .off. An animated GIF restores to a folder of frames.
+Heights are gray levels (0..255) inside. Outputs go by extension: .png
+(16-bit, gray·257, i.e. 0..65535 = 0..1 of full scale), .exr, .tif/.tiff,
+.npy (float32, by default in 0..1 of the input's full scale like height-map
+tools read PNGs; --units levels keeps gray levels; EXR and TIFF record the
+choice, so `gdc mesh` and `gdc shade` read them back as gray levels); meshes
+.stl, .ply, .obj, .off. A multi-frame input (animated GIF or APNG,
+multi-page TIFF) restores to a folder of frames.
 
-Input policy of `restore` (see :func:`interpret_image`): 8-bit gray is
-restored; RGB with three equal channels is read as gray (warning), other RGB
-is refused; an alpha channel is the validity mask; 16-bit or float data
-with more than 256 levels is already above 8-bit precision and is written
-through unchanged unless --force (then it is rounded to 8 bits and
+Many inputs. `gdc restore` takes files, folders (their files with an image
+extension, io.INPUT_EXTENSIONS, not recursive) and globs (expanded here too,
+for shells that do not) into a folder, -o OUTDIR/ (an existing folder, or a
+name with a trailing slash, created): each input IN gives OUTDIR/<stem>.<format>
+(OUTDIR/<stem>/ of frames for an animation), with --mesh FORMAT
+OUTDIR/<stem>.<FORMAT> and with --preview png OUTDIR/<stem>_preview.png.
+The model loads and compiles once; an input that fails is reported on one
+line and the others go on; the run ends with a summary line and exit status 1
+if any failed. Output names that collide, or that name an input, are refused
+before any work. A single input file keeps `-o FILE`.
+
+Relief meshes are simplified to within --max-error (mesh z units, gray
+levels × --z-scale; default 0.1 gray level × --z-scale; 0 keeps the full
+grid), see gdc_jax.relief; solids stay closed.
+
+Input policy of `restore` (see :func:`gdc_jax.io.read_gray_input`): 8-bit
+gray is restored; RGB with three equal channels is read as gray (warning),
+other RGB is refused; an alpha channel is the validity mask; 16-bit or float
+data with more than 256 levels is already above 8-bit precision and is
+written through unchanged unless --force (then it is rounded to 8 bits and
 restored).
 
-Errors print one line ``gdc: error: <file>: <reason>`` and exit with status
-1 (2 for bad usage, from argparse); no partial output is left behind.
+What a run promises about files:
+  * every check (flags, inputs, output names and folders) runs before any work;
+  * the outputs of an input are written to hidden temporaries beside them and
+    renamed into place together, only when all of them succeeded; on any
+    failure or interruption the temporaries go and every file that existed
+    before is exactly as it was (leftovers of a killed run are removed by the
+    next run of the same output); inputs of a batch finished before a
+    failure or Ctrl-C keep their outputs;
+  * no output may be an input or another output (compared as real files).
+
+Exit status: 0 done; 1 an error, printed as one line ``gdc: error: <file>:
+<reason>`` (in a batch: any input failed); 2 bad usage (argparse, naming the
+flag); 130 Ctrl-C, 143 SIGTERM. ``--debug`` or GDC_DEBUG=1 also prints the
+traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import glob
+import importlib
+import math
 import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
-from typing import NamedTuple, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
-from gdc_jax import checkpoint
+import gdc_jax
+from gdc_jax import errors
 from gdc_jax import io
-from gdc_jax import quantize
-from gdc_jax import relief
-from gdc_jax import shading
+
+# Modules that import jax (checkpoint, inference, relief, shading) load inside
+# the commands, so `gdc --help` answers at once.
 
 PROG = "gdc"
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default"
-DEFAULT_MAX_PIXELS = 50_000_000
-INPUT_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".gif")
-FRAME_FORMATS = ("png", "exr", "tif", "npy")
+DEFAULT_MODEL = "default"  # a name of gdc_jax.SHIPPED_MODELS, or a model directory (tests)
+OUTPUT_FORMATS = ("png", "exr", "tif", "npy")  # of folder outputs: a batch, frames
+MESH_FORMATS = tuple(ext[1:] for ext in io.MESH_EXTENSIONS)
+DEFAULT_MAX_ERROR_LEVELS = 0.1  # mesh simplification bound, gray levels (x --z-scale)
 TRAIN_HINT = ("train one with `python -m experiments.train --config experiments/configs/tiny.py "
               "--workdir runs/tiny` and pass --checkpoint runs/tiny")
-LEVELS_PER_16BIT = 257  # 8-bit data stored in 16 bits: v = g·257 (as io's 16-bit PNG)
+MAX_SUBDIVIDE = 8  # x4 faces per step: 65536 x the base mesh at most
+MAX_DISPLACED_FACES = 20_000_000  # about 1.5 GB of vertices, faces and UVs
 
 
 class CliError(Exception):
   """A user-facing failure; str() is '<file>: <reason>'."""
+
+
+class ModelError(CliError):
+  """No model to restore with: ends a whole batch, not one input."""
 
 
 def _warn(message: str) -> None:
@@ -58,124 +97,27 @@ def _warn(message: str) -> None:
 
 
 # ----------------------------------------------------------------------------
-# Input interpretation
+# Inputs (the input policy itself is io.read_gray_input)
 
 
-class GrayInput(NamedTuple):
-  """An input image as the restorer needs it.
+def read_height_input(path: str | os.PathLike, units: str | None = None) -> np.ndarray:
+  """A height map [H, W] float32 in gray levels (io.read_height), warning on doubtful units.
 
-  levels: [H, W] uint8 gray levels to restore, or float32 heights (gray
-    levels) to write through when `passthrough`.
-  mask: [H, W] bool validity from an alpha channel, or None (all valid).
+  units: what a file that records none holds (--units); None: gray levels.
   """
-
-  levels: np.ndarray
-  mask: np.ndarray | None
-  passthrough: bool
-
-
-def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
-                    warn=_warn) -> GrayInput:
-  """Turns a decoded image [H, W] or [H, W, C] into gray levels, mask and a mode.
-
-  * 1 channel: gray. 2 (LA) or 4 (RGBA) channels: the last is alpha, and
-    alpha > 0 is the validity mask.
-  * RGB(A) with three equal channels: gray (warning); differing channels:
-    refused (a color picture is not a height map).
-  * uint8: restored. uint16 that are all multiples of 257 (8-bit data in a
-    16-bit file): divided by 257 and restored. Other uint16, or float with
-    non-integer values: above 8-bit precision, written through as gray
-    levels (v/257 for uint16) unless force, which rounds to 8 bits first.
-  """
-  image = np.asarray(image)
-  if image.ndim == 3 and image.shape[-1] == 1:
-    image = image[..., 0]
-  alpha = None
-  if image.ndim == 3 and image.shape[-1] in (2, 4):
-    alpha, image = image[..., -1], image[..., :-1]
-  mask = None
-  if alpha is not None:
-    mask = np.asarray(alpha) > 0
-    if not mask.any():
-      raise CliError(f"{name}: alpha channel is zero everywhere, no valid pixel to restore")
-    if mask.all():
-      mask = None
-  if image.ndim == 3:
-    channels = image.shape[-1] + (alpha is not None)
-    if image.shape[-1] == 3:
-      spread = int(np.max(np.ptp(image.astype(np.float64), axis=-1), initial=0))
-      if spread:
-        raise CliError(
-            f"{name}: color image (RGB channels differ by up to {spread} levels); a height map "
-            "must be grayscale: convert it if its luminance really encodes height")
-      warn(f"{name}: RGB image with three equal channels, read as grayscale")
-      image = image[..., 0]
-    elif image.shape[-1] != 1 or image.ndim != 3:
-      raise CliError(f"{name}: unsupported image with {channels} channels")
-    else:
-      image = image[..., 0]
-  if image.ndim != 2:
-    raise CliError(f"{name}: unsupported image of shape {image.shape}")
-
-  if image.dtype == np.uint8:
-    return GrayInput(image, mask, False)
-  if image.dtype == np.bool_:
-    return GrayInput(image.astype(np.uint8) * 255, mask, False)
-  if image.dtype == np.uint16 or (np.issubdtype(image.dtype, np.integer)
-                                  and image.min() >= 0 and image.max() <= 65535):
-    values = image.astype(np.int64)
-    if np.all(values % LEVELS_PER_16BIT == 0):
-      warn(f"{name}: 16-bit image holds 8-bit data (all values multiples of 257), restoring it")
-      return GrayInput((values // LEVELS_PER_16BIT).astype(np.uint8), mask, False)
-    heights = values.astype(np.float32) / LEVELS_PER_16BIT
-    kind = "16-bit"
-  elif np.issubdtype(image.dtype, np.floating):
-    heights = image.astype(np.float32)
-    if not np.all(np.isfinite(heights)):
-      raise CliError(f"{name}: image contains NaN or Inf values")
-    if np.all(heights == np.round(heights)) and heights.min() >= 0 and heights.max() <= 255:
-      return GrayInput(heights.astype(np.uint8), mask, False)
-    kind = "floating-point"
-  else:
-    raise CliError(f"{name}: unsupported sample type {image.dtype}")
-  if not force:
-    warn(f"{name}: {kind} image is already above 8-bit precision; writing it through "
-         "unchanged (use --force to round it to 8 bits and restore)")
-    return GrayInput(heights, mask, True)
-  warn(f"{name}: --force: rounding the {kind} image to 8 bits before restoring")
-  return GrayInput(quantize.to_uint(heights), mask, False)
+  height = io.read_height(path, units=units)
+  if units is None and Path(path).suffix.lower() != ".png" and io.height_record(path) is None:
+    top = float(np.nanmax(height)) if np.isfinite(height).any() else 0.0
+    if 0.0 < top <= 1.0:
+      _warn(f"{path}: records no units and its values lie in 0..1; reading them as gray levels "
+            "(pass --units fraction if they are fractions of full scale, as `gdc restore` "
+            "writes .npy by default)")
+  return height
 
 
-def read_input_frames(path: Path, max_pixels: int) -> list[np.ndarray]:
-  """Decoded frames of IN (one for still images), refusing oversize ones before decoding."""
-  ext = path.suffix.lower()
-  if ext not in INPUT_EXTENSIONS:
-    raise CliError(f"{path}: unsupported input format {ext or '(none)'!r}; "
-                   f"use one of {', '.join(INPUT_EXTENSIONS)}")
-  try:
-    height, width, frames = io.image_size(path)
-  except io.FormatError as e:
-    from PIL import Image  # pylint: disable=g-import-not-at-top
-
-    if isinstance(e.__cause__, Image.DecompressionBombError):  # over 2 x Image.MAX_IMAGE_PIXELS
-      raise CliError(f"{path}: image exceeds --max-pixels {max_pixels} by more than twice "
-                     "(a decompression bomb?); raise the limit if the file is trusted") from e
-    raise
-  if height == 0 or width == 0:
-    raise CliError(f"{path}: zero-size image ({width}x{height})")
-  if height * width > max_pixels:
-    raise CliError(f"{path}: image of {width}x{height} = {height * width} pixels exceeds "
-                   f"--max-pixels {max_pixels} (raise it if the file is trusted)")
-  if ext == ".gif":
-    if frames * height * width > 10 * max_pixels:
-      raise CliError(f"{path}: {frames} frames of {width}x{height} exceed 10 x --max-pixels")
-    return io.read_gif_frames(path, max_pixels=max_pixels)
-  return [io.read_raster(path, max_pixels=max_pixels)]
-
-
-def read_finite_height(path: str | os.PathLike) -> np.ndarray:
-  """A height map [H, W] float32 with only finite values (for meshes)."""
-  height = io.read_height(path)
+def read_finite_height(path: str | os.PathLike, units: str | None = None) -> np.ndarray:
+  """A height map [H, W] float32 in gray levels with only finite values (for meshes)."""
+  height = read_height_input(path, units)
   bad = int(np.size(height) - np.count_nonzero(np.isfinite(height)))
   if bad:
     raise CliError(f"{path}: height map has {bad} NaN or Inf values; fill them before meshing")
@@ -186,80 +128,120 @@ def read_finite_height(path: str | os.PathLike) -> np.ndarray:
 
 
 def load_checkpoint(path: str | None):
-  """(params, ModelConfig) from --checkpoint, or from the weights shipped in the package."""
+  """(params, ModelConfig) from --checkpoint, or of the shipped model DEFAULT_MODEL.
+
+  Loaded once per process (gdc_jax.load_model caches), however many inputs.
+  """
+  from gdc_jax import checkpoint  # pylint: disable=g-import-not-at-top
+
   if path is None:
-    if not (DEFAULT_WEIGHTS / checkpoint.MODEL_JSON).is_file():
-      raise CliError(f"{DEFAULT_WEIGHTS}: no default weights are installed with gdc_jax yet; "
-                     f"{TRAIN_HINT}")
-    path = DEFAULT_WEIGHTS
-  params, config, _ = checkpoint.load_model(path)
-  return params, config
+    folder = (gdc_jax.shipped_model_dir(DEFAULT_MODEL) if DEFAULT_MODEL in gdc_jax.SHIPPED_MODELS
+              else Path(DEFAULT_MODEL))
+    if not (folder / checkpoint.MODEL_JSON).is_file():
+      raise ModelError(f"{folder}: no default weights are installed with gdc_jax yet; "
+                       f"{TRAIN_HINT}")
+    path = folder
+  try:
+    model = gdc_jax.load_model(path)
+  except (FileNotFoundError, checkpoint.CheckpointError) as e:
+    raise ModelError(" ".join(str(e).split())) from e
+  return model.params, model.config
 
 
 # ----------------------------------------------------------------------------
-# Outputs
+# Outputs: checked before any work, written as one set
 
 
-class _Outputs:
-  """Collects finished output paths; removes them all if the command fails later."""
-
-  def __init__(self):
-    self.paths: list[Path] = []
-
-  def add(self, path) -> None:
-    self.paths.append(Path(path))
-
-  def discard(self) -> None:
-    for path in reversed(self.paths):
-      if path.is_dir():
-        shutil.rmtree(path, ignore_errors=True)
-      else:
-        with contextlib.suppress(FileNotFoundError):
-          path.unlink()
+def _file_key(path: Path) -> tuple:
+  """What names one file: (device, inode) of an existing path, else its resolved path."""
+  with contextlib.suppress(OSError):
+    if path.exists():
+      stat = path.stat()
+      return ("file", stat.st_dev, stat.st_ino)
+  return ("path", os.path.normcase(os.path.realpath(path)))
 
 
-@contextlib.contextmanager
-def _all_or_nothing():
-  outputs = _Outputs()
-  try:
-    yield outputs
-  except BaseException:
-    outputs.discard()
-    raise
+def check_outputs(inputs: Sequence[tuple[str, Path]], outputs: Sequence[tuple[str, Path]], *,
+                  folders: bool = True) -> None:
+  """Refuses outputs that are an input or each other, or whose folder is missing or read-only.
+
+  inputs, outputs: (flag or argument name, path) pairs, for the messages.
+  folders: also check each output's folder (off for a batch's OUTDIR, which
+  is checked, and maybe created, once). Overwriting an existing unrelated
+  file is allowed (it is replaced only when the whole run succeeded).
+  """
+  input_of = {}
+  for name, path in inputs:
+    input_of.setdefault(_file_key(path), name)
+  output_of: dict[tuple, str] = {}
+  for flag, path in outputs:
+    key = _file_key(path)
+    if key in input_of:
+      raise CliError(f"{path}: {flag} is the input {input_of[key]}; writing it would destroy the "
+                     "input, choose another output name")
+    if key in output_of:
+      raise CliError(f"{path}: {output_of[key]} and {flag} name the same file")
+    output_of[key] = flag
+    if folders:
+      _check_output_folder(path, path.parent if str(path.parent) else Path("."))
 
 
-def _check_frames_folder(path: Path) -> None:
-  if path.exists() and not path.is_dir():
-    raise CliError(f"{path}: an animated GIF restores to a folder of frames, but this is a file")
-  parent = path.parent if str(path.parent) else Path(".")
+def _check_output_folder(path: Path, parent: Path) -> None:
   if not parent.is_dir():
     raise CliError(f"{path}: output folder {parent} does not exist")
+  if not os.access(parent, os.W_OK | os.X_OK):
+    raise CliError(f"{path}: output folder {parent} is not writable")
 
 
-def write_frames(folder: Path, stem: str, heights: np.ndarray, fmt: str) -> list[Path]:
-  """Writes heights [N, H, W] as folder/<stem>_0000.<fmt>, ...; all files or none."""
-  staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent or "."))
-  names = [f"{stem}_{k:04d}.{fmt}" for k in range(len(heights))]
-  try:
-    for name, frame in zip(names, heights):
-      io.write_height(staging / name, frame)
-    if not folder.exists():
-      os.replace(staging, folder)
-      return [folder / name for name in names]
-    for name in names:
-      os.replace(staging / name, folder / name)
-    return [folder / name for name in names]
-  finally:
-    shutil.rmtree(staging, ignore_errors=True)
+def _check_file_output(path: Path, allowed: tuple[str, ...]) -> Path:
+  io.check_output_path(path, allowed)
+  if path.is_dir():
+    raise CliError(f"{path}: is a directory, not a file to write")
+  io.remove_stale_temporaries(path)
+  return path
 
 
-def write_relief(path, height, args) -> None:
+def _check_frames_folder(path: Path, source: Path, frames: int) -> None:
+  if path.exists() and not path.is_dir():
+    raise CliError(f"{path}: {source} has {frames} frames, which restore to a folder of frames, "
+                   "but this is a file")
+  if not path.exists() and path.suffix.lower() in io.HEIGHT_EXTENSIONS + io.INPUT_EXTENSIONS:
+    raise CliError(f"{path}: {source} has {frames} frames, which restore to a folder of frames; "
+                   f"give a folder name (such as {path.with_suffix('')}), not a file name")
+  if path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
+    raise CliError(f"{path}: output folder is not writable")
+  io.remove_stale_temporaries(path)
+
+
+def frame_names(stem: str, count: int, fmt: str) -> list[str]:
+  """<stem>_0000.<fmt>, ...: the files of a restored animation, one per frame."""
+  return [f"{stem}_{k:04d}.{fmt}" for k in range(count)]
+
+
+def _check_relief_base(source, lowest: float, args) -> None:
+  """The solid's floor must stay below its lowest point: base + z_scale·lowest > 0."""
+  if not args.surface_only and args.base + args.z_scale * lowest <= 0:
+    raise CliError(f"{source}: --base {args.base:g} leaves no solid under the lowest point "
+                   f"(z = {args.base + args.z_scale * lowest:g}); raise --base")
+
+
+def max_error(args) -> float:
+  """--max-error in mesh z units; by default DEFAULT_MAX_ERROR_LEVELS gray levels × --z-scale."""
+  return DEFAULT_MAX_ERROR_LEVELS * args.z_scale if args.max_error is None else args.max_error
+
+
+def write_relief(path, height, args, *, name=None) -> None:
+  """The relief mesh of `height` (per --z-scale, --base, --pixel-size, --max-error,
+  --surface-only) to `path`."""
+  from gdc_jax import relief  # pylint: disable=g-import-not-at-top
+
   try:
     vertices, faces = relief.relief_solid(height, z_scale=args.z_scale, base=args.base,
                                           pixel_size=args.pixel_size,
-                                          surface_only=args.surface_only)
+                                          surface_only=args.surface_only,
+                                          max_error=max_error(args))
   except ValueError as e:
-    raise CliError(f"{path}: {e}") from e
+    raise CliError(f"{name or path}: {e}") from e
   io.write_mesh(path, vertices, faces)
 
 
@@ -271,98 +253,302 @@ def _shade_kwargs(args) -> dict:
 # Subcommands
 
 
-def cmd_restore(args) -> int:
-  """gdc restore IN -o OUT: restores an 8-bit image (or GIF frames) to float heights."""
+class RestoreJob(NamedTuple):
+  """One input of `gdc restore` and the outputs it is written to (committed as one set)."""
+
+  source: Path
+  output: Path  # a height file, or a folder of frames when `frames_folder`
+  frames_folder: bool
+  mesh: Path | None = None
+  preview: Path | None = None
+
+  def outputs(self) -> list[tuple[str, Path]]:
+    """(flag, path) of every output, for check_outputs."""
+    extras = (("--mesh", self.mesh), ("--preview", self.preview))
+    return [("-o", self.output)] + [(flag, path) for flag, path in extras if path is not None]
+
+
+def _is_glob(pattern: str) -> bool:
+  return any(c in pattern for c in "*?[") and not os.path.lexists(pattern)
+
+
+def expand_inputs(patterns: Sequence[str]) -> tuple[list[Path], list[tuple[str, str]]]:
+  """The input files of `gdc restore` IN...: (files, problems).
+
+  A folder gives its files with one of io.INPUT_EXTENSIONS (sorted, hidden
+  files skipped, not recursive); a glob pattern that names no existing path
+  is expanded (sorted, files only); anything else is taken as a file (a
+  missing one fails when it is read). Files named twice are restored once.
+  problems: (argument, '<argument>: <reason>') for a folder or glob that gives no file.
+  """
+  files, problems, seen = [], [], set()
+  for pattern in patterns:
+    path = Path(pattern)
+    if path.is_dir():
+      found = sorted(p for p in path.iterdir() if p.suffix.lower() in io.INPUT_EXTENSIONS
+                     and p.is_file() and not p.name.startswith("."))
+      if not found:
+        problems.append((pattern, f"{pattern}: folder has no image file "
+                                  f"({', '.join(io.INPUT_EXTENSIONS)})"))
+    elif _is_glob(pattern):
+      found = sorted(Path(p) for p in glob.glob(pattern) if os.path.isfile(p))
+      if not found:
+        problems.append((pattern, f"{pattern}: no file matches this pattern"))
+    else:
+      found = [path]
+    for file in found:
+      key = _file_key(file)
+      if key not in seen:
+        seen.add(key)
+        files.append(file)
+  return files, problems
+
+
+def _is_folder_name(output: str) -> bool:
+  return output.endswith(("/", os.sep)) or Path(output).is_dir()
+
+
+def _format_of(value: str, formats: tuple[str, ...], flag: str) -> str:
+  """A format given as 'stl' or '.stl' to a batch's --mesh / --preview; refuses a file name."""
+  fmt = value.lower().lstrip(".")
+  if fmt not in formats:
+    raise CliError(f"{value}: with several inputs {flag} takes a format ({', '.join(formats)}), "
+                   f"not a file name: each input IN gets OUTDIR/{{stem}}"
+                   f"{'_preview' if flag == '--preview' else ''}.<format>")
+  return fmt
+
+
+def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
+  """The job of one input file (`-o FILE`, a folder of frames, or -o OUTDIR/), and a folder to make.
+
+  The folder is -o OUTDIR/ when it does not exist yet (made once every check passed).
+  """
+  header = io.image_header(source)
+  out, new_folder = Path(args.output), None
+  if header.frames == 1 and _is_folder_name(args.output):
+    if not out.exists():
+      new_folder = _check_new_folder(out)
+    out = out / f"{source.stem}.{args.format or 'png'}"
+  to_folder = header.frames > 1 or (header.format == "GIF"
+                                    and out.suffix.lower() not in io.HEIGHT_EXTENSIONS)
+  if args.format and not to_folder and out.suffix.lower().replace("tiff", "tif") != f".{args.format}":
+    raise CliError(f"{out}: --format {args.format} differs from the output's extension; drop one")
+  mesh, preview = (Path(v) if v else None for v in (args.mesh, args.preview))
+  if to_folder:
+    if mesh or preview:
+      raise CliError(f"{source}: --mesh and --preview take a single image, not {header.frames} "
+                     "frames; restore the frames, then run `gdc mesh` / `gdc shade` on one")
+    _check_frames_folder(out, source, header.frames)
+  elif new_folder is None:
+    _check_file_output(out, io.HEIGHT_EXTENSIONS)
+  for path, allowed in ((mesh, io.MESH_EXTENSIONS), (preview, (".png",))):
+    if path is not None:
+      _check_file_output(path, allowed)
+  return RestoreJob(source, out, to_folder, mesh, preview), new_folder
+
+
+def _check_new_folder(folder: Path) -> Path:
+  """An output folder that is to be made: its parent must exist and be writable."""
+  _check_output_folder(folder, folder.absolute().parent)
+  return folder
+
+
+def _batch_job(source: Path, outdir: Path, args, mesh_fmt: str | None) -> RestoreJob:
+  """The job of one input of a batch: outputs named after its stem in OUTDIR."""
+  header = io.image_header(io.check_input_path(source))
+  stem = source.stem
+  if header.frames > 1:
+    if mesh_fmt or args.preview:
+      raise CliError(f"{source}: has {header.frames} frames; --mesh and --preview take single "
+                     "images (restore it alone, then run `gdc mesh` / `gdc shade` on a frame)")
+    return RestoreJob(source, outdir / stem, True)
+  return RestoreJob(source, outdir / f"{stem}.{args.format or 'png'}", False,
+                    outdir / f"{stem}.{mesh_fmt}" if mesh_fmt else None,
+                    outdir / f"{stem}_preview.png" if args.preview else None)
+
+
+def _check_job_outputs(job: RestoreJob) -> None:
+  """Per input of a batch, after OUTDIR exists: no output is a folder (or a file for frames)."""
+  if job.frames_folder:
+    if job.output.exists() and not job.output.is_dir():
+      raise CliError(f"{job.output}: {job.source} has frames, which restore to a folder, "
+                     "but this is a file")
+    io.remove_stale_temporaries(job.output)
+    return
+  for _, path in job.outputs():
+    if path.is_dir():
+      raise CliError(f"{path}: is a directory, not a file to write")
+    io.remove_stale_temporaries(path)
+
+
+def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: bool) -> None:
+  """Reads, restores and writes one input (its outputs as one set); raises on failure."""
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top  (jax is slow to import)
 
-  source = Path(args.input)
-  out = Path(args.output)
-  frames = read_input_frames(source, args.max_pixels)
-  animated = len(frames) > 1
-  if animated or (source.suffix.lower() == ".gif" and out.suffix.lower() not in io.HEIGHT_EXTENSIONS):
-    _check_frames_folder(out)
-    if args.mesh or args.preview:
-      raise CliError(f"{source}: --mesh and --preview take a single image, not {len(frames)} "
-                     "frames; restore the frames, then run `gdc mesh` / `gdc shade` on one")
-  else:
-    io.check_output_path(out, io.HEIGHT_EXTENSIONS)
-  if args.mesh:
-    io.check_output_path(args.mesh, io.MESH_EXTENSIONS)
-  if args.preview:
-    io.check_output_path(args.preview, (".png",))
-
-  notes = set()
-  def warn_once(message):
-    if message not in notes:
-      notes.add(message)
-      _warn(message)
-  if source.suffix.lower() in (".jpg", ".jpeg"):
-    _warn(f"{source}: JPEG is lossy; its compression artefacts are not what the model was "
-          "trained to remove (quantization only)")
-  gray_inputs = [interpret_image(str(source), f, force=args.force,
-                                 warn=(lambda m: None) if animated else warn_once) for f in frames]
-  shapes = {g.levels.shape for g in gray_inputs}
-  if len(shapes) != 1:
-    raise CliError(f"{source}: frames differ in size: {sorted(shapes)}")
-  (shape,) = shapes
+  source = job.source
+  gray_inputs = io.read_gray_input(source, force=args.force, max_pixels=args.max_pixels,
+                                   warn=lambda m: say(f"{PROG}: warning: {m}"),
+                                   limit_name="--max-pixels")
+  shape = gray_inputs[0].levels.shape
   if min(shape) < inference.MIN_SIDE:
     raise CliError(f"{source}: image of {shape[1]}x{shape[0]} pixels is smaller than the "
                    f"minimum {inference.MIN_SIDE}x{inference.MIN_SIDE}")
+  passthrough = gray_inputs[0].passthrough
+  levels = np.stack([g.levels for g in gray_inputs])
+  if job.mesh:  # restored heights stay within 0.5 of their levels (bounded residual)
+    _check_relief_base(source, float(levels.min()) - (0.0 if passthrough else 0.5), args)
 
-  if all(g.passthrough for g in gray_inputs):
-    restored = np.stack([g.levels for g in gray_inputs]).astype(np.float32)
-  else:
+  def restored_heights() -> np.ndarray:
+    if passthrough:
+      return levels.astype(np.float32)
     params, config = load_checkpoint(args.checkpoint)
-    gray = np.stack([g.levels for g in gray_inputs])
     masks = [g.mask for g in gray_inputs]
     mask = None if all(m is None for m in masks) else np.stack(
         [np.ones(shape, bool) if m is None else m for m in masks])
     try:
-      restored = inference.restore(gray, params, config, tile=args.tile,
-                                   batch_size=args.batch_size, progress=not args.quiet, mask=mask)
+      return inference.restore(levels, params, config, tile=args.tile,
+                               batch_size=args.batch_size, progress=progress, mask=mask,
+                               ensemble=args.ensemble)
     except ValueError as e:
       raise CliError(f"{source}: {e}") from e
 
-  with _all_or_nothing() as outputs:
-    if animated or out.suffix.lower() not in io.HEIGHT_EXTENSIONS:
-      for path in write_frames(out, source.stem, restored, args.frame_format):
-        outputs.add(path)
-    else:
-      io.write_height(out, restored[0])
-      outputs.add(out)
-      if args.mesh:
-        write_relief(args.mesh, restored[0], args)
-        outputs.add(args.mesh)
-      if args.preview:
-        before = np.asarray(gray_inputs[0].levels, np.float32)
-        image = shading.before_after(before, restored[0], mask=gray_inputs[0].mask,
-                                     **_shade_kwargs(args))
-        io.write_png(args.preview, image)
-        outputs.add(args.preview)
+  if job.frames_folder:
+    names = frame_names(source.stem, len(gray_inputs), args.format or "png")
+    with io.atomic_directory(job.output, merge=True) as staging:
+      for name, frame in zip(names, restored_heights()):
+        io.write_height(staging / name, frame, units=args.units)
+    return
+  outputs = job.outputs()
+  with io.atomic_outputs([path for _, path in outputs]) as temps:
+    temp_of = {flag: temp for (flag, _), temp in zip(outputs, temps)}
+    restored = restored_heights()[0]
+    io.write_height(temp_of["-o"], restored, units=args.units)
+    if job.mesh:
+      write_relief(temp_of["--mesh"], restored, args, name=job.mesh)
+    if job.preview:
+      from gdc_jax import shading  # pylint: disable=g-import-not-at-top
+
+      image = shading.before_after(levels[0].astype(np.float32), restored,
+                                   mask=gray_inputs[0].mask, **_shade_kwargs(args))
+      io.write_png(temp_of["--preview"], image)
+
+
+def _stderr(message: str) -> None:
+  print(message, file=sys.stderr)
+
+
+def cmd_restore(args) -> int:
+  """gdc restore IN... -o OUT: restores 8-bit images (or each frame of an animation) to float heights."""
+  if len(args.inputs) == 1 and not _is_glob(args.inputs[0]) and not Path(args.inputs[0]).is_dir():
+    source = io.check_input_path(args.inputs[0])
+    job, new_folder = _single_job(source, args)
+    check_outputs([("IN", source)], job.outputs(), folders=new_folder is None)
+    if new_folder is not None:
+      new_folder.mkdir()
+    restore_job(job, args, _stderr, progress=not args.quiet)
+    return 0
+  return restore_batch(args)
+
+
+def restore_batch(args) -> int:
+  """Many inputs into -o OUTDIR/ (module docstring, "Many inputs"); 1 if any input failed."""
+  outdir = Path(args.output)
+  if not _is_folder_name(args.output):
+    raise CliError(f"{outdir}: several inputs (or a folder or glob) are written to a folder; "
+                   f"give -o {args.output}/ "
+                   "(an existing folder, or a new one with a trailing slash)")
+  if not outdir.exists():
+    _check_new_folder(outdir)
+  elif not outdir.is_dir():
+    raise CliError(f"{outdir}: is a file, not an output folder")
+  elif not os.access(outdir, os.W_OK | os.X_OK):
+    raise CliError(f"{outdir}: output folder is not writable")
+  mesh_fmt = _format_of(args.mesh, MESH_FORMATS, "--mesh") if args.mesh else None
+  if args.preview:
+    _format_of(args.preview, ("png",), "--preview")
+  files, failed = expand_inputs(args.inputs)
+  jobs = []
+  for source in files:
+    try:
+      jobs.append(_batch_job(source, outdir, args, mesh_fmt))
+    except (CliError, io.FormatError) as e:
+      failed.append((str(source), error_message(e, str(source))))
+  check_outputs([("IN " + str(f), f) for f in files],
+                [(f"the {_OUTPUT_NAMES[flag]} of {job.source}", path) for job in jobs
+                 for flag, path in job.outputs()], folders=False)
+  outdir.mkdir(exist_ok=True)
+
+  say, bar = _stderr, None
+  if not args.quiet and len(jobs) > 1:
+    from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+
+    bar = tqdm(total=len(jobs), desc="restore", unit="image", leave=False)
+    say = lambda message: bar.write(message, file=sys.stderr)  # noqa: E731
+  for _, message in failed:
+    say(f"{PROG}: error: {message}")
+  done = 0
+  try:
+    for job in jobs:
+      try:
+        _check_job_outputs(job)
+        restore_job(job, args, say, progress=False)
+        done += 1
+      except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
+        if not _is_known(e) or isinstance(e, ModelError):
+          raise
+        failed.append((str(job.source), error_message(e, str(job.source))))
+        say(f"{PROG}: error: {failed[-1][1]}")
+      if bar is not None:
+        bar.update()
+  finally:
+    if bar is not None:
+      bar.close()
+  total = done + len(failed)
+  if failed:
+    reasons = "; ".join(f"{name} ({_reason(message, name)})" for name, message in failed)
+    _stderr(f"{PROG}: restored {done} of {total} into {outdir}; failed: {reasons}")
+    return errors.EXIT_ERROR
+  if not args.quiet:
+    _stderr(f"{PROG}: restored {done} of {total} into {outdir}")
   return 0
+
+
+_OUTPUT_NAMES = {"-o": "output", "--mesh": "mesh", "--preview": "preview"}
+
+
+def _reason(message: str, name: str) -> str:
+  """An error message without its leading '<name>: '."""
+  return message[len(name) + 2:] if message.startswith(f"{name}: ") else message
 
 
 def cmd_mesh(args) -> int:
   """gdc mesh HEIGHT -o M.stl: a closed printable relief solid, or the surface alone."""
-  io.check_output_path(args.output, io.MESH_EXTENSIONS)
-  height = read_finite_height(args.height)
-  write_relief(args.output, height, args)
+  out = _check_file_output(Path(args.output), io.MESH_EXTENSIONS)
+  check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
+  height = read_finite_height(args.height, args.units)
+  _check_relief_base(args.height, float(height.min()), args)
+  write_relief(out, height, args)
   return 0
 
 
 def cmd_displace(args) -> int:
   """gdc displace BASE HEIGHT -o OUT.obj: displaces a base mesh along its normals through its UVs."""
-  out = io.check_output_path(args.output, io.MESH_EXTENSIONS)
-  height = read_finite_height(args.height)
+  out = _check_file_output(Path(args.output), io.MESH_EXTENSIONS)
+  check_outputs([("BASE", Path(args.base)), ("HEIGHT", Path(args.height))], [("-o", out)])
+  height = read_finite_height(args.height, args.units)
   mesh = io.read_mesh(args.base)
   uv = getattr(mesh.visual, "uv", None)
   if uv is None or len(uv) != len(mesh.vertices):
     raise CliError(f"{args.base}: mesh has no UV (texture) coordinates to map the height through")
+  faces_after = len(mesh.faces) * 4 ** args.subdivide
+  if faces_after > MAX_DISPLACED_FACES:
+    raise CliError(f"{args.base}: --subdivide {args.subdivide} would make {faces_after} faces "
+                   f"from {len(mesh.faces)} (at most {MAX_DISPLACED_FACES}); use fewer steps")
   amount = args.amount
   if amount is None:
     amount = 0.02 * float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
-  if args.subdivide < 0:
-    raise CliError(f"{args.base}: --subdivide must be >= 0, got {args.subdivide}")
+  from gdc_jax import relief  # pylint: disable=g-import-not-at-top
+
   vertices, faces, uv = relief.displace(mesh.vertices, mesh.faces, uv, height, amount=amount,
                                         subdivisions=args.subdivide)
   if out.suffix.lower() == ".obj":
@@ -374,128 +560,243 @@ def cmd_displace(args) -> int:
 
 def cmd_shade(args) -> int:
   """gdc shade HEIGHT -o P.png: the lit rendering of a height map."""
-  io.check_output_path(args.output, (".png",))
-  height = io.read_height(args.height)
+  from gdc_jax import shading  # pylint: disable=g-import-not-at-top
+
+  out = _check_file_output(Path(args.output), (".png",))
+  check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
+  height = read_height_input(args.height, args.units)
   if min(height.shape) < 2:
     raise CliError(f"{args.height}: height map too small to shade (at least 2x2)")
   finite = np.isfinite(height)
   mask = None if finite.all() else finite
   intensity = shading.shade(np.where(finite, height, 0.0), mask=mask, **_shade_kwargs(args))
-  io.write_png(args.output, shading.to_uint8(intensity))
+  io.write_png(out, shading.to_uint8(intensity))
   return 0
 
 
 # ----------------------------------------------------------------------------
-# Parser
+# Flag values: refused at parse time, naming the flag (argparse, status 2)
+
+
+def _number(low: float | None = None, high: float | None = None, *, low_open: bool = False,
+            integer: bool = False):
+  """An argparse type: a finite number in [low, high] ((low, high] if low_open), or a whole one.
+
+  Whole numbers may be written in float notation (50e6).
+  """
+  def parse(text: str):
+    try:
+      value = float(text)
+    except ValueError as e:
+      raise argparse.ArgumentTypeError(f"not a number: {text!r}") from e
+    if not math.isfinite(value):
+      raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    if integer and value != int(value):
+      raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}")
+    if low is not None and (value < low or (low_open and value == low)):
+      raise argparse.ArgumentTypeError(f"must be {'>' if low_open else '>='} {low:g}, got {text!r}")
+    if high is not None and value > high:
+      raise argparse.ArgumentTypeError(f"must be <= {high:g}, got {text!r}")
+    return int(value) if integer else value
+  return parse
+
+
+_positive = _number(0, low_open=True)
+_finite = _number()
+
+
+class _LibraryDefault:
+  """A flag default that lives in a module importing jax, read only when needed.
+
+  argparse prints it through str() in a command's --help; main() replaces it
+  by its value after parsing. `gdc --help` thus imports no jax.
+  """
+
+  def __init__(self, module: str, name: str):
+    self.module, self.name = module, name
+
+  def value(self):
+    return getattr(importlib.import_module(f"gdc_jax.{self.module}"), self.name)
+
+  def __str__(self) -> str:
+    return str(self.value())
+
+
+def _resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
+  for key, value in vars(args).items():
+    if isinstance(value, _LibraryDefault):
+      setattr(args, key, value.value())
+  return args
 
 
 def _add_mesh_options(parser) -> None:
   group = parser.add_argument_group("relief mesh")
-  group.add_argument("--z-scale", type=float, default=1.0,
-                     help="mesh units per gray level (default 1)")
-  group.add_argument("--base", type=float, default=10.0,
-                     help="base thickness under level 0, mesh units (default 10)")
-  group.add_argument("--pixel-size", type=float, default=1.0,
-                     help="mesh units between pixels (default 1)")
+  group.add_argument("--z-scale", type=_positive, default=1.0,
+                     help="mesh units per gray level, > 0 (default 1)")
+  group.add_argument("--base", type=_number(0), default=10.0,
+                     help="base thickness under level 0, mesh units, >= 0 (default 10)")
+  group.add_argument("--pixel-size", type=_positive, default=1.0,
+                     help="mesh units between pixels, > 0 (default 1)")
+  group.add_argument("--max-error", type=_number(0), default=None,
+                     help="largest vertical deviation of the mesh from the heights at any pixel, "
+                          "in mesh z units (gray levels x --z-scale), >= 0; 0 keeps the full "
+                          f"grid (default {DEFAULT_MAX_ERROR_LEVELS:g} x --z-scale)")
   group.add_argument("--surface-only", action="store_true",
                      help="only the top surface, not a closed solid")
 
 
+def _add_height_units_option(parser) -> None:
+  parser.add_argument("--units", choices=io.HEIGHT_UNITS, default=None,
+                      help="what HEIGHT holds if the file records no units (.npy, other tools' "
+                           "EXR/TIFF): gray levels (default) or fractions of full scale, as "
+                           "`gdc restore` writes by default; recorded units are always used")
+
+
 def _add_shade_options(parser) -> None:
   group = parser.add_argument_group("shading")
-  group.add_argument("--shade-z-scale", type=float, default=1.0,
-                     help="height exaggeration of the rendering (default 1)")
-  group.add_argument("--azimuth", type=float, default=shading.DEFAULT_AZIMUTH_DEG,
-                     help="light azimuth, degrees counter-clockwise from +x (default 135: upper left)")
-  group.add_argument("--elevation", type=float, default=shading.DEFAULT_ELEVATION_DEG,
-                     help="light elevation above the horizon, degrees (default 25: grazing)")
-
-
-def _pixel_count(text: str) -> int:
-  """--max-pixels value: an integer, also in float notation (50e6)."""
-  try:
-    value = float(text)
-  except ValueError as e:
-    raise argparse.ArgumentTypeError(f"not a number: {text!r}") from e
-  if not value > 0 or value != int(value):
-    raise argparse.ArgumentTypeError(f"must be a positive whole number, got {text!r}")
-  return int(value)
+  group.add_argument("--shade-z-scale", type=_positive, default=1.0,
+                     help="height exaggeration of the rendering, > 0 (default 1)")
+  group.add_argument("--azimuth", type=_finite,
+                     default=_LibraryDefault("shading", "DEFAULT_AZIMUTH_DEG"),
+                     help="light azimuth, degrees counter-clockwise from +x "
+                          "(default %(default)s: upper left)")
+  group.add_argument("--elevation", type=_number(0, 90),
+                     default=_LibraryDefault("shading", "DEFAULT_ELEVATION_DEG"),
+                     help="light elevation above the horizon, 0..90 degrees "
+                          "(default %(default)s: grazing)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
-
   parser = argparse.ArgumentParser(
       prog=PROG, description="Geometric decontouring of 8-bit height maps (GDCNet).")
+  common = argparse.ArgumentParser(add_help=False)
+  common.add_argument("--debug", action="store_true",
+                      help="print the traceback of an error (also: environment GDC_DEBUG=1)")
   sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
   p = sub.add_parser("restore", help="restore float heights from an 8-bit grayscale image",
-                     description=cmd_restore.__doc__)
-  p.add_argument("input", metavar="IN", help="8-bit grayscale PNG/TIFF/BMP/JPEG or animated GIF")
+                     description=cmd_restore.__doc__, parents=[common])
+  p.add_argument("inputs", metavar="IN", nargs="+",
+                 help="8-bit grayscale PNG/TIFF/BMP/JPEG, or animated GIF/APNG, multi-page TIFF; "
+                      "several files, folders or globs restore into -o OUTDIR/")
   p.add_argument("-o", "--output", metavar="OUT", required=True,
-                 help="height file (.png 16-bit, .exr, .tif, .npy) or, for a GIF, a folder")
+                 help="height file (.png 16-bit, .exr, .tif, .npy); a folder for several inputs "
+                      "(OUTDIR/<stem>.<format>; a trailing slash creates it) or for the frames "
+                      "of an animation")
+  p.add_argument("--format", "--frame-format", dest="format", choices=OUTPUT_FORMATS,
+                 default=None, help="file format of outputs in a folder (default png, 16-bit)")
+  p.add_argument("--units", choices=io.HEIGHT_UNITS, default="fraction",
+                 help="float outputs (.exr, .tif, .npy) in fractions 0..1 of the input's full "
+                      "scale, as height-map tools read PNGs (default), or in gray levels; "
+                      "EXR and TIFF record it, .npy cannot")
   p.add_argument("--checkpoint", metavar="DIR", help="model directory or training workdir "
                  "(default: the weights shipped in gdc_jax/weights/default)")
-  p.add_argument("--mesh", metavar="M", help="also write a relief mesh (.stl, .ply, .obj, .off)")
-  p.add_argument("--preview", metavar="P.png", help="also write a lit before/after rendering")
-  p.add_argument("--frame-format", choices=FRAME_FORMATS, default="png",
-                 help="file format of GIF frames (default png, 16-bit)")
+  p.add_argument("--mesh", metavar="M", help="also write a relief mesh (.stl, .ply, .obj, .off); "
+                 "with several inputs a format (stl, ...) for OUTDIR/<stem>.<format>")
+  p.add_argument("--preview", metavar="P.png", help="also write a lit before/after rendering; "
+                 "with several inputs `png`, for OUTDIR/<stem>_preview.png")
   p.add_argument("--force", action="store_true",
                  help="restore inputs above 8-bit precision (rounded to 8 bits first)")
-  p.add_argument("--max-pixels", type=_pixel_count, default=DEFAULT_MAX_PIXELS,
-                 help=f"refuse larger images (decompression bombs; default {DEFAULT_MAX_PIXELS})")
-  p.add_argument("--tile", type=int, default=inference.DEFAULT_TILE,
-                 help=f"network window side in pixels (default {inference.DEFAULT_TILE})")
-  p.add_argument("--batch-size", type=int, default=inference.DEFAULT_BATCH_SIZE,
-                 help=f"windows per network call (default {inference.DEFAULT_BATCH_SIZE})")
+  p.add_argument("--max-pixels", type=_number(1, integer=True), default=io.DEFAULT_MAX_PIXELS,
+                 help="refuse larger images (decompression bombs; default %(default)s)")
+  p.add_argument("--tile", type=_number(1, integer=True),
+                 default=_LibraryDefault("inference", "DEFAULT_TILE"),
+                 help="network window side in pixels (default %(default)s)")
+  p.add_argument("--batch-size", type=_number(1, integer=True),
+                 default=_LibraryDefault("inference", "DEFAULT_BATCH_SIZE"),
+                 help="windows per network call, >= 1 (default %(default)s)")
+  p.add_argument("--ensemble", action="store_true",
+                 help="average over the 8 flips and rotations (self-ensemble: a few tenths of "
+                 "a dB better, about 8x slower)")
   p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
   _add_mesh_options(p)
   _add_shade_options(p)
   p.set_defaults(func=cmd_restore)
 
-  p = sub.add_parser("mesh", help="relief solid (or surface) of a height map",
-                     description=cmd_mesh.__doc__)
-  p.add_argument("height", metavar="HEIGHT", help="height map (.exr, .tif, .npy, .png)")
-  p.add_argument("-o", "--output", metavar="M", required=True, help="mesh (.stl, .ply, .obj, .off)")
+  p = _height_command(sub, common, cmd_mesh, "relief solid (or surface) of a height map",
+                      ("M", "mesh (.stl, .ply, .obj, .off)"))
   _add_mesh_options(p)
-  p.set_defaults(func=cmd_mesh)
 
-  p = sub.add_parser("displace", help="displace a base mesh by a height map through its UVs",
-                     description=cmd_displace.__doc__)
-  p.add_argument("base", metavar="BASE", help="base mesh with UVs (.obj)")
-  p.add_argument("height", metavar="HEIGHT", help="height map (.exr, .tif, .npy, .png)")
-  p.add_argument("-o", "--output", metavar="OUT", required=True,
-                 help="displaced mesh (.obj keeps UVs; .stl, .ply, .off)")
-  p.add_argument("--amount", type=float, default=None,
-                 help="displacement of the white level 255, mesh units "
+  p = _height_command(sub, common, cmd_displace,
+                      "displace a base mesh by a height map through its UVs",
+                      ("OUT", "displaced mesh (.obj keeps UVs; .stl, .ply, .off)"),
+                      base=("BASE", "base mesh with UVs (.obj)"))
+  p.add_argument("--amount", type=_positive, default=None,
+                 help="displacement of the white level 255, mesh units, > 0 "
                       "(default 2%% of the base mesh's bounding-box diagonal)")
-  p.add_argument("--subdivide", type=int, default=0,
-                 help="midpoint subdivision steps before displacing, x4 faces each (default 0)")
-  p.set_defaults(func=cmd_displace)
+  p.add_argument("--subdivide", type=_number(0, MAX_SUBDIVIDE, integer=True), default=0,
+                 help=f"midpoint subdivision steps before displacing, x4 faces each, "
+                      f"0..{MAX_SUBDIVIDE} (default 0)")
 
-  p = sub.add_parser("shade", help="lit rendering of a height map", description=cmd_shade.__doc__)
-  p.add_argument("height", metavar="HEIGHT", help="height map (.exr, .tif, .npy, .png)")
-  p.add_argument("-o", "--output", metavar="P.png", required=True, help="rendering (.png)")
+  p = _height_command(sub, common, cmd_shade, "lit rendering of a height map",
+                      ("P.png", "rendering (.png)"))
   _add_shade_options(p)
-  p.set_defaults(func=cmd_shade)
   return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-  """Runs `gdc` with argv (default sys.argv[1:]); returns the exit status."""
-  from PIL import Image  # pylint: disable=g-import-not-at-top
+def _height_command(sub, common, func, help_text: str, output: tuple[str, str],
+                    base: tuple[str, str] | None = None) -> argparse.ArgumentParser:
+  """A subcommand NAME [BASE] HEIGHT -o OUT [--units] that runs func (its docstring describes it)."""
+  p = sub.add_parser(func.__name__.removeprefix("cmd_"), help=help_text,
+                     description=func.__doc__, parents=[common])
+  if base is not None:
+    p.add_argument("base", metavar=base[0], help=base[1])
+  p.add_argument("height", metavar="HEIGHT", help="height map (.exr, .tif, .npy, .png)")
+  p.add_argument("-o", "--output", metavar=output[0], required=True, help=output[1])
+  _add_height_units_option(p)
+  p.set_defaults(func=func)
+  return p
 
+
+# ----------------------------------------------------------------------------
+# Entry point: one error handler (gdc_jax.errors.handle)
+
+
+class _Reported(io.FormatError):
+  """A known error, carried to errors.handle as its final one-line message."""
+
+
+def _subject(args) -> str:
+  """The file an error without a file name is about: the command's first input."""
+  for name in ("inputs", "base", "height"):
+    value = getattr(args, name, None)
+    if value:
+      return str(value[0] if isinstance(value, list) else value)
+  return PROG
+
+
+def error_message(error: BaseException, subject: str) -> str:
+  """One line '<file>: <reason>' for a known error; `subject` names the file if the error does not."""
+  if isinstance(error, MemoryError):
+    return (f"{subject}: out of memory; try a smaller input, --tile or --batch-size "
+            "(or fewer --subdivide steps)")
+  return errors.one_line(error, subject)
+
+
+def _is_known(error: BaseException) -> bool:
+  """Errors that are the user's to fix (or the machine's): one line, no traceback."""
+  checkpoint = sys.modules.get("gdc_jax.checkpoint")  # not loaded: no CheckpointError either
+  kinds = (CliError, io.FormatError, OSError, MemoryError)
+  return isinstance(error, kinds + ((checkpoint.CheckpointError,) if checkpoint else ()))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+  """Runs `gdc` with argv (default sys.argv[1:]); returns the exit status.
+
+  Ctrl-C exits 130 and SIGTERM 143 (the `with` blocks remove their
+  temporaries on the way out); a known error is one line, exit 1.
+  """
   args = build_parser().parse_args(argv)
-  pil_limit = Image.MAX_IMAGE_PIXELS
-  if getattr(args, "max_pixels", None) is not None:
-    Image.MAX_IMAGE_PIXELS = args.max_pixels  # Pillow warns above it and refuses above twice it
-  try:
-    return args.func(args)
-  except (CliError, io.FormatError, checkpoint.CheckpointError) as e:
-    print(f"{PROG}: error: {e}", file=sys.stderr)
-    return 1
-  finally:
-    Image.MAX_IMAGE_PIXELS = pil_limit  # a process-wide setting; main may run in-process
+
+  def run() -> int:
+    try:
+      return args.func(_resolve_defaults(args))
+    except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
+      if not _is_known(e):
+        raise
+      raise _Reported(error_message(e, _subject(args))) from e
+
+  return errors.handle(run, PROG, errors.debug_requested(args.debug))
 
 
 if __name__ == "__main__":

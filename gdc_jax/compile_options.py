@@ -12,8 +12,8 @@ see benchmarks/__init__.py):
   GDCNet w64 d16, one 256² image:      2.68 s → 2.09 s
   train step, default config (w64 d16, 16 × 96²):  51.5 s → 16.9 s
 
-So every jitted GDCNet computation (inference apply, train and eval steps)
-is compiled with :func:`compiler_options`, which turns the YNNPACK fusions
+So every jitted network computation (inference apply, train and eval
+steps, for GDCNet and the dilated architecture alike) is compiled with :func:`compiler_options`, which turns the YNNPACK fusions
 off for that computation only, through ``jax.jit(..., compiler_options=)``.
 The library sets no ``XLA_FLAGS``: other JAX code in the same process is
 untouched.

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import logging
 import os
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -214,21 +213,23 @@ class ImageSource:
 
 @dataclasses.dataclass(frozen=True)
 class PatchOptions:
-  """How training patches are drawn and augmented (config fields of the same name)."""
+  """How training patches are drawn and augmented (config fields of the same name).
 
-  patch: int = 96
-  mask_fraction: float = 0.9
-  patches_per_image: int = 1
-  augment_flips: bool = True
-  augment_rotations: bool = True
-  height_scale_min: float = 0.5
-  height_scale_max: float = 1.0
-  height_offset_max: float = 0.5
+  No defaults here: they live in experiments/configs/default.py.
+  """
+
+  patch: int
+  mask_fraction: float
+  patches_per_image: int
+  augment_flips: bool
+  augment_rotations: bool
+  height_scale_min: float
+  height_scale_max: float
+  height_offset_max: float
 
   @classmethod
   def from_config(cls, config) -> "PatchOptions":
-    get = config.get if hasattr(config, "get") else lambda k, d: getattr(config, k, d)
-    return cls(**{f.name: get(f.name, f.default) for f in dataclasses.fields(cls)})
+    return cls(**{f.name: config[f.name] for f in dataclasses.fields(cls)})
 
 
 def _rng(seed: int, *indices: int) -> np.random.Generator:
@@ -317,13 +318,13 @@ def train_batches(manifest: Manifest, config, *, start_step: int = 0, num_steps:
   if num_steps is None:
     num_steps = int(config.steps) - start_step
   source = ImageSource(manifest.split(split) or _no_split(manifest, split),
-                       cache_size=config.get("image_cache", 0))
+                       cache_size=config.image_cache)
   patch_at = _PatchAt(source, PatchOptions.from_config(config), int(config.seed),
                       config.batch, local_batch, process_index)
   positions = grain.MapDataset.range(start_step * local_batch,
                                      (start_step + max(num_steps, 0)) * local_batch)
-  read_options = grain.ReadOptions(num_threads=int(config.get("data_threads", 4)),
-                                   prefetch_buffer_size=int(config.get("data_prefetch", 64)))
+  read_options = grain.ReadOptions(num_threads=int(config.data_threads),
+                                   prefetch_buffer_size=int(config.data_prefetch))
   dataset = (positions.map(patch_at)
              .to_iter_dataset(read_options)
              .batch(local_batch, drop_remainder=True))
@@ -340,50 +341,36 @@ def _no_split(manifest: Manifest, split: str):
 
 def eval_set(manifest: Manifest, split: str = "val", crop: int | None = 256,
              max_images: int | None = None) -> dict[str, np.ndarray]:
-  """A fixed evaluation set: one crop (or the whole image) per sample of `split`.
+  """A fixed evaluation set: one crop (or the whole image) per sample of `split`, stacked.
 
-  The crop is `crop` × `crop`, centred on the centroid of the relief mask and
-  clipped to the image; no augmentation; gray = clip(round(h), 0, 255).
-  Samples whose crop holds no relief pixel are skipped (no metric is defined
-  on them).
+  The images are those of :func:`gdc_jax.evaluation.load_samples` (the loader
+  of every test set): a `crop` × `crop` window centred on the centroid of the
+  relief mask and clipped to the image, no augmentation, gray =
+  clip(round(h), 0, 255); samples whose crop holds no relief pixel are skipped.
 
   Args:
     manifest: the dataset.
     split: 'val' (default) or 'test'.
     crop: side of the crops in pixels; None or 0 for whole images.
-    max_images: keep the first this many samples (manifest order).
+    max_images: keep the first this many usable samples (manifest order).
 
   Returns:
     dict 'gray', 'truth', 'mask' float32 [N, C, C, 1] and 'ids' (list of str).
   """
+  from gdc_jax import evaluation  # pylint: disable=g-import-not-at-top  (evaluation reads data)
+
   samples = manifest.split(split) or _no_split(manifest, split)
-  if max_images:
-    samples = samples[:max_images]
-  grays, truths, masks, ids = [], [], [], []
-  for sample in samples:
-    height, mask = read_sample(sample)
-    h, w = height.shape
-    if crop:
-      if crop > h or crop > w:
-        raise DatasetError(f"eval crop {crop} is larger than the image {w}x{h} ({sample.height})")
-      rows, cols = np.nonzero(mask)
-      centre = (rows.mean(), cols.mean()) if rows.size else (h / 2, w / 2)
-      top = int(np.clip(round(centre[0] - crop / 2), 0, h - crop))
-      left = int(np.clip(round(centre[1] - crop / 2), 0, w - crop))
-      height = height[top:top + crop, left:left + crop]
-      mask = mask[top:top + crop, left:left + crop]
-    if mask.sum() < 4:
-      logging.warning("eval set: skipping %s (no relief pixel in the crop)", sample.id)
-      continue
-    truths.append(height)
-    grays.append(quantize.quantize(height))
-    masks.append(mask.astype(np.float32))
-    ids.append(sample.id)
-  if not ids:
+  images = evaluation.load_samples(samples, crop or None, "center", max_images or None)
+  if not images:
     raise DatasetError(f"{manifest.root / MANIFEST}: no {split!r} sample has relief pixels")
-  shapes = {t.shape for t in truths}
+  for image in images:
+    if crop and image.truth.shape != (crop, crop):
+      raise DatasetError(f"eval crop {crop} is larger than the image {image.name} "
+                         f"({image.truth.shape[1]}x{image.truth.shape[0]})")
+  shapes = {image.truth.shape for image in images}
   if len(shapes) > 1:
     raise DatasetError(f"{manifest.root / MANIFEST}: {split!r} images differ in size {shapes}; "
                        "set an eval crop")
   stack = lambda xs: np.stack(xs).astype(np.float32)[..., None]
-  return {"gray": stack(grays), "truth": stack(truths), "mask": stack(masks), "ids": ids}
+  return {"gray": stack([im.gray for im in images]), "truth": stack([im.truth for im in images]),
+          "mask": stack([im.mask for im in images]), "ids": [im.name for im in images]}

@@ -181,15 +181,18 @@ def load_folder(folder: str | os.PathLike, crop: int | None = None, anchor: str 
   return images
 
 
-def load_split(dataset_dir: str | os.PathLike, split: str = "test", crop: int | None = None,
-               anchor: str = "center", max_images: int | None = None) -> list[TestImage]:
-  """Test images from one split of a data_gen dataset (heights already in gray levels)."""
+def load_samples(samples: Sequence[Any], crop: int | None = None, anchor: str = "center",
+                 max_images: int | None = None) -> list[TestImage]:
+  """Test images of dataset samples (gdc_jax.data.Sample), in order: the one dataset loader.
+
+  Used by :func:`load_split` and by training-time validation
+  (gdc_jax.data.eval_set). Heights are already in gray levels; each is
+  cropped (:func:`crop_origin`) and quantized by :func:`make_test_image`.
+  Samples with no relief pixel in the crop are skipped with a warning;
+  `max_images` counts the images kept.
+  """
   from gdc_jax import data  # pylint: disable=g-import-not-at-top  (grain is heavy)
 
-  manifest = data.load_manifest(dataset_dir)
-  samples = manifest.split(split)
-  if not samples:
-    raise ValueError(f"{manifest.root}: no sample in split {split!r}")
   images = []
   for sample in samples:
     if max_images and len(images) >= max_images:
@@ -200,6 +203,19 @@ def load_split(dataset_dir: str | os.PathLike, split: str = "test", crop: int | 
       logging.warning("%s: skipped, no relief pixel in the crop", sample.id)
       continue
     images.append(image)
+  return images
+
+
+def load_split(dataset_dir: str | os.PathLike, split: str = "test", crop: int | None = None,
+               anchor: str = "center", max_images: int | None = None) -> list[TestImage]:
+  """Test images from one split of a data_gen dataset (heights already in gray levels)."""
+  from gdc_jax import data  # pylint: disable=g-import-not-at-top  (grain is heavy)
+
+  manifest = data.load_manifest(dataset_dir)
+  samples = manifest.split(split)
+  if not samples:
+    raise ValueError(f"{manifest.root}: no sample in split {split!r}")
+  images = load_samples(samples, crop, anchor, max_images)
   if not images:
     raise ValueError(f"{manifest.root}: no {split!r} sample has relief pixels")
   return images

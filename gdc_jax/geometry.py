@@ -13,7 +13,9 @@ Conventions (used by losses, metrics, baselines and export alike):
     (:func:`forward_mask`, :func:`interior_mask`) keep a value only where
     every pixel it reads is valid.
 
-All functions are pure jax.numpy and accept numpy arrays.
+All functions are pure jax.numpy and accept numpy arrays, except the mesh
+functions (heightfield_mesh, face normals), which are numpy float64 like
+the mesh coordinates they serve.
 """
 
 from __future__ import annotations
@@ -162,9 +164,19 @@ def heightfield_mesh(height, z_scale: float = 1.0, mask=None):
   return vertices, faces
 
 
-def face_normals(vertices, faces):
-  """Unit normals of triangles, n = (v1 − v0) × (v2 − v0) / ‖·‖, [F, 3]."""
-  vertices = jnp.asarray(vertices)
-  tri = vertices[jnp.asarray(faces)]
-  n = jnp.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-  return n / jnp.linalg.norm(n, axis=-1, keepdims=True)
+def face_area_normals(vertices, faces) -> np.ndarray:
+  """Area-weighted triangle normals, (v1 − v0) × (v2 − v0), [F, 3] float64 (numpy).
+
+  ‖n‖ = 2·area of the triangle; the direction follows the winding (counter-
+  clockwise seen from the tip of n). Vertex normals average these, so large
+  faces weigh more (gdc_jax.relief).
+  """
+  vertices = np.asarray(vertices, np.float64)
+  tri = vertices[np.asarray(faces)]
+  return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+
+def face_normals(vertices, faces) -> np.ndarray:
+  """Unit normals of triangles, n = (v1 − v0) × (v2 − v0) / ‖·‖, [F, 3] float64 (numpy)."""
+  n = face_area_normals(vertices, faces)
+  return n / np.linalg.norm(n, axis=-1, keepdims=True)

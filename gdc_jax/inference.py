@@ -1,22 +1,27 @@
-"""Restoring float height maps from 8-bit ones with a trained GDCNet, tiled.
+"""Restoring float height maps from 8-bit ones with a trained network, tiled.
 
     ĥ = h_g + clip(Φ(h_g), −c, c)      c = 0.5 − 1e-3 for the bounded model
 
-Tiling. An output pixel of GDCNet depends on the input within
-``radius = receptive_field(d) // 2 = 2d + 3`` pixels (2d + 3 convolutions of
-3×3). The image is cut into windows of one fixed shape (at most
-``tile × tile``, see "Window size") that overlap by ``2·halo`` with
-``halo = radius + HALO_MARGIN``; each window keeps only the pixels at least
-``halo`` from its inner edges, and the kept regions tile the image exactly.
+Φ is any architecture of gdc_jax.models (GDCNet or its dilated variant).
 
-Why ``halo = radius`` is exact: window padding corrupts the activations
-after l convolutions only within l pixels of an inner edge, and a kept pixel
-needs those activations only within (2d + 3 − l) pixels of itself; a kept
-pixel at least 2d + 3 pixels inside (the input pixel 2d + 3 away still in
-the window) never reads a corrupted one. HALO_MARGIN is 0, and a halo one
-pixel smaller breaks the agreement (both tested).
+Tiling. An output pixel depends on the input within ``radius =
+ModelConfig.radius = 3 + 2·Σ_i r_i`` pixels (r_i the dilation of block i;
+2d + 3 for GDCNet, whose 2d + 3 convolutions of 3×3 each reach one pixel).
+The image is cut into windows of one fixed shape (at most ``tile × tile``,
+see "Window size") that overlap by ``2·halo`` with ``halo = radius +
+HALO_MARGIN``; each window keeps only the pixels at least ``halo`` from its
+inner edges, and the kept regions tile the image exactly.
 
-Borders. GDCNet pads with zeros at *every* convolution ('SAME'), so the
+Why ``halo = radius`` is exact: a convolution of dilation r reaches r
+pixels, so window padding corrupts the activations after layers 1..l only
+within ρ_l = r_1 + … + r_l pixels of an inner edge, and a kept pixel needs
+those activations only within radius − ρ_l pixels of itself; a kept pixel at
+least `radius` pixels inside never reads a corrupted one. HALO_MARGIN is 0,
+and a halo one pixel smaller breaks the agreement (both tested, for both
+architectures: the outermost taps of every layer line up, so the input
+pixel `radius` away is read).
+
+Borders. The networks pad with zeros at *every* convolution ('SAME'), so the
 whole-image network sees zero activations beyond the image at every layer.
 Padding the input alone (even with the gray level that normalizes to 0)
 would not reproduce that: a hidden layer outside the image would hold
@@ -24,16 +29,17 @@ relu(bias), not 0. So windows are never padded: they are placed inside the
 image (the last window of a row or column is shifted back to end on the
 image border), and a window edge that lies on an image border is exactly
 where the whole-image network pads too. Every kept pixel has at least
-``halo ≥ radius`` window pixels beyond it towards each inner edge. Hence every kept pixel is computed from
-exactly the values the whole-image network uses, and tiled and whole-image
-results agree up to the summation order of the convolutions (float32
-rounding; tests/test_inference.py). An image smaller than a tile in some
-axis uses a window of the image's own size in that axis (one window).
+``halo ≥ radius`` window pixels beyond it towards each inner edge. Hence
+every kept pixel is computed from exactly the values the whole-image
+network uses, and tiled and whole-image results agree up to the summation
+order of the convolutions (float32 rounding; tests/test_inference.py). An
+image smaller than a tile in some axis uses a window of the image's own size
+in that axis (one window).
 
 Window size. Along each axis the windows shrink from ``tile`` to the
 smallest side that needs no more of them (:func:`window_size`), which cuts
-the computed overlap (1024² with tile 512: 9 windows of 399², 1.37× the
-image's pixels, instead of 9 of 512², 2.25×).
+the computed overlap (1024² with tile 512 at d = 16: 9 windows of 388²,
+1.29× the image's pixels, instead of 9 of 512², 2.25×).
 
 Compilation. All windows of one call share one shape, and the batches of
 one call share one size: at most ``batch_size`` windows, shrunk to the
@@ -44,10 +50,24 @@ window shape and batch size. It is compiled with
 :func:`gdc_jax.compile_options.compiler_options` (XLA's Eigen convolutions on
 CPU, which are faster here than its YNNPACK default).
 
+Self-ensemble (``ensemble=True``). The residual is averaged over the 8
+symmetries g of the square (the dihedral group D4: 4 rotations by 90°, each
+with or without a mirror):
+
+    Φ̄(h_g) = 1/8 · Σ_g g⁻¹(Φ(g(h_g)))
+
+Each g(h_g) is restored by the same tiling (a rotation by 90° swaps H and W:
+a second window shape, so one more compilation for a non-square image), the
+result mapped back by g⁻¹, and the clip below applied to the mean. It costs
+8 network passes (7.0× the time of a plain restore of a 256² image with the
+shipped w32 d8 weights; on 7 small reliefs it gained 0.33 dB PSNR and
+0.26° of capped mean normal error).
+
 Consistency. 0.5·tanh can reach exactly ±0.5 in float32, and h_g ± 0.5 is a
 rounding tie (half-to-even rounds 2.5 to 2 but 3.5 to 4). Clipping the
-residual to ±(0.5 − 1e-3) keeps round(ĥ) == h_g for every 8-bit h_g: the
-float32 spacing near 255 is 1.5e-5, far below the 1e-3 margin.
+residual (the ensemble's mean, too) to ±(0.5 − 1e-3) keeps round(ĥ) == h_g
+for every 8-bit h_g: the float32 spacing near 255 is 1.5e-5, far below the
+1e-3 margin.
 """
 
 from __future__ import annotations
@@ -66,15 +86,16 @@ from gdc_jax import models
 # with width 64, depth 16 on 2 CPU cores (python -m benchmarks.run, medians):
 # the cost per window pixel is about flat from 256² to 1024² windows, so a
 # larger tile mostly saves overlap (2·halo = 70 px at d = 16). A 1024² image
-# took 38.5 s with tile 768, batch 2 (4 windows of 555², 1.18× its pixels)
-# and 33.2 s with tile 1024, batch 1 (one window), at 1.31 / 1.65 GB peak
-# RSS; 3600×2500 takes 12 windows of 880×953 (1.12× its pixels) instead of
-# 24 of 690×672 (1.24×, tile 768 with the former 8-px halo margin). One
+# took 38.5 s with tile 768, batch 2 (4 windows of 555², 1.18× its pixels,
+# with the former 8-px halo margin; 547², 1.14× at margin 0) and 33.2 s with
+# tile 1024, batch 1 (one window), at 1.31 / 1.65 GB peak RSS; 3600×2500
+# takes 12 windows of 880×953 (1.12× its pixels) instead of 24 of 690×672
+# (1.24×, tile 768 with the former 8-px halo margin). One
 # window per call bounds the activations at about tile² · width · 4 bytes
 # per live layer.
 DEFAULT_TILE = 1024
 DEFAULT_BATCH_SIZE = 1
-# Extra overlap beyond the exact dependency radius 2d + 3 (pixels). 0: the
+# Extra overlap beyond the exact dependency radius (pixels). 0: the
 # radius is exact (module doc); each extra pixel costs 2 pixels of overlap
 # per window seam (3600×2500 at tile 1024: 1.118× its pixels at margin 0,
 # 1.146× at the former margin of 8).
@@ -94,9 +115,9 @@ class Window(NamedTuple):
   keep_hi: int
 
 
-def halo(depth: int) -> int:
-  """Overlap kept on each inner side of a window: receptive_field(d) // 2 + HALO_MARGIN."""
-  return models.receptive_field(depth) // 2 + HALO_MARGIN
+def halo(config) -> int:
+  """Overlap kept on each inner side of a window: the dependency radius + HALO_MARGIN."""
+  return as_model_config(config).radius + HALO_MARGIN
 
 
 def window_size(length: int, tile: int, halo_px: int) -> int:
@@ -104,8 +125,8 @@ def window_size(length: int, tile: int, halo_px: int) -> int:
 
   With n = ceil((L − 2·halo) / (tile − 2·halo)) windows, a side of
   ceil((L − 2·halo) / n) + 2·halo still covers L, and wastes less overlap
-  than windows of the full tile (a 1024-pixel axis takes 3 windows of 399
-  instead of 3 of 512 for tile 512, halo 43).
+  than windows of the full tile (a 1024-pixel axis takes 3 windows of 388
+  instead of 3 of 512 for tile 512, halo 35).
   """
   if length <= tile:
     return length
@@ -157,16 +178,18 @@ class Plan(NamedTuple):
     return len(self.rows) * len(self.cols)
 
 
-def plan_windows(height: int, width: int, depth: int, tile: int = DEFAULT_TILE,
+def plan_windows(height: int, width: int, config, tile: int = DEFAULT_TILE,
                  batch_size: int = DEFAULT_BATCH_SIZE, images: int = 1) -> Plan:
   """Windows and batch size for `images` images of height × width pixels.
+
+  config: the architecture (ModelConfig or its fields), for the halo.
 
   The batch size is shrunk to the fewest windows per call that keeps the
   number of calls: J windows in batches of at most B take ceil(J / B) calls,
   and ceil(J / calls) windows per call then pad at most calls − 1 windows
   (a single-window image runs alone, not beside a padded copy of itself).
   """
-  halo_px = halo(depth)
+  halo_px = halo(config)
   win_h, win_w = window_size(height, tile, halo_px), window_size(width, tile, halo_px)
   rows, cols = windows_1d(height, win_h, halo_px), windows_1d(width, win_w, halo_px)
   jobs = images * len(rows) * len(cols)
@@ -178,35 +201,85 @@ def plan_windows(height: int, width: int, depth: int, tile: int = DEFAULT_TILE,
 def _jitted_apply(config: models.ModelConfig):
   """One jitted Φ per architecture: (params, gray [B, h, w, 1]) → residual [B, h, w, 1]."""
   model = models.make_model(config)
-
-  def apply(params, gray):
-    residual = model.apply({"params": params}, gray)
-    if config.bounded:
-      residual = jnp.clip(residual, -RESIDUAL_CLIP, RESIDUAL_CLIP)
-    return residual
-
-  return compile_options.jit(apply)
+  return compile_options.jit(lambda params, gray: model.apply({"params": params}, gray))
 
 
 def as_model_config(config) -> models.ModelConfig:
   return config if isinstance(config, models.ModelConfig) else models.ModelConfig.from_config(config)
 
 
+def clip_residual(residual, config: models.ModelConfig) -> np.ndarray:
+  """Φ clipped to ±RESIDUAL_CLIP for a bounded model (so round(h_g + Φ) == h_g), else Φ."""
+  residual = np.asarray(residual, np.float32)
+  return np.clip(residual, -RESIDUAL_CLIP, RESIDUAL_CLIP) if config.bounded else residual
+
+
+def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
+                   progress: bool = False) -> np.ndarray:
+  """Φ of float32 images [N, H, W], window by window as `plan` says, [N, H, W] float32.
+
+  apply_fn(params, windows [B, win_h, win_w, 1] float32) → Φ [B, win_h, win_w, 1]
+  is called once per batch of plan.batch_size windows; each window's kept
+  region is written into the result (module doc, "Tiling").
+  """
+  win_h, win_w, batch_size = plan.win_h, plan.win_w, plan.batch_size
+  jobs = [(i, r, c) for i in range(len(images)) for r in plan.rows for c in plan.cols]
+  batches = [jobs[k:k + batch_size] for k in range(0, len(jobs), batch_size)]
+  residual = np.zeros(images.shape, np.float32)
+  iterator = batches
+  if progress and len(batches) > 1:
+    from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+    iterator = tqdm(batches, desc="restore", unit="batch", leave=False)
+  for batch in iterator:
+    stack = np.empty((batch_size, win_h, win_w, 1), np.float32)
+    for k, (i, r, c) in enumerate(batch):
+      stack[k, ..., 0] = images[i, r.start:r.start + win_h, c.start:c.start + win_w]
+    stack[len(batch):] = stack[0]  # fixed batch shape: one compilation
+    out = np.asarray(apply_fn(params, stack))
+    for k, (i, r, c) in enumerate(batch):
+      residual[i, r.keep_lo:r.keep_hi, c.keep_lo:c.keep_hi] = out[
+          k, r.keep_lo - r.start:r.keep_hi - r.start, c.keep_lo - c.start:c.keep_hi - c.start, 0]
+  return residual
+
+
+# The 8 symmetries of the square (D4): g_k = rotate by 90°·(k mod 4) ∘ mirror if k ≥ 4.
+DIHEDRAL = tuple(range(8))
+
+
+def dihedral(images: np.ndarray, k: int) -> np.ndarray:
+  """g_k(images) on the last two axes: mirror columns if k ≥ 4, then rotate 90°·(k mod 4)."""
+  images = images[..., ::-1] if k >= 4 else images
+  return np.rot90(images, k % 4, axes=(-2, -1))
+
+
+def dihedral_inverse(images: np.ndarray, k: int) -> np.ndarray:
+  """g_k⁻¹(images): rotate back by 90°·(k mod 4), then undo the mirror."""
+  images = np.rot90(images, -(k % 4), axes=(-2, -1))
+  return images[..., ::-1] if k >= 4 else images
+
+
 def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
-            batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, mask=None) -> np.ndarray:
+            batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, mask=None,
+            apply_fn=None, ensemble: bool = False) -> np.ndarray:
   """ĥ = h_g + Φ(h_g) for one image or a batch, by tiled, batched inference.
 
   Args:
     gray: 8-bit height maps in gray levels, [H, W] or [N, H, W], uint8 or
       float (values as gray levels, 0..255).
-    params: GDCNet params (the 'params' collection).
+    params: the network's params (the 'params' collection), passed to apply_fn.
     config: the architecture, a ModelConfig or a ConfigDict/mapping with its fields.
-    tile: window side in pixels (> 2·halo(depth)); memory grows with
+    tile: window side in pixels (> 2·halo); memory grows with
       batch_size · tile² · width.
     batch_size: most windows per call of the network (see plan_windows).
     progress: show a tqdm bar when there is more than one batch.
     mask: optional validity, same shape as gray (bool); outside it the
       residual is 0, i.e. ĥ = h_g. The network still sees every pixel.
+    apply_fn: Φ of a batch of windows, (params, [B, h, w, 1] float32) →
+      [B, h, w, 1], unclipped; default the jitted Flax model of `config`.
+      Another implementation of the same network (benchmarks' torch peer)
+      runs through exactly this tiling and clip.
+    ensemble: average Φ over the 8 flips and rotations (module doc,
+      "Self-ensemble"); 8× the network time.
 
   Returns:
     float32 ĥ with the shape of gray. For a bounded model round(ĥ) == h_g
@@ -236,28 +309,16 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
     if mask.shape != gray.shape:
       raise ValueError(f"mask shape {mask.shape} differs from gray shape {gray.shape}")
     mask = mask[None] if single else mask
+  if apply_fn is None:
+    apply_fn, params = _jitted_apply(config), jax.device_put(params)
 
-  plan = plan_windows(height, width, config.depth, tile, batch_size, n)
-  win_h, win_w, batch_size = plan.win_h, plan.win_w, plan.batch_size
-  jobs = [(i, r, c) for i in range(n) for r in plan.rows for c in plan.cols]
-  batches = [jobs[k:k + batch_size] for k in range(0, len(jobs), batch_size)]
-
-  apply = _jitted_apply(config)
-  params = jax.device_put(params)
   residual = np.zeros(images.shape, np.float32)
-  iterator = batches
-  if progress and len(batches) > 1:
-    from tqdm import tqdm  # pylint: disable=g-import-not-at-top
-    iterator = tqdm(batches, desc="restore", unit="batch", leave=False)
-  for batch in iterator:
-    stack = np.empty((batch_size, win_h, win_w, 1), np.float32)
-    for k, (i, r, c) in enumerate(batch):
-      stack[k, ..., 0] = images[i, r.start:r.start + win_h, c.start:c.start + win_w]
-    stack[len(batch):] = stack[0]  # fixed batch shape: one compilation
-    out = np.asarray(apply(params, stack))
-    for k, (i, r, c) in enumerate(batch):
-      residual[i, r.keep_lo:r.keep_hi, c.keep_lo:c.keep_hi] = out[
-          k, r.keep_lo - r.start:r.keep_hi - r.start, c.keep_lo - c.start:c.keep_hi - c.start, 0]
+  symmetries = DIHEDRAL if ensemble else DIHEDRAL[:1]
+  for k in symmetries:
+    moved = dihedral(images, k)
+    plan = plan_windows(*moved.shape[1:], config, tile, batch_size, n)
+    residual += dihedral_inverse(tiled_residual(moved, plan, apply_fn, params, progress), k)
+  residual = clip_residual(residual / np.float32(len(symmetries)), config)
   if mask is not None:
     residual = np.where(mask, residual, np.float32(0.0))
   restored = images + residual
@@ -268,5 +329,5 @@ def restore_whole(gray, params, config) -> np.ndarray:
   """ĥ of one [H, W] image in a single network call (reference for tests; memory ∝ H·W)."""
   config = as_model_config(config)
   gray = np.asarray(gray, np.float32)
-  residual = np.asarray(_jitted_apply(config)(params, gray[None, ..., None]))[0, ..., 0]
-  return gray + residual
+  residual = _jitted_apply(config)(params, gray[None, ..., None])[0, ..., 0]
+  return gray + clip_residual(residual, config)

@@ -9,11 +9,17 @@ with arrays [B, H, W, 1] (or [B, H, W]) in gray levels:
 The restored height is ĥ = h_g + Φ(h_g). Each loss is a mean over the valid
 values it is defined on (pixels, forward-difference grid or interior), so
 values are comparable across patch sizes; the paper writes sums.
+
+A training loss is named by a spec: one name ('normal') or a weighted sum of
+them ('normal+0.01*laplacian', weights finite and >= 0, default 1), parsed by
+:func:`parse_loss_spec` and built by :func:`weighted_loss`.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+import math
+import re
+from typing import Callable, Sequence
 
 import jax.numpy as jnp
 
@@ -35,9 +41,31 @@ def _masked_mean(values, valid):
   return jnp.sum(values * valid) / jnp.maximum(jnp.sum(valid), 1.0)
 
 
+def _check_batch_shapes(**arrays) -> None:
+  """Each array must be [B, H, W] (after the channel squeeze) with H, W ≥ 2, all one shape.
+
+  Shapes are static under jit, so this raises at trace time, naming the
+  argument: a single [H, W, 1] image would otherwise be read as H images of
+  W × 1 pixels, whose normals are empty and whose mean is NaN.
+  """
+  shapes = {}
+  for name, x in arrays.items():
+    if x.ndim != 3 or min(x.shape[1:]) < 2:
+      hint = "; for one image add a batch axis (x[None])" if x.ndim in (2, 3) else ""
+      raise ValueError(f"losses: {name} must be [B, H, W, 1] or [B, H, W] with H, W >= 2, got "
+                       f"shape {tuple(x.shape)}{hint}")
+    shapes[name] = tuple(x.shape)
+  if len(set(shapes.values())) > 1:
+    raise ValueError(f"losses: shapes differ: {shapes}")
+
+
 def _prepare(residual_pred, gray, truth, mask):
   residual_pred, gray, truth = map(_squeeze_channel, (residual_pred, gray, truth))
   mask = None if mask is None else _squeeze_channel(mask).astype(bool)
+  arrays = {"residual_pred": residual_pred, "gray": gray, "truth": truth}
+  if mask is not None:
+    arrays["mask"] = mask
+  _check_batch_shapes(**arrays)
   return gray + residual_pred, truth, mask
 
 
@@ -84,3 +112,45 @@ def get_loss(name: str) -> LossFn:
     return LOSSES[name]
   except KeyError:
     raise ValueError(f"unknown loss {name!r}; choose one of {sorted(LOSSES)}") from None
+
+
+_TERM = re.compile(r"\s*(?:([0-9.eE+-]+)\s*\*\s*)?([a-z_]+)\s*")
+
+
+def parse_loss_spec(spec: str) -> tuple[tuple[float, str], ...]:
+  """'normal+0.01*laplacian' → ((1.0, 'normal'), (0.01, 'laplacian')): (weight, name) terms.
+
+  Raises:
+    ValueError: an unknown loss name, a malformed term, or a weight that is
+      not a finite number >= 0; the message quotes the spec.
+  """
+  terms = []
+  for text in re.split(r"(?<![0-9][eE])\+", str(spec)) if spec else [""]:
+    match = _TERM.fullmatch(text)
+    if match is None:
+      raise ValueError(f"loss spec {spec!r}: cannot read the term {text.strip()!r}; write e.g. "
+                       "'normal' or 'normal+0.01*laplacian'")
+    weight_text, name = match.groups()
+    try:
+      weight = 1.0 if weight_text is None else float(weight_text)
+    except ValueError:
+      weight = math.nan
+    if not (math.isfinite(weight) and weight >= 0):
+      raise ValueError(f"loss spec {spec!r}: weight {weight_text!r} of {name!r} is not a finite "
+                       "number >= 0")
+    get_loss(name)  # raises for an unknown name
+    terms.append((weight, name))
+  return tuple(terms)
+
+
+def weighted_loss(terms: Sequence[tuple[float, str]]) -> LossFn:
+  """loss(Φ, h_g, h_o, mask) = Σ w · L_name over `terms`; a lone weight-1 term is that loss itself."""
+  terms = tuple((float(w), name) for w, name in terms)
+  if len(terms) == 1 and terms[0][0] == 1.0:
+    return get_loss(terms[0][1])
+
+  def combined(residual_pred, gray, truth, mask=None):
+    return sum(w * get_loss(name)(residual_pred, gray, truth, mask) for w, name in terms)
+
+  combined.__name__ = "+".join(f"{w:g}*{name}" for w, name in terms)
+  return combined

@@ -16,8 +16,24 @@ BAD_ANGLE_DEG = 10.0
 BAD_FACE_PENALTY_DEG = 90.0
 
 
+def check_single_maps(estimate, truth, mask=None, min_side: int = 1) -> None:
+  """Raises a ValueError unless estimate, truth (and mask) are one [H, W] map each, of one shape."""
+  arrays = {"estimate": np.shape(estimate), "truth": np.shape(truth)}
+  if mask is not None:
+    arrays["mask"] = np.shape(mask)
+  for name, shape in arrays.items():
+    if len(shape) != 2 or min(shape) < min_side:
+      hint = "; metrics take one map at a time (loop over a batch, squeeze a channel)" \
+          if len(shape) > 2 else ""
+      raise ValueError(f"metrics: {name} must be one [H, W] map with sides >= {min_side}, got "
+                       f"shape {shape}{hint}")
+  if len(set(arrays.values())) > 1:
+    raise ValueError(f"metrics: shapes differ: {arrays}")
+
+
 def mse(estimate, truth, mask=None) -> float:
   """Mean squared error over valid pixels (gray levels²)."""
+  check_single_maps(estimate, truth, mask)
   err = np.square(np.asarray(estimate, np.float64) - np.asarray(truth, np.float64))
   if mask is not None:
     mask = np.asarray(mask, bool)
@@ -62,6 +78,7 @@ def normal_errors(estimate, truth, mask=None, z_scale: float = 1.0,
     max_deg: the largest θ,
     bad_percent: percentage of faces with θ ≥ 10° ("bad points").
   """
+  check_single_maps(estimate, truth, mask, min_side=2)
   angles = np.asarray(face_angles_deg(estimate, truth, z_scale), np.float64)
   if mask is not None:
     valid = np.asarray(geometry.face_grid_mask(np.asarray(mask, bool)))

@@ -1,4 +1,4 @@
-"""GDCNet: the residual network of the paper (its Fig. 2), in Flax Linen.
+"""GDCNet: the residual network of the paper (its Fig. 2), and a dilated variant, in Flax Linen.
 
     x = (h_g − input_offset) · input_scale                       [B, H, W, 1]
     y0 = conv_head(x)                                            [B, H, W, C]
@@ -32,33 +32,64 @@ linear range rather than near saturation.
 Parameter count of the default (d = 16, width 64): 1,219,841
   head 1→64: 640; 16 blocks × 2 × (9·64·64 + 64) = 1,181,696;
   body 64→64: 36,928; output 64→1: 577.
+
+DilatedNet (architecture 'dilated'): GDCNet with both 3×3 convolutions of
+block i dilated by r_i = dilations[i mod len(dilations)] (taps r_i pixels
+apart, 'SAME' zero padding of r_i). Same head, body, global skip, bound,
+parameters and FLOPs as GDCNet of the same width and depth; only the reach
+of a block grows, from 2 to 2·r_i pixels:
+
+    radius = 3 + 2·Σ_i r_i          receptive field = 2·radius + 1
+
+(GDCNet is the case r_i = 1: 4d + 7.) w32 d8 with dilations (1, 2, 4, 8):
+127 × 127 pixels instead of GDCNet's 39 × 39, at the same FLOPs. XLA's CPU
+convolutions run dilated taps somewhat slower (restore of w32 d8 on the
+2-core CPU, interleaved calls: 1.15× GDCNet's time at 256², 1.26× at
+1024², minima; benchmarks.run --architectures). Both networks are
+translation-equivariant convolutions with zero padding at every layer, so
+gdc_jax.inference tiles both exactly with a halo of `radius` (63 px for the
+w32 d8 above, 19 for GDCNet: more overlap on images larger than a tile).
+
+Architectures are selected by :class:`ModelConfig`'s ``architecture``
+(``ARCHITECTURES``); a model.json written before the field existed loads as
+'gdcnet'.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 RESIDUAL_BOUND = 0.5
+ARCHITECTURES = ("gdcnet", "dilated")
 
 
-def receptive_field(depth: int) -> int:
-  """Side of the receptive field in pixels: 2·(2d + 3) + 1 = 4d + 7."""
-  return 4 * depth + 7
+def block_dilations(depth: int, dilations: Sequence[int] = ()) -> tuple[int, ...]:
+  """Dilation of each of the d blocks: dilations cycled over depth, all 1 when empty."""
+  cycle = tuple(dilations) or (1,)
+  return tuple(int(cycle[i % len(cycle)]) for i in range(depth))
+
+
+def dependency_radius(depth: int, dilations: Sequence[int] = ()) -> int:
+  """Pixels an output depends on in each direction: 3 + 2·Σ_i r_i (head, body, output: 1 each)."""
+  return 3 + 2 * sum(block_dilations(depth, dilations))
 
 
 class ResidualBlock(nn.Module):
-  """y + conv(relu(conv(y))), EDSR-style, no batch norm."""
+  """y + conv(relu(conv(y))), EDSR-style, no batch norm; 3×3 taps `dilation` pixels apart."""
 
   width: int
+  dilation: int = 1
   dtype: jnp.dtype = jnp.float32
 
   @nn.compact
   def __call__(self, y):
-    conv = lambda name: nn.Conv(self.width, (3, 3), padding="SAME", dtype=self.dtype, name=name)
+    conv = lambda name: nn.Conv(self.width, (3, 3), padding="SAME",
+                                kernel_dilation=(self.dilation,) * 2, dtype=self.dtype, name=name)
     z = conv("conv0")(y)
     z = nn.relu(z)
     z = conv("conv1")(z)
@@ -95,8 +126,8 @@ class GDCNet(nn.Module):
         features, (3, 3), padding="SAME", dtype=self.dtype, name=name, **kw)
     y0 = conv("head")(x)
     y = y0
-    for i in range(self.depth):
-      y = ResidualBlock(self.width, dtype=self.dtype, name=f"block{i}")(y)
+    for i, dilation in enumerate(self.block_dilations()):
+      y = ResidualBlock(self.width, dilation, dtype=self.dtype, name=f"block{i}")(y)
     y = conv("body")(y) + y0
     out = conv("output", features=1, kernel_init=nn.initializers.zeros,
                bias_init=nn.initializers.zeros)(y)
@@ -105,36 +136,89 @@ class GDCNet(nn.Module):
       out = RESIDUAL_BOUND * jnp.tanh(out)
     return out
 
+  def block_dilations(self) -> tuple[int, ...]:
+    return block_dilations(self.depth)
+
+
+class DilatedNet(GDCNet):
+  """GDCNet whose block i convolves with dilation dilations[i mod len] (module doc).
+
+  Attributes (beyond GDCNet's):
+    dilations: the cycle of block dilations, e.g. (1, 2, 4, 8).
+  """
+
+  dilations: Sequence[int] = (1, 2, 4, 8)
+
+  def block_dilations(self) -> tuple[int, ...]:
+    return block_dilations(self.depth, self.dilations)
+
 
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
-  """The fields of a config that define the architecture (checked on restore)."""
+  """The fields of a config that define the network (recorded in model.json, checked on restore).
+
+  architecture: 'gdcnet' (the paper's) or 'dilated' (:class:`DilatedNet`);
+    the default, so a model.json without the field is a GDCNet.
+  dilations: DilatedNet's cycle of block dilations (positive ints, a list
+    from JSON becomes a tuple); stored as () for 'gdcnet', whose blocks are
+    undilated, so two configs are equal exactly when their networks are.
+  """
 
   width: int = 64
   depth: int = 16
   bounded: bool = True
   input_offset: float = 127.5
   input_scale: float = 1.0 / 32.0
+  architecture: str = "gdcnet"
+  dilations: tuple[int, ...] = ()
+
+  def __post_init__(self):
+    if self.architecture not in ARCHITECTURES:
+      raise ValueError(f"model config: architecture {self.architecture!r} is not one of "
+                       f"{ARCHITECTURES}")
+    if int(self.width) < 1 or int(self.depth) < 1:
+      raise ValueError(f"model config: width {self.width} and depth {self.depth} must be >= 1")
+    dilations = tuple(int(r) for r in self.dilations) if self.architecture == "dilated" else ()
+    if self.architecture == "dilated" and (not dilations or min(dilations) < 1):
+      raise ValueError(f"model config: architecture 'dilated' needs positive dilations, "
+                       f"got {self.dilations!r}")
+    object.__setattr__(self, "dilations", dilations)
 
   @classmethod
   def from_config(cls, config) -> "ModelConfig":
-    """From an ml_collections ConfigDict (or mapping) with these fields, others ignored."""
-    get = config.get if hasattr(config, "get") else lambda k, d: getattr(config, k, d)
-    fields = {f.name: get(f.name, f.default) for f in dataclasses.fields(cls)}
-    return cls(**fields)
+    """From an ml_collections ConfigDict (or mapping) that has every field (others ignored)."""
+    names = [f.name for f in dataclasses.fields(cls)]
+    missing = [name for name in names if name not in config]
+    if missing:
+      raise ValueError(f"config lacks the model field(s) {missing} "
+                       "(experiments/configs/default.py defines them all)")
+    return cls(**{name: config[name] for name in names})
 
   def to_dict(self) -> dict:
     return dataclasses.asdict(self)
 
+  @property
+  def radius(self) -> int:
+    """Dependency radius of an output pixel (pixels): 3 + 2·Σ_i r_i."""
+    return dependency_radius(self.depth, self.dilations)
+
+
+def receptive_field(config: ModelConfig) -> int:
+  """Side of the receptive field in pixels: 2·radius + 1 (4d + 7 for GDCNet)."""
+  return 2 * config.radius + 1
+
 
 def make_model(config, dtype=jnp.float32) -> GDCNet:
-  """GDCNet from a ModelConfig, a ConfigDict or a mapping with width/depth/bounded."""
+  """The network of a ModelConfig (or of a ConfigDict/mapping with its fields)."""
   cfg = config if isinstance(config, ModelConfig) else ModelConfig.from_config(config)
-  return GDCNet(width=cfg.width, depth=cfg.depth, bounded=cfg.bounded,
+  common = dict(width=cfg.width, depth=cfg.depth, bounded=cfg.bounded,
                 input_offset=cfg.input_offset, input_scale=cfg.input_scale, dtype=dtype)
+  if cfg.architecture == "dilated":
+    return DilatedNet(dilations=cfg.dilations, **common)
+  return GDCNet(**common)
 
 
-def init_params(model: GDCNet, rng: jax.Array, patch: int = 32):
+def init_params(model: nn.Module, rng: jax.Array, patch: int = 32):
   """Initial parameters (the 'params' collection) for a model."""
   return model.init(rng, jnp.zeros((1, patch, patch, 1), jnp.float32))["params"]
 

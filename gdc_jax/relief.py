@@ -1,18 +1,29 @@
 """From height maps to objects: printable relief solids and displaced meshes.
 
-Relief solid (for slicers and CNC software). The top surface is the height
-field mesh of :func:`gdc_jax.geometry.heightfield_mesh`, lifted by the base
-thickness; the solid is closed by four walls down to z = 0 and a flat bottom
-fanned from one centre vertex:
+Relief solid (for slicers and CNC software). The top surface triangulates
+grid points (i, j) of the height map, lifted by the base thickness; the
+solid is closed by four walls down to z = 0 and a flat bottom fanned from
+one centre vertex:
 
-    top:    H·W vertices  (x, y, z) = (s·j, s·(H − 1 − i), base + z_scale·h[i, j])
-    bottom: 2·(H + W) − 4 boundary vertices at z = 0, plus 1 centre vertex
-    faces:  2·(H − 1)·(W − 1) top + 2·B wall + B bottom,   B = 2·(H + W) − 4
+    top:    V points        (x, y, z) = (s·j, s·(H − 1 − i), base + z_scale·h[i, j])
+    bottom: the B points of the top on the image border, at z = 0, plus 1 centre vertex
+    faces:  F top + 2·B wall + B bottom
 
 with s the pixel size. Rows are flipped (y = H − 1 − i) so that the solid
 seen from +z reads like the image (image rows run downwards, y runs up);
-the face winding is flipped with them so every normal points outwards. The
-surface alone (``surface_only``) is the top without the base offset.
+every normal points outwards. The surface alone (``surface_only``) is the
+top without the base offset.
+
+The top surface is either
+  * the full grid (``max_error = 0``): V = H·W, F = 2·(H − 1)·(W − 1), the
+    mesh of :func:`gdc_jax.geometry.heightfield_mesh`, B = 2·(H + W) − 4; or
+  * error-bounded (``max_error > 0``): pydelatin's greedy Delaunay
+    triangulation of the height map (Garland and Heckbert 1995, the "hmm"
+    tool), which inserts grid points until the surface, linearly
+    interpolated over each triangle, is within max_error of z_scale·h at
+    *every* pixel. Its corners are grid corners and its border vertices lie
+    on the image edges; the walls are built from exactly those border
+    vertices in order around the image, so the solid stays closed.
 
 Displacement (the paper's bottle, Fig. 13): every vertex of a base mesh
 moves along its unit vertex normal by amount · h(u, v) / 255, with h
@@ -30,20 +41,67 @@ import numpy as np
 
 from gdc_jax import geometry
 
+# pydelatin works in float32: its bound is tightened by this fraction of the
+# largest |height| (about 8 float32 ulps) so the float64 surface honours it.
+FLOAT32_MARGIN = 1e-6
 
-def boundary_indices(rows: int, cols: int) -> np.ndarray:
-  """Grid indices i·W + j of the border, once around: top row, right column, bottom, left."""
-  idx = np.arange(rows * cols).reshape(rows, cols)
-  return np.concatenate([idx[0, :-1], idx[:-1, -1], idx[-1, :0:-1], idx[:0:-1, 0]])
+
+def boundary_ring(points, rows: int, cols: int) -> np.ndarray:
+  """Indices of the points on the image border, once around.
+
+  points: [V, 2] grid positions (row i, column j). The order is the top row
+  (i = 0, j rising), the right column (j = W − 1, i rising), the bottom row
+  (j falling) and the left column (i falling), i.e. by the distance along
+  the border from (0, 0); each corner comes once. For the full grid (points
+  row-major) this is the top row, right column, bottom, left.
+  """
+  i, j = np.asarray(points).T
+  along = np.select(
+      [i == 0, j == cols - 1, i == rows - 1, j == 0],
+      [j, (cols - 1) + i, (cols - 1) + (rows - 1) + (cols - 1 - j),
+       2 * (cols - 1) + (rows - 1) + (rows - 1 - i)], default=-1)
+  on_border = np.flatnonzero(along >= 0)
+  return on_border[np.argsort(along[on_border], kind="stable")]
 
 
 def relief_vertex_count(rows: int, cols: int, surface_only: bool = False) -> int:
-  """Vertices of :func:`relief_solid`: H·W (+ 2·(H + W) − 4 + 1 for the solid)."""
+  """Vertices of :func:`relief_solid` on the full grid: H·W (+ 2·(H + W) − 4 + 1 for the solid)."""
   return rows * cols + (0 if surface_only else 2 * (rows + cols) - 4 + 1)
 
 
+def surface_triangulation(height_gray, max_error_gray: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+  """Grid points and triangles of the top surface (see module docstring).
+
+  Args:
+    height_gray: [H, W] finite heights, H, W ≥ 2.
+    max_error_gray: largest vertical distance, in the units of height_gray,
+      between the triangulated surface and the height at any pixel; 0 keeps
+      every grid point (the exact mesh).
+
+  Returns:
+    points [V, 2] int64 (row i, column j) and faces [F, 3] int64, wound
+    counter-clockwise seen from +z in the solid's frame (x = j, y = H − 1 − i).
+  """
+  height = np.asarray(height_gray)
+  rows, cols = height.shape
+  tightened = max_error_gray - FLOAT32_MARGIN * float(np.max(np.abs(height), initial=0.0))
+  if max_error_gray <= 0 or tightened <= 0:
+    ii, jj = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    _, faces = geometry.heightfield_mesh(height)
+    # heightfield_mesh faces point up with y = i; the row flip mirrors them.
+    return np.stack([ii.ravel(), jj.ravel()], -1), np.ascontiguousarray(faces[:, ::-1])
+  from pydelatin import Delatin  # pylint: disable=g-import-not-at-top
+
+  tin = Delatin(np.ascontiguousarray(height, np.float32), max_error=tightened)
+  xyz = tin.vertices  # (x = j, y = H − 1 − i, z = h), counter-clockwise triangles
+  points = np.stack([rows - 1 - np.round(xyz[:, 1]), np.round(xyz[:, 0])], -1).astype(np.int64)
+  if not np.allclose(xyz[:, 2], height[points[:, 0], points[:, 1]], rtol=1e-6, atol=1e-4):
+    raise RuntimeError("pydelatin returned vertices in an unexpected frame (rows not flipped?)")
+  return points, tin.triangles.astype(np.int64)
+
+
 def relief_solid(height_gray, *, z_scale: float = 1.0, base: float = 1.0, pixel_size: float = 1.0,
-                 surface_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                 surface_only: bool = False, max_error: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
   """Closed relief solid (or its top surface) of a height map, see module docstring.
 
   Args:
@@ -52,34 +110,39 @@ def relief_solid(height_gray, *, z_scale: float = 1.0, base: float = 1.0, pixel_
     base: thickness under the lowest possible level (mesh units, > 0 for a solid).
     pixel_size: mesh units between neighbouring pixels.
     surface_only: only the top surface, z = z_scale·h (no base, walls, bottom).
+    max_error: largest vertical deviation of the top surface from
+      z_scale·h at any pixel, mesh units (the z of the export); 0 keeps the
+      full grid.
 
   Returns:
     vertices [V, 3] float64 and faces [F, 3] int64 with outward normals;
-    V = relief_vertex_count(H, W, surface_only).
+    V = relief_vertex_count(H, W, surface_only) on the full grid.
   """
   height = np.asarray(height_gray, np.float64)
   if height.ndim != 2 or min(height.shape) < 2:
     raise ValueError(f"a relief needs a [H, W] height map with H, W >= 2, got {height.shape}")
   if not np.all(np.isfinite(height)):
     raise ValueError("height map contains NaN or Inf")
+  if not (np.isfinite(max_error) and max_error >= 0):
+    raise ValueError(f"max_error must be a finite number >= 0, got {max_error}")
   rows, cols = height.shape
-  vertices, faces = geometry.heightfield_mesh(height, z_scale)
-  vertices[:, :2] *= pixel_size
-  vertices[:, 1] = (rows - 1) * pixel_size - vertices[:, 1]
-  faces = faces[:, ::-1]  # the row flip mirrors the surface; keep normals up
+  points, faces = surface_triangulation(height, max_error / z_scale)
+  i, j = points[:, 0], points[:, 1]
+  vertices = np.stack([pixel_size * j, pixel_size * (rows - 1 - i), z_scale * height[i, j]],
+                      -1).astype(np.float64)
   if surface_only:
-    return vertices, np.ascontiguousarray(faces)
+    return vertices, faces
   if base + z_scale * np.min(height) <= 0:
     raise ValueError(f"base thickness {base} leaves no solid under the lowest point "
                      f"(z = {base + z_scale * np.min(height):g})")
   vertices[:, 2] += base
-  ring = boundary_indices(rows, cols)
-  b = len(ring)
+  ring = boundary_ring(points, rows, cols)
+  b, top = len(ring), len(points)
   bottom = vertices[ring].copy()
   bottom[:, 2] = 0.0
   centre = np.array([[(cols - 1) * pixel_size / 2, (rows - 1) * pixel_size / 2, 0.0]])
-  bottom_idx = rows * cols + np.arange(b)
-  centre_idx = rows * cols + b
+  bottom_idx = top + np.arange(b)
+  centre_idx = top + b
   nxt = np.roll(np.arange(b), -1)
   # The ring runs clockwise seen from +z (after the row flip). Wall quad
   # between ring[k] → ring[k+1] and its bottom copies, wound outwards.
@@ -114,8 +177,7 @@ def shared_vertex_normals(vertices, faces) -> np.ndarray:
   faces = np.asarray(faces)
   _, position_id = np.unique(vertices, axis=0, return_inverse=True)
   position_id = position_id.reshape(-1)
-  tri = vertices[faces]
-  area_normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |·| = 2·area
+  area_normal = geometry.face_area_normals(vertices, faces)  # |·| = 2·area
   pooled = np.zeros((position_id.max() + 1, 3))
   for corner in range(3):
     np.add.at(pooled, position_id[faces[:, corner]], area_normal)

@@ -21,10 +21,20 @@ several hosts (``config.distributed``: the main calls
 ``jax.distributed.initialize()``; each process reads its slice of every
 global batch).
 
+The run trains on the dataset at ``config.dataset_dir`` (the mains make one
+with data_gen when the config leaves it empty: data_gen/ensure.py).
+
+Before anything in the workdir changes, the config is checked
+(:func:`check_config`: impossible values; :func:`check_resume`: a different
+architecture or dataset than the run already there is refused, a changed
+schedule is a warning), and the newest readable checkpoint is restored
+(gdc_jax.run_state). Only then is config.json written, and metrics.jsonl
+loses the rows after the restored step (a killed run wrote them; they are
+redone).
+
 Workdir layout (:func:`train_and_evaluate`):
   config.json          the config of the run
-  dataset/             the procedural dataset, when config.dataset_dir is empty
-  checkpoints/latest/  orbax CheckpointManager: train state + progress (resume)
+  checkpoints/latest/  orbax CheckpointManager: train state + progress (resume; gdc_jax.run_state)
   checkpoints/best/    the same at the best validation
   best_model/          gdc_jax.checkpoint.save_model export of the best params
   tensorboard/         TensorBoard event files (train/*, val/*)
@@ -34,10 +44,14 @@ Workdir layout (:func:`train_and_evaluate`):
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import functools
 import json
 import logging
 import math
+import os
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -55,14 +69,19 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from gdc_jax import checkpoint
 from gdc_jax import compile_options
 from gdc_jax import data
+from gdc_jax import early_stopping
+from gdc_jax import errors
 from gdc_jax import io
 from gdc_jax import losses
 from gdc_jax import metrics as metrics_lib
 from gdc_jax import models
+from gdc_jax import run_state
 
 DATA_AXIS = "data"
-# Early-stopping metrics and whether lower or higher is better.
-METRIC_MODES = {"loss": "min", "psnr_db": "max", "capped_mean_deg": "min", "mean_deg": "min"}
+CONFIG_JSON = "config.json"
+METRICS_JSONL = "metrics.jsonl"
+RESULTS_JSON = "results.json"
+SCHEDULES = ("constant", "cosine", "step")
 
 
 class NonFiniteError(FloatingPointError):
@@ -107,44 +126,42 @@ def make_schedule(config) -> optax.Schedule:
     cosine:   linear 0 → lr over warmup_steps, then cosine to lr·final_lr_fraction at `steps`
     step:     linear warm-up, then lr · decay_rate^⌊(t − warmup)/decay_steps⌋
   """
-  lr, warmup = float(config.lr), int(config.get("warmup_steps", 0))
-  name = config.get("schedule", "constant")
+  lr, warmup = float(config.lr), int(config.warmup_steps)
+  name = config.schedule
   if name == "constant":
     return optax.constant_schedule(lr)
   if name == "cosine":
     return optax.warmup_cosine_decay_schedule(
         0.0, lr, warmup_steps=warmup, decay_steps=max(int(config.steps), warmup + 1),
-        end_value=lr * float(config.get("final_lr_fraction", 0.0)))
+        end_value=lr * float(config.final_lr_fraction))
   if name == "step":
     decay = optax.exponential_decay(lr, transition_steps=int(config.decay_steps),
                                     decay_rate=float(config.decay_rate), staircase=True)
     if not warmup:
       return decay
     return optax.join_schedules([optax.linear_schedule(0.0, lr, warmup), decay], [warmup])
-  raise ValueError(f"unknown config.schedule {name!r}; use 'constant', 'cosine' or 'step'")
+  raise errors.ConfigError(f"config.schedule = {name!r}: use one of {SCHEDULES}")
 
 
 def make_optimizer(config) -> optax.GradientTransformation:
   """Adam with the config's β1, β2, ε (the paper's 0.9, 0.999, 1e-8) and schedule."""
   adam = optax.adam(make_schedule(config), b1=config.adam_b1, b2=config.adam_b2,
                     eps=config.adam_eps)
-  if config.get("grad_clip", 0.0):
+  if config.grad_clip:
     return optax.chain(optax.clip_by_global_norm(config.grad_clip), adam)
   return adam
 
 
-def make_loss_fn(name: str, height_weight: float = 0.0) -> losses.LossFn:
-  """loss(Φ, h_g, h_o, mask) = L_name + height_weight · L_height (Eq. 4–7)."""
-  base = losses.get_loss(name)
-  if not height_weight or name == "height":
-    return base
+def make_loss_fn(spec: str, height_weight: float = 0.0) -> losses.LossFn:
+  """loss(Φ, h_g, h_o, mask) = Σ w_i · L_i of the spec + height_weight · L_height (Eq. 4–7).
 
-  def combined(residual_pred, gray, truth, mask=None):
-    return (base(residual_pred, gray, truth, mask)
-            + height_weight * losses.height_loss(residual_pred, gray, truth, mask))
-
-  combined.__name__ = f"{name}_plus_{height_weight:g}_height"
-  return combined
+  `spec` is a loss name or a weighted sum such as 'normal+0.01*laplacian'
+  (losses.parse_loss_spec); height_weight is the older way to add the height term.
+  """
+  terms = losses.parse_loss_spec(spec)
+  if height_weight and spec != "height":
+    terms = terms + ((float(height_weight), "height"),)
+  return losses.weighted_loss(terms)
 
 
 def create_train_state(rng: jax.Array, model: nn.Module, optimizer: optax.GradientTransformation,
@@ -167,12 +184,123 @@ def residual_stats(residual, mask, saturation_threshold: float) -> dict[str, jax
 
 
 # ----------------------------------------------------------------------------
+# Checks before a run touches its workdir
+
+
+def _require(ok: bool, field: str, value: Any, need: str) -> None:
+  if not ok:
+    raise errors.ConfigError(f"config.{field} = {value!r}: {need}")
+
+
+def _finite(value) -> bool:
+  return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_config(config) -> None:
+  """Refuses impossible training configs, naming the field (errors.ConfigError).
+
+  Integers ≥ 1: batch, patch, steps, eval_every, log_every, eval_batch,
+  keep_checkpoints; warmup_steps in [0, steps] (the 'constant' schedule has
+  no warm-up: any count ≥ 0); lr finite and > 0; the
+  schedule, loss spec, early-stopping metric and model fields must be known.
+  """
+  for field in ("batch", "patch", "steps", "eval_every", "log_every", "eval_batch",
+                "keep_checkpoints"):
+    value = config[field]
+    _require(isinstance(value, int) and value >= 1, field, value, "need a whole number >= 1")
+  for field in ("eval_crop", "eval_max_images", "patience", "image_cache", "data_threads"):
+    _require(isinstance(config[field], int) and config[field] >= 0, field, config[field],
+             "need a whole number >= 0")
+  _require(isinstance(config.warmup_steps, int) and config.warmup_steps >= 0 and
+           (config.schedule == "constant" or config.warmup_steps <= config.steps),
+           "warmup_steps", config.warmup_steps, f"need 0 <= warmup_steps <= steps = {config.steps}")
+  _require(_finite(config.lr) and config.lr > 0, "lr", config.lr, "need a finite number > 0")
+  for field in ("height_weight", "grad_clip", "final_lr_fraction", "min_delta", "adam_eps",
+                "height_offset_max"):
+    _require(_finite(config[field]) and config[field] >= 0, field, config[field],
+             "need a finite number >= 0")
+  for field in ("adam_b1", "adam_b2", "mask_fraction"):
+    _require(_finite(config[field]) and 0 <= config[field] <= 1, field, config[field],
+             "need a number in [0, 1]")
+  _require(_finite(config.height_scale_min) and
+           0 < config.height_scale_min <= config.height_scale_max <= 1,
+           "height_scale_min", config.height_scale_min,
+           f"need 0 < height_scale_min <= height_scale_max = {config.height_scale_max} <= 1")
+  _require(config.schedule in SCHEDULES, "schedule", config.schedule, f"use one of {SCHEDULES}")
+  if config.schedule == "step":
+    _require(isinstance(config.decay_steps, int) and config.decay_steps >= 1, "decay_steps",
+             config.decay_steps, "need a whole number >= 1")
+  _require(config.early_stopping_metric in early_stopping.METRIC_MODES, "early_stopping_metric",
+           config.early_stopping_metric, f"use one of {sorted(early_stopping.METRIC_MODES)}")
+  try:
+    losses.parse_loss_spec(config.loss)
+    models.ModelConfig.from_config(config)
+  except ValueError as e:
+    raise errors.ConfigError(f"config: {e}") from e
+
+
+# Fields that make a checkpoint unusable when changed (the train state's
+# shapes or what it was trained on); a resume with other values is refused.
+RUN_IDENTITY = ("dataset_dir",) + tuple(f.name for f in dataclasses.fields(models.ModelConfig))
+SCHEDULE_FIELDS = ("steps", "schedule", "lr", "warmup_steps", "final_lr_fraction", "decay_steps",
+                   "decay_rate")
+
+
+def _changes(before: dict, after: dict, fields) -> list[str]:
+  return [f"{k} {before.get(k)!r} → {after.get(k)!r}" for k in fields
+          if json.dumps(before.get(k)) != json.dumps(after.get(k))]
+
+
+def check_resume(config, workdir: Path) -> None:
+  """Compares config with <workdir>/config.json of an earlier run (when there is one).
+
+  A changed dataset_dir, architecture or width (RUN_IDENTITY), or grad_clip
+  switched on or off (another optimizer state), is a ConfigError naming the
+  fields, raised before anything is written. A changed schedule
+  (SCHEDULE_FIELDS) or any other field is logged as a warning that says
+  what changes from the resumed step on.
+  """
+  path = workdir / CONFIG_JSON
+  if not path.is_file():
+    return
+  before, after = io.read_json(path), json.loads(json.dumps(_to_dict(config)))
+  if not isinstance(before, dict):
+    raise io.FormatError(f"{path}: not a JSON object")
+  for record in (before, after):  # one folder however it is spelled
+    if record.get("dataset_dir"):
+      record["dataset_dir"] = os.path.realpath(record["dataset_dir"])
+  wrong = _changes(before, after, RUN_IDENTITY)
+  if bool(before.get("grad_clip")) != bool(after.get("grad_clip")):
+    wrong.append(f"grad_clip {before.get('grad_clip')!r} → {after.get('grad_clip')!r} (another "
+                 "optimizer state)")
+  if wrong:
+    raise errors.ConfigError(
+        f"{path}: this workdir holds a run with another config ({'; '.join(wrong)}); its "
+        "checkpoints cannot be resumed with it. Use a new --workdir, or the earlier values")
+  schedule = _changes(before, after, SCHEDULE_FIELDS)
+  if schedule:
+    logging.warning("%s: resuming with a changed schedule (%s): from the resumed step on, the "
+                    "learning rate follows the new schedule over the new step count",
+                    workdir, "; ".join(schedule))
+  others = sorted((set(before) | set(after)) - set(SCHEDULE_FIELDS) - set(RUN_IDENTITY)
+                  - {"grad_clip"})
+  generate = _changes(before, after, [k for k in others if k.startswith("generate_")])
+  if generate:
+    logging.warning("%s: changed %s; the run keeps training on its dataset %s, made before",
+                    workdir, "; ".join(generate), after.get("dataset_dir"))
+  rest = _changes(before, after, [k for k in others if not k.startswith("generate_")])
+  if rest:
+    logging.warning("%s: resuming with changed fields (%s); they apply from the resumed step on",
+                    workdir, "; ".join(rest))
+
+
+# ----------------------------------------------------------------------------
 # Steps (pure; the caller jits them)
 
 
 def train_step(state: TrainState, batch: dict, *, model: nn.Module,
                optimizer: optax.GradientTransformation, loss_fn: losses.LossFn,
-               saturation_threshold: float = 0.49) -> tuple[TrainState, dict]:
+               saturation_threshold: float) -> tuple[TrainState, dict]:
   """One Adam step on a batch; returns the new state and scalar metrics.
 
   Args:
@@ -242,8 +370,8 @@ def jit_train_step(config, model, optimizer, mesh):
   replicated = NamedSharding(mesh, P())
   step = functools.partial(
       train_step, model=model, optimizer=optimizer,
-      loss_fn=make_loss_fn(config.loss, config.get("height_weight", 0.0)),
-      saturation_threshold=config.get("saturation_threshold", 0.49))
+      loss_fn=make_loss_fn(config.loss, config.height_weight),
+      saturation_threshold=config.saturation_threshold)
   return compile_options.jit(step, in_shardings=(replicated, NamedSharding(mesh, P(DATA_AXIS))),
                              out_shardings=(replicated, replicated), donate_argnums=0)
 
@@ -251,7 +379,7 @@ def jit_train_step(config, model, optimizer, mesh):
 def jit_eval_step(config, model, mesh):
   """eval_step jitted with the config's loss; outputs replicated (every host gets all)."""
   step = functools.partial(eval_step, model=model,
-                           loss_fn=make_loss_fn(config.loss, config.get("height_weight", 0.0)))
+                           loss_fn=make_loss_fn(config.loss, config.height_weight))
   replicated = NamedSharding(mesh, P())
   return compile_options.jit(step, in_shardings=(replicated, NamedSharding(mesh, P(DATA_AXIS))),
                              out_shardings=replicated)
@@ -262,13 +390,14 @@ def jit_eval_step(config, model, mesh):
 
 
 def evaluate(params, eval_data: dict, eval_fn: Callable, batch_size: int,
-             sharding: NamedSharding, saturation_threshold: float = 0.49) -> dict[str, float]:
+             sharding: NamedSharding, saturation_threshold: float) -> dict[str, float]:
   """Validation metrics of `params` on a fixed set (see data.eval_set).
 
   The set is cut into batches of `batch_size` images (the last one padded by
-  repeating an image, not counted). Per image: the loss, PSNR of
-  ĥ = h_g + Φ against h_o on the mask (peak 255) and the normal-angle errors
-  of Eq. 8–9; reported as means over images (max_deg: the largest).
+  repeating an image, not counted). Per image (gdc_jax.metrics.evaluate_pair,
+  as in gdc_jax.evaluation): the loss, PSNR of ĥ = h_g + Φ against h_o on the
+  mask (peak 255) and the normal-angle errors of Eq. 8–9; reported as means
+  over images (max_deg: the largest).
 
   Returns:
     loss, psnr_db, psnr_gain_db (over the 8-bit input), capped_mean_deg,
@@ -289,10 +418,8 @@ def evaluate(params, eval_data: dict, eval_fn: Callable, batch_size: int,
   per_image = []
   for i in range(n):
     valid = mask[i, ..., 0] > 0.5
-    restored = gray[i, ..., 0] + residual[i, ..., 0]
-    row = {"psnr_db": metrics_lib.psnr(restored, truth[i, ..., 0], valid),
-           "psnr_input_db": metrics_lib.psnr(gray[i, ..., 0], truth[i, ..., 0], valid)}
-    row.update(metrics_lib.normal_errors(restored, truth[i, ..., 0], valid))
+    row = metrics_lib.evaluate_pair(gray[i, ..., 0] + residual[i, ..., 0], truth[i, ..., 0], valid)
+    row["psnr_input_db"] = metrics_lib.psnr(gray[i, ..., 0], truth[i, ..., 0], valid)
     per_image.append(row)
   mean = lambda key: float(np.mean([row[key] for row in per_image]))
   relief = mask > 0.5  # Host-side numpy: no extra device programs to compile.
@@ -315,18 +442,48 @@ def evaluate(params, eval_data: dict, eval_fn: Callable, batch_size: int,
 # Logging
 
 
-class MetricWriter:
-  """TensorBoard scalars + a JSON-lines log, written by process 0 only."""
+def trim_metrics_log(path: Path, last_step: int) -> int:
+  """Rewrites a JSON-lines log without rows of step > last_step (or unreadable); returns the count dropped.
 
-  def __init__(self, workdir: Path, enabled: bool = True):
+  A run resumed at step s redoes the steps after s, so their rows (written
+  before a kill) would otherwise appear twice. Written atomically.
+  """
+  if not path.is_file():
+    return 0
+  kept, dropped = [], 0
+  for line in path.read_text(encoding="utf-8").splitlines():
+    try:
+      row = json.loads(line)
+      keep = int(row["step"]) <= last_step
+    except (ValueError, TypeError, KeyError):
+      keep = False
+    kept.extend([line] if keep else [])
+    dropped += not keep
+  if dropped:
+    with io.atomic_output(path) as tmp:
+      tmp.write_text("".join(f"{line}\n" for line in kept), encoding="utf-8")
+  return dropped
+
+
+class MetricWriter:
+  """TensorBoard scalars + a JSON-lines log, written by process 0 only.
+
+  `start_step`: the step the run starts from; rows of later steps (written by
+  a killed run) are dropped from metrics.jsonl, and TensorBoard is told to
+  purge its events after it.
+  """
+
+  def __init__(self, workdir: Path, enabled: bool = True, start_step: int = 0):
     self.enabled = enabled
     self._tb = None
     self._jsonl = None
     if enabled:
       from tensorboardX import SummaryWriter  # pylint: disable=g-import-not-at-top
 
-      self._tb = SummaryWriter(logdir=str(workdir / "tensorboard"))
-      self._jsonl = open(workdir / "metrics.jsonl", "a", encoding="utf-8")
+      trim_metrics_log(workdir / METRICS_JSONL, start_step)
+      self._tb = SummaryWriter(logdir=str(workdir / "tensorboard"),
+                               purge_step=start_step + 1 if start_step else None)
+      self._jsonl = open(workdir / METRICS_JSONL, "a", encoding="utf-8")
 
   def write(self, step: int, split: str, values: dict[str, float]) -> None:
     if not self.enabled:
@@ -341,38 +498,109 @@ class MetricWriter:
       self._tb.close()
       self._jsonl.close()
 
+  def __enter__(self) -> "MetricWriter":
+    return self
+
+  def __exit__(self, *exc) -> None:
+    self.close()
+
+
+def check_finite(step: int, values: dict, checkpoints: run_state.RunCheckpoints) -> None:
+  """Raises NonFiniteError if values' 'loss' or 'grad_norm' is NaN or Inf (nothing is saved)."""
+  bad = [k for k in ("loss", "grad_norm") if k in values and not math.isfinite(values[k])]
+  if bad:
+    good = checkpoints.last_good_step()
+    raise NonFiniteError(
+        f"non-finite {' and '.join(bad)} ({', '.join(f'{k}={values[k]}' for k in bad)}) at "
+        f"step {step}; stopped without saving. The last good train state is step {good} in "
+        f"{checkpoints.directory}; lower config.lr, set config.grad_clip, or check the data "
+        "batch at that step.", step=step, last_good_step=good)
+
+
+class TrainLog:
+  """Train metrics averaged over the steps since the last log; written, shown and checked.
+
+  A step's metrics are read one step late (:meth:`add`), which keeps the
+  device busy with the next step; every value read is checked for NaN/Inf.
+  Throughput excludes the time between :meth:`write` (or
+  :meth:`restart_clock`, after a validation) and the next steps.
+  """
+
+  def __init__(self, writer: MetricWriter, schedule: optax.Schedule, pixels_per_step: int,
+               checkpoints: run_state.RunCheckpoints, bar=None):
+    self.writer, self.schedule, self.pixels_per_step = writer, schedule, pixels_per_step
+    self.checkpoints, self.bar = checkpoints, bar
+    self.window: list[dict] = []
+    self.pending = None  # (step, metrics on device)
+    self.last: dict[str, float] = {}
+    self.restart_clock()
+
+  def restart_clock(self) -> None:
+    self.window_start = time.perf_counter()
+
+  def _read_pending(self) -> None:
+    step, values = self.pending
+    self.pending = None
+    self.window.append(jax.device_get(values))
+    check_finite(step, self.window[-1], self.checkpoints)
+
+  def add(self, step: int, step_metrics: dict) -> None:
+    """Records the metrics of `step` (still on device); reads those of the step before."""
+    if self.pending is not None:
+      self._read_pending()
+    self.pending = (step, step_metrics)
+    if self.bar is not None:
+      self.bar.update(1)
+
+  def write(self, step: int) -> dict[str, float]:
+    """Means over the window, lr, steps/s and pixels/s, written at `step`; starts a new window."""
+    self._read_pending()
+    elapsed = time.perf_counter() - self.window_start
+    log = {k: float(np.mean([w[k] for w in self.window])) for k in self.window[0]}
+    log["lr"] = float(self.schedule(step - 1))
+    log["steps_per_second"] = len(self.window) / max(elapsed, 1e-9)
+    log["pixels_per_second"] = log["steps_per_second"] * self.pixels_per_step
+    self.writer.write(step, "train", log)
+    if self.bar is not None:
+      # tqdm shows the rate (step/s or s/step); the postfix adds only the metrics.
+      self.bar.set_postfix(loss=f"{log['loss']:.4g}", sat=f"{log['saturated_fraction']:.3f}")
+    self.window, self.last = [], log
+    self.restart_clock()
+    return log
+
+  def report(self, line: str) -> None:
+    """One line for the user: above the progress bar when there is one, else logged."""
+    if self.bar is not None:
+      self.bar.write(line, file=sys.stderr)  # the bar's stream, so it is redrawn below
+    else:
+      logging.info("%s", line)
+
+  def __enter__(self) -> "TrainLog":
+    return self
+
+  def __exit__(self, *exc) -> None:
+    if self.bar is not None:
+      self.bar.close()
+
+
+def validation_line(step: int, val: dict[str, float]) -> str:
+  """The one line shown per validation (metrics.jsonl and TensorBoard hold them all)."""
+  return (f"step {step}: val loss {val['loss']:.4g}, PSNR {val['psnr_db']:.3f} dB "
+          f"({val['psnr_gain_db']:+.3f} over the 8-bit input), capped mean normal error "
+          f"{val['capped_mean_deg']:.3f}°")
+
+
+def progress_bar(config, start_step: int):
+  """A tqdm bar over config.steps (None when config.progress_bar is off)."""
+  if not config.progress_bar:
+    return None
+  from tqdm import tqdm  # pylint: disable=g-import-not-at-top
+
+  return tqdm(total=config.steps, initial=start_step, desc="train", unit="step", dynamic_ncols=True)
+
 
 # ----------------------------------------------------------------------------
 # The training loop
-
-
-def ensure_dataset(config, workdir: Path) -> Path:
-  """config.dataset_dir, or a procedural dataset made once in <workdir>/dataset."""
-  if config.get("dataset_dir"):
-    return Path(config.dataset_dir)
-  target = workdir / "dataset"
-  if (target / data.MANIFEST).is_file():
-    return target
-  if jax.process_index() == 0:
-    try:
-      from data_gen import dataset as data_gen_dataset  # pylint: disable=g-import-not-at-top
-    except ImportError as e:
-      raise data.DatasetError(
-          "config.dataset_dir is empty and data_gen cannot make a procedural dataset "
-          f"({e}); make one with data_gen and pass --config.dataset_dir=PATH") from e
-    gen_config = data_gen_dataset.GenConfig.from_preset(
-        "defaults", num_scenes=int(config.generate_scenes), views=int(config.generate_views),
-        resolution=int(config.generate_resolution), seed=int(config.seed),
-        test_scenes=int(config.get("generate_test_scenes", 0)))
-    logging.info("Generating a procedural dataset in %s: %s", target, gen_config)
-    data_gen_dataset.generate_dataset(gen_config, target,
-                                      workers=int(config.get("generate_workers", 1)),
-                                      progress=bool(config.get("progress_bar", True)))
-  if jax.process_count() > 1:
-    from jax.experimental import multihost_utils  # pylint: disable=g-import-not-at-top
-
-    multihost_utils.sync_global_devices("gdc_jax.dataset")
-  return target
 
 
 def init_train_state(config, model: nn.Module, optimizer: optax.GradientTransformation,
@@ -381,18 +609,6 @@ def init_train_state(config, model: nn.Module, optimizer: optax.GradientTransfor
   init = jax.jit(functools.partial(create_train_state, model=model, optimizer=optimizer, patch=8),
                  out_shardings=NamedSharding(mesh, P()))
   return init(jax.random.key(config.seed))
-
-
-def restore_checkpoint(manager: ocp.CheckpointManager, template: TrainState,
-                       step: int | None = None) -> tuple[TrainState, dict]:
-  """(state, progress) saved at `step` (default: the latest), laid out like `template`."""
-  step = manager.latest_step() if step is None else step
-  if step is None:
-    raise checkpoint.CheckpointError(f"{manager.directory}: no checkpoint")
-  abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
-  restored = manager.restore(step, args=ocp.args.Composite(
-      state=ocp.args.StandardRestore(abstract), progress=ocp.args.JsonRestore()))
-  return restored["state"], restored["progress"]
 
 
 def load_train_state(workdir: str | Path, config, which: str = "latest",
@@ -406,13 +622,35 @@ def load_train_state(workdir: str | Path, config, which: str = "latest",
   optimizer = make_optimizer(config)
   template = init_train_state(config, model, optimizer, make_mesh())
   with ocp.CheckpointManager(Path(workdir).absolute() / "checkpoints" / which) as manager:
-    return restore_checkpoint(manager, template, step)
+    return run_state.restore_checkpoint(manager, template, step)
 
 
-def _is_better(value: float, best: float | None, mode: str, min_delta: float) -> bool:
-  if best is None:
-    return math.isfinite(value)
-  return value < best - min_delta if mode == "min" else value > best + min_delta
+def make_progress(step: int, stop: early_stopping.EarlyStoppingState, best_metrics: dict | None,
+                  final_metrics: dict | None) -> dict:
+  """The JSON progress saved with the train state (the early-stopping state flattened in)."""
+  return {"step": step, "best_metrics": best_metrics, "final_metrics": final_metrics,
+          **stop._asdict()}
+
+
+def stopping_state(progress: dict) -> early_stopping.EarlyStoppingState:
+  """The early-stopping state of a saved progress."""
+  return early_stopping.EarlyStoppingState(
+      **{k: progress[k] for k in early_stopping.EarlyStoppingState._fields})
+
+
+def eval_batch_size(config, num_devices: int) -> int:
+  """config.eval_batch rounded up to a multiple of the devices (config.batch must divide)."""
+  if config.batch % num_devices:
+    raise errors.ConfigError(f"config.batch = {config.batch} is not divisible by {num_devices} devices")
+  return -(-config.eval_batch // num_devices) * num_devices
+
+
+def export_best_model(workdir: Path, params, model_config: models.ModelConfig, config,
+                      step: int, val: dict) -> None:
+  """<workdir>/best_model: the inference-ready model of the best validation."""
+  checkpoint.save_model(workdir / checkpoint.BEST_MODEL_DIR, params, model_config,
+                        metadata={"step": step, "loss": config.loss,
+                                  "height_weight": config.height_weight, "metrics": val})
 
 
 def _to_dict(config) -> dict:
@@ -420,7 +658,7 @@ def _to_dict(config) -> dict:
 
 
 def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[str, Any]:
-  """Trains GDCNet with early stopping; resumes from <workdir>/checkpoints/latest.
+  """Trains GDCNet on config.dataset_dir with early stopping; resumes from checkpoints/latest.
 
   Args:
     config: see experiments/configs/default.py for the fields.
@@ -436,161 +674,90 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
   Raises:
     NonFiniteError: a NaN/Inf loss or gradient; checkpoints/latest is left at
       the last good validation.
-    data.DatasetError: a missing or malformed dataset.
+    errors.ConfigError: an impossible config, or one that does not fit the
+      run already in `workdir` (check_config, check_resume); raised before
+      anything in `workdir` is written.
+    data.DatasetError: an empty config.dataset_dir, a missing or malformed dataset.
+    checkpoint.CheckpointError: no checkpoint in checkpoints/latest (or best) restores.
   """
+  check_config(config)
+  if not config.dataset_dir:
+    raise data.DatasetError("config.dataset_dir is empty: make a dataset with data_gen "
+                            "(experiments.train does) and set it")
   workdir = Path(workdir).absolute()
-  workdir.mkdir(parents=True, exist_ok=True)
+  check_resume(config, workdir)
   is_chief = jax.process_index() == 0
-  if config.early_stopping_metric not in METRIC_MODES:
-    raise ValueError(f"config.early_stopping_metric {config.early_stopping_metric!r} is not one "
-                     f"of {sorted(METRIC_MODES)}")
-  mode = METRIC_MODES[config.early_stopping_metric]
-  if is_chief:
-    io.write_json(workdir / "config.json", _to_dict(config))
-
-  # Data.
-  manifest = data.load_manifest(ensure_dataset(config, workdir))
+  stopper = early_stopping.from_config(config)
+  manifest = data.load_manifest(config.dataset_dir)
   eval_data = data.eval_set(manifest, config.eval_split, config.eval_crop or None,
                             config.eval_max_images or None)
 
-  # Model, optimizer, sharding.
   mesh = make_mesh()
-  num_devices = mesh.devices.size
-  if config.batch % num_devices:
-    raise ValueError(f"config.batch = {config.batch} is not divisible by {num_devices} devices")
-  eval_batch = -(-config.eval_batch // num_devices) * num_devices
+  eval_batch = eval_batch_size(config, mesh.devices.size)
   batch_sharding = NamedSharding(mesh, P(DATA_AXIS))
   model_config = models.ModelConfig.from_config(config)
   model = models.make_model(model_config)
   optimizer = make_optimizer(config)
-  schedule = make_schedule(config)
-  state = init_train_state(config, model, optimizer, mesh)
   p_train_step = jit_train_step(config, model, optimizer, mesh)
   p_eval_step = jit_eval_step(config, model, mesh)
+  state = init_train_state(config, model, optimizer, mesh)
 
-  # Checkpoints: resume from the latest if there is one.
-  options = lambda keep: ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
-  latest = ocp.CheckpointManager(workdir / "checkpoints" / "latest",
-                                 options=options(int(config.get("keep_checkpoints", 1))))
-  best_manager = ocp.CheckpointManager(workdir / "checkpoints" / "best", options=options(1))
-  progress = {"step": 0, "best_value": None, "best_step": None, "best_metrics": None,
-              "final_metrics": None, "evals_without_improvement": 0, "stopped_early": False}
-  if latest.latest_step() is not None:
-    state, progress = restore_checkpoint(latest, state)
-    logging.info("Resumed from step %d in %s", progress["step"], latest.directory)
-  start_step = int(progress["step"])
+  with contextlib.ExitStack() as stack:
+    workdir.mkdir(parents=True, exist_ok=True)
+    ckpt = stack.enter_context(run_state.RunCheckpoints(workdir / "checkpoints",
+                                                        config.keep_checkpoints))
+    state, progress = (ckpt.restore_latest(state)
+                       or (state, make_progress(0, stopper.init(), None, None)))
+    step, stop = int(progress["step"]), stopping_state(progress)
+    if is_chief:  # Only now is the run known to fit the workdir.
+      for name in (CONFIG_JSON, METRICS_JSONL, RESULTS_JSON, checkpoint.BEST_MODEL_DIR):
+        io.remove_stale_temporaries(workdir / name, older_than_s=0)  # a killed run's
+      io.write_json(workdir / CONFIG_JSON, _to_dict(config))
+    writer = stack.enter_context(MetricWriter(workdir, enabled=is_chief, start_step=step))
+    done = step >= config.steps or stop.stopped_early
+    if not done:
+      batches = data.train_batches(manifest, config, start_step=step,
+                                   process_index=jax.process_index(),
+                                   process_count=jax.process_count())
+      stack.callback(getattr(batches, "close", lambda: None))
+    bar = progress_bar(config, step) if is_chief and not done else None
+    log = stack.enter_context(TrainLog(writer, make_schedule(config),
+                                       config.batch * config.patch**2, ckpt, bar))
 
-  def save(manager, step):
-    manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
-                                               progress=ocp.args.JsonSave(progress)))
-
-  writer = MetricWriter(workdir, enabled=is_chief)
-  pixels_per_step = config.batch * config.patch**2
-  train_log: dict[str, float] = {}
-  done = start_step >= config.steps or progress["stopped_early"]
-  batches = None if done else data.train_batches(
-      manifest, config, start_step=start_step, process_index=jax.process_index(),
-      process_count=jax.process_count())
-  bar = None
-  if is_chief and not done and config.get("progress_bar", True):
-    from tqdm import tqdm  # pylint: disable=g-import-not-at-top
-
-    bar = tqdm(total=config.steps, initial=start_step, desc="train", unit="step",
-               dynamic_ncols=True)
-
-  def check(step, values):
-    bad = [k for k in ("loss", "grad_norm") if not math.isfinite(values[k])]
-    if bad:
-      latest.wait_until_finished()
-      good = latest.latest_step()
-      raise NonFiniteError(
-          f"non-finite {' and '.join(bad)} ({', '.join(f'{k}={values[k]}' for k in bad)}) at "
-          f"step {step}; stopped without saving. The last good train state is step {good} in "
-          f"{latest.directory}; lower config.lr, set config.grad_clip, or check the data "
-          "batch at that step.", step=step, last_good_step=good)
-
-  window: list[dict] = []
-  window_start = time.perf_counter()
-  pending = None  # (step, metrics on device): read one step late to keep the device busy.
-  step = start_step
-  try:
     while not done:
-      batch = shard_local_batch(next(batches), batch_sharding)
-      state, step_metrics = p_train_step(state, batch)
+      state, step_metrics = p_train_step(state, shard_local_batch(next(batches), batch_sharding))
       step += 1
-      if pending is not None:
-        window.append(jax.device_get(pending[1]))
-        check(pending[0], window[-1])
-      pending = (step, step_metrics)
-      if bar is not None:
-        bar.update(1)
+      log.add(step, step_metrics)
       is_eval = step % config.eval_every == 0 or step >= config.steps
       if step % config.log_every == 0 or is_eval:
-        window.append(jax.device_get(pending[1]))
-        check(pending[0], window[-1])
-        pending = None
-        elapsed = time.perf_counter() - window_start
-        train_log = {k: float(np.mean([w[k] for w in window])) for k in window[0]}
-        train_log["lr"] = float(schedule(step - 1))
-        train_log["steps_per_second"] = len(window) / max(elapsed, 1e-9)
-        train_log["pixels_per_second"] = train_log["steps_per_second"] * pixels_per_step
-        writer.write(step, "train", train_log)
-        if bar is not None:
-          bar.set_postfix(loss=f"{train_log['loss']:.4g}",
-                          step_s=f"{train_log['steps_per_second']:.3g}",
-                          px_s=f"{train_log['pixels_per_second']:.3g}",
-                          sat=f"{train_log['saturated_fraction']:.3f}")
-        window, window_start = [], time.perf_counter()
+        log.write(step)
       if not is_eval:
         continue
-
       val = evaluate(state.params, eval_data, p_eval_step, eval_batch, batch_sharding,
-                     config.get("saturation_threshold", 0.49))
-      if not math.isfinite(val["loss"]):
-        check(step, {"loss": val["loss"], "grad_norm": 0.0})
+                     config.saturation_threshold)
+      check_finite(step, {"loss": val["loss"]}, ckpt)
       writer.write(step, "val", val)
-      logging.info("step %d: val %s", step, ", ".join(f"{k}={v:.5g}" for k, v in val.items()))
-      value = val[config.early_stopping_metric]
-      progress.update(step=step, final_metrics=val)
-      if _is_better(value, progress["best_value"], mode, config.min_delta):
-        progress.update(best_value=value, best_step=step, best_metrics=val,
-                        evals_without_improvement=0)
-        save(best_manager, step)
-        if is_chief:
-          checkpoint.save_model(workdir / checkpoint.BEST_MODEL_DIR, state.params, model_config,
-                                metadata={"step": step, "loss": config.loss,
-                                          "height_weight": config.get("height_weight", 0.0),
-                                          "metrics": val})
-      else:
-        progress["evals_without_improvement"] += 1
-      if config.patience and progress["evals_without_improvement"] >= config.patience:
-        progress["stopped_early"] = True
-        logging.info("Early stopping at step %d: no improvement of val %s for %d evaluations "
-                     "(best %.6g at step %d)", step, config.early_stopping_metric,
-                     config.patience, progress["best_value"], progress["best_step"])
-      save(latest, step)
-      done = progress["stopped_early"] or step >= config.steps
-      window_start = time.perf_counter()  # Train throughput excludes validation time.
-  finally:
-    if bar is not None:
-      bar.close()
-    if batches is not None and hasattr(batches, "close"):
-      batches.close()
-    latest.wait_until_finished()
-    best_manager.wait_until_finished()
-    latest.close()
-    best_manager.close()
-    writer.close()
+      log.report(validation_line(step, val))
+      stop, improved = stopper.update(stop, step, val[config.early_stopping_metric])
+      progress = make_progress(step, stop, val if improved else progress["best_metrics"], val)
+      # Ctrl-C waits for the saves: orbax's writer threads would fail inside a removed folder.
+      with run_state.interrupts_deferred():
+        if improved:
+          ckpt.save(run_state.BEST, step, state, progress)
+          if is_chief:
+            export_best_model(workdir, state.params, model_config, config, step, val)
+        ckpt.save(run_state.LATEST, step, state, progress)
+      if stop.stopped_early:
+        log.report(f"Early stopping at step {step}: no improvement of val "
+                   f"{config.early_stopping_metric} for {config.patience} evaluations (best "
+                   f"{stop.best_value:.6g} at step {stop.best_step})")
+      done = stop.stopped_early or step >= config.steps
+      log.restart_clock()  # Train throughput excludes validation time.
 
-  results = {
-      "step": int(progress["step"]),
-      "best_step": progress["best_step"],
-      "stopped_early": bool(progress["stopped_early"]),
-      "best": progress["best_metrics"],
-      "final": progress["final_metrics"],
-      "train": train_log,
-      "best_model": str(workdir / checkpoint.BEST_MODEL_DIR),
-  }
+  results = {"step": int(progress["step"]), "best_step": progress["best_step"],
+             "stopped_early": bool(progress["stopped_early"]), "best": progress["best_metrics"],
+             "final": progress["final_metrics"], "train": log.last,
+             "best_model": str(workdir / checkpoint.BEST_MODEL_DIR)}
   if is_chief:
-    io.write_json(workdir / "results.json", results)
+    io.write_json(workdir / RESULTS_JSON, results)
   return results

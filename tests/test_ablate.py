@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from experiments.configs import ablation_micro
-from gdc_jax import ablation, checkpoint, evaluation, io
+from gdc_jax import ablation, checkpoint, data, evaluation, io
 import tiny_dataset
 
 BASELINE_ROWS = ["8bit", "gaussian", "box"]
@@ -86,17 +86,13 @@ def test_bound_all_and_loss_configs(micro_run):
 def test_ood_dir_resolution(tmp_path):
   assert ablation.resolve_ood_dir("") is None
   assert ablation.resolve_ood_dir(str(tmp_path)) == tmp_path
-  auto = ablation.resolve_ood_dir("auto")
-  assert auto is None or auto == ablation.default_ood_dir()
+  with pytest.raises(ValueError, match="experiments.ablate_losses"):
+    ablation.resolve_ood_dir(ablation.OOD_AUTO)  # the library computes no workspace path
   with pytest.raises(FileNotFoundError):
     ablation.resolve_ood_dir(str(tmp_path / "missing"))
 
 
-def test_generates_a_dataset_with_data_gen_when_none_is_given(tmp_path):
+def test_an_empty_dataset_dir_is_a_clear_error(tmp_path):
   config = ablation_micro.get_config()
-  config.generate_resolution = 32
-  dataset = ablation.ensure_dataset(config, tmp_path)
-  assert dataset == tmp_path / "dataset"
-  splits = {s["split"] for s in io.read_json(dataset / "manifest.json")["samples"]}
-  assert splits == {"train", "val", "test"}
-  assert ablation.ensure_dataset(config, tmp_path) == dataset  # made once
+  with pytest.raises(data.DatasetError, match="config.dataset_dir is empty"):
+    ablation.run_ablation(config, tmp_path)

@@ -91,7 +91,7 @@ def test_sizes_are_width_by_height_and_quick_fills_defaults():
 
 
 def test_tiling_plan_counts_the_windows_restore_runs():
-  plan = suite.tiling_plan(100, 40, depth=1, tile=64, batch_size=4)
+  plan = suite.tiling_plan(100, 40, models.ModelConfig(depth=1), tile=64, batch_size=4)
   # Two windows of 55 rows (shrunk from the tile as restore does, halo 5) and 40 columns.
   assert (plan["win_h"], plan["win_w"]) == (55, 40)
   # Two windows: one call of two, not a call of four padded with copies.
@@ -117,8 +117,10 @@ def test_run_without_torch_notes_the_skip(tmp_path):
   assert {r["framework"] for r in result["results"]} == {"jax", "numpy"}
 
 
-def _tiny_params(width=4, depth=2):
-  model = models.GDCNet(width=width, depth=depth)
+def _tiny_params(width=4, depth=2, dilations=()):
+  model = models.make_model(models.ModelConfig(
+      width=width, depth=depth, architecture="dilated" if dilations else "gdcnet",
+      dilations=dilations))
   params = models.init_params(model, jax.random.key(0), patch=8)
   leaves, tree = jax.tree_util.tree_flatten(params)
   keys = jax.random.split(jax.random.key(1), len(leaves))
@@ -127,11 +129,12 @@ def _tiny_params(width=4, depth=2):
 
 
 @pytest.mark.skipif(not torch_peer.available(), reason="torch not installed (bench extra)")
-def test_torch_peer_matches_the_jax_model_with_copied_weights():
-  model, params = _tiny_params()
+@pytest.mark.parametrize("dilations", [(), (1, 3)])
+def test_torch_peer_matches_the_jax_model_with_copied_weights(dilations):
+  model, params = _tiny_params(dilations=dilations)
   gray = np.random.default_rng(0).uniform(0, 255, (2, 12, 9, 1)).astype(np.float32)
   expected = np.asarray(model.apply({"params": params}, gray))
-  peer = torch_peer.to_channels_last(torch_peer.make_model(4, 2).eval())
+  peer = torch_peer.to_channels_last(torch_peer.make_model(4, 2, dilations=dilations).eval())
   torch_peer.load_flax_params(peer, params, depth=2)
   np.testing.assert_allclose(torch_peer.apply_nhwc(peer, gray), expected, rtol=1e-4, atol=1e-5)
 
@@ -145,4 +148,35 @@ def test_torch_tiled_restore_matches_gdc_jax_restore():
   peer = torch_peer.to_channels_last(torch_peer.make_model(4, 1).eval())
   torch_peer.load_flax_params(peer, params, depth=1)
   expected = inference.restore(gray, params, config, tile=48, batch_size=3)
-  np.testing.assert_allclose(suite.torch_restore(peer, gray, 1, 48, 3), expected, atol=1e-4)
+  np.testing.assert_allclose(suite.torch_restore(peer, gray, config, 48, 3), expected, atol=1e-4)
+
+
+def test_torch_restore_runs_restores_loop_with_the_peer_as_phi(monkeypatch):
+  """Without torch: a stand-in peer (the Flax net itself) gives restore's output exactly."""
+  from gdc_jax import inference
+  model, params = _tiny_params(depth=1)
+  config = models.ModelConfig(width=4, depth=1)
+  monkeypatch.setattr(torch_peer, "apply_nhwc",
+                      lambda peer, x: np.asarray(model.apply({"params": params}, x)))
+  gray = np.random.default_rng(1).integers(0, 256, (70, 50)).astype(np.float32)
+  expected = inference.restore(gray, params, config, tile=48, batch_size=3)
+  np.testing.assert_allclose(suite.torch_restore(None, gray, config, 48, 3), expected, atol=1e-5)
+
+
+def test_inference_rows_time_both_architectures_and_their_ratio():
+  configs = suite.inference_configs([4], 1, ("gdcnet", "dilated"), (1, 2))
+  assert [c.architecture for c in configs] == ["gdcnet", "dilated"]
+  rows = report.add_ratios(suite.bench_inference([(24, 20)], configs, tile=64, batch_size=1,
+                                                 repeats=1, big_repeats=1))
+  assert [r["name"] for r in rows] == ["infer w4 20x24", "infer dilated w4 20x24"]
+  assert "time_ratio_vs_gdcnet" not in rows[0]
+  assert rows[1]["time_ratio_vs_gdcnet"] == pytest.approx(rows[1]["median_s"] / rows[0]["median_s"])
+  assert rows[0]["flops"] == rows[1]["flops"]  # same counted FLOPs at equal width and depth
+  assert "vs gdcnet" in report.format_table(rows)
+
+
+def test_architectures_and_dilations_flags():
+  args = run_lib.parse_args(["--quick", "--architectures", "dilated", "--dilations", "1,3"])
+  assert args.architectures == "dilated" and run_lib.parse_dilations(args) == (1, 3)
+  from experiments.configs import default
+  assert run_lib.parse_dilations(run_lib.parse_args([])) == tuple(default.get_config().dilations)

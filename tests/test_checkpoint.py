@@ -45,3 +45,41 @@ def test_missing_and_mismatched(tmp_path):
   (tmp_path / "m" / "model.json").write_text(json.dumps(record))
   with pytest.raises(checkpoint.CheckpointError, match="do not fit|do not match"):
     checkpoint.load_model(tmp_path / "m")
+
+
+@pytest.mark.parametrize("field,value,reason", [
+    ("input_scale", float("nan"), "must be a finite number, got nan"),
+    ("depth", "2", "must be a whole number, got '2'"),
+    ("bounded", 1, "must be true or false"),
+    ("colour", 3, "unknown field model.colour"),
+])
+def test_bad_model_json_fields_are_named(tmp_path, field, value, reason):
+  _save(tmp_path / "m", models.ModelConfig(width=4, depth=1))
+  record = json.loads((tmp_path / "m" / "model.json").read_text())
+  record["model"][field] = value
+  (tmp_path / "m" / "model.json").write_text(json.dumps(record))
+  with pytest.raises(checkpoint.CheckpointError) as info:
+    checkpoint.load_model(tmp_path / "m")
+  assert str(info.value).startswith(f"{tmp_path / 'm' / 'model.json'}: ") and reason in str(info.value)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "delete"])
+def test_corrupt_params_are_not_an_architecture_mismatch(tmp_path, damage):
+  _save(tmp_path / "m", models.ModelConfig(width=4, depth=1))
+  metadata = tmp_path / "m" / "params" / "_METADATA"
+  if damage == "truncate":
+    metadata.write_bytes(metadata.read_bytes()[:100])
+  else:
+    metadata.unlink()
+  with pytest.raises(checkpoint.CheckpointError, match="missing or corrupt") as info:
+    checkpoint.load_model(tmp_path / "m")
+  assert "do not fit" not in str(info.value)
+
+
+def test_non_finite_params_are_refused(tmp_path):
+  cfg = models.ModelConfig(width=4, depth=1)
+  params = models.init_params(models.make_model(cfg), jax.random.key(0))
+  params = jax.tree_util.tree_map(lambda x: x * np.nan, params)
+  checkpoint.save_model(tmp_path / "m", params, cfg)
+  with pytest.raises(checkpoint.CheckpointError, match="NaN or Inf"):
+    checkpoint.load_model(tmp_path / "m")

@@ -1,10 +1,15 @@
 """End-to-end tests of the `gdc` command (in-process through cli.main, plus real subprocesses)."""
 
+import errno
 import functools
+import json
 import os
+import shutil
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import jax
@@ -79,7 +84,7 @@ def _listing(folder):
 def test_restore_round_trips_every_output_format(tmp_path, gray_png, model_dir, params, ext, atol):
   src, gray = gray_png
   out = tmp_path / f"out{ext}"
-  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q"]) == 0
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q", "--units", "levels"]) == 0
   want = inference.restore(gray, params, TINY)
   got = io.read_height(out)
   assert got.shape == gray.shape and got.dtype == np.float32
@@ -87,6 +92,16 @@ def test_restore_round_trips_every_output_format(tmp_path, gray_png, model_dir, 
   if ext != ".png":
     np.testing.assert_array_equal(np.round(got), gray)
   assert (out.stat().st_mode & 0o777) != 0o600  # usual permissions, not mkstemp's
+
+
+def test_restore_ensemble_flag_matches_library(tmp_path, gray_png, model_dir, params):
+  src, gray = gray_png
+  out = tmp_path / "ens.exr"
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q", "--units", "levels",
+               "--ensemble"]) == 0
+  want = inference.restore(gray, params, TINY, ensemble=True)
+  np.testing.assert_allclose(io.read_height(out), want, rtol=0, atol=1e-6)
+  np.testing.assert_array_equal(np.round(io.read_height(out)), gray)
 
 
 def test_restore_with_mesh_and_preview(tmp_path, gray_png, model_dir):
@@ -97,7 +112,8 @@ def test_restore_with_mesh_and_preview(tmp_path, gray_png, model_dir):
   mesh = trimesh.load(mesh_path, process=False)
   # STL stores triangle soups; merging restores the shared vertices.
   mesh.merge_vertices()
-  assert mesh.is_watertight and len(mesh.vertices) == relief.relief_vertex_count(*gray.shape)
+  # Simplified to 0.1 gray level (x z-scale) by default: far fewer than the grid's vertices.
+  assert mesh.is_watertight and len(mesh.vertices) < relief.relief_vertex_count(*gray.shape)
   image = np.asarray(Image.open(preview))
   assert image.shape == (40, 2 * 56 + 8) and image.dtype == np.uint8
 
@@ -108,7 +124,8 @@ def test_gif_of_five_frames_gives_five_outputs(tmp_path, model_dir, params):
   pil = [Image.fromarray(f) for f in frames]
   pil[0].save(src, save_all=True, append_images=pil[1:], duration=40, loop=0)
   out = tmp_path / "frames"
-  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "--frame-format", "exr"]) == 0
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "--frame-format", "exr",
+               "--units", "levels"]) == 0
   names = _listing(out)
   assert names == [f"anim_{k:04d}.exr" for k in range(5)]
   np.testing.assert_allclose(io.read_height(out / names[3]),
@@ -120,11 +137,12 @@ def test_mesh_command_solid_and_surface(tmp_path):
   height = np.random.default_rng(0).uniform(0, 30, (12, 17)).astype(np.float32)
   src = tmp_path / "h.exr"
   io.write_height(src, height)
-  assert _run(["mesh", src, "-o", tmp_path / "m.ply", "--base", "2", "--pixel-size", "0.5"]) == 0
+  assert _run(["mesh", src, "-o", tmp_path / "m.ply", "--base", "2", "--pixel-size", "0.5",
+               "--max-error", "0"]) == 0
   mesh = trimesh.load(tmp_path / "m.ply", process=False)
   assert mesh.is_watertight and mesh.is_volume
   assert len(mesh.vertices) == relief.relief_vertex_count(12, 17)
-  assert _run(["mesh", src, "-o", tmp_path / "s.obj", "--surface-only"]) == 0
+  assert _run(["mesh", src, "-o", tmp_path / "s.obj", "--surface-only", "--max-error", "0"]) == 0
   surface = trimesh.load(tmp_path / "s.obj", process=False)
   assert len(surface.vertices) == 12 * 17 and not surface.is_watertight
 
@@ -161,7 +179,8 @@ def test_rgb_with_equal_channels_is_read_as_gray(tmp_path, gray_png, model_dir, 
   _, gray = gray_png
   src = tmp_path / "rgb.png"
   Image.fromarray(np.stack([gray] * 3, -1)).save(src)
-  assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir]) == 0
+  assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir,
+               "--units", "levels"]) == 0
   assert "equal channels" in capsys.readouterr().err
   np.testing.assert_allclose(np.load(tmp_path / "o.npy"), inference.restore(gray, params, TINY))
 
@@ -172,7 +191,8 @@ def test_alpha_channel_is_the_validity_mask(tmp_path, gray_png, model_dir):
   alpha[:, :20] = 0
   src = tmp_path / "la.png"
   Image.fromarray(np.stack([gray, alpha], -1), mode="LA").save(src)
-  assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir]) == 0
+  assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir,
+               "--units", "levels"]) == 0
   out = np.load(tmp_path / "o.npy")
   np.testing.assert_array_equal(out[:, :20], gray[:, :20])
   assert np.abs(out[:, 20:] - gray[:, 20:]).max() > 0.01
@@ -184,8 +204,10 @@ def test_16bit_input_passes_through_unless_forced(tmp_path, model_dir, capsys):
   Image.fromarray(values).save(src)
   assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir]) == 0
   assert "above 8-bit precision" in capsys.readouterr().err
-  np.testing.assert_allclose(np.load(tmp_path / "o.npy"), values / 257.0, rtol=1e-6)
-  assert _run(["restore", src, "-o", tmp_path / "f.npy", "--checkpoint", model_dir, "--force"]) == 0
+  # Fractions of the 16-bit full scale: v / 65535 (the default units).
+  np.testing.assert_allclose(np.load(tmp_path / "o.npy"), values / 65535.0, rtol=1e-6)
+  assert _run(["restore", src, "-o", tmp_path / "f.npy", "--checkpoint", model_dir, "--force",
+               "--units", "levels"]) == 0
   forced = np.load(tmp_path / "f.npy")
   np.testing.assert_array_equal(np.round(forced), np.round(values / 257.0))
   # 8-bit data stored as 16 bits (v = 257·g) is simply restored.
@@ -199,7 +221,8 @@ def test_image_smaller_than_a_tile_restores_whole(tmp_path, model_dir, params):
   gray = _relief((2, 2))
   src = tmp_path / "tiny.png"
   Image.fromarray(gray).save(src)
-  assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir]) == 0
+  assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir,
+               "--units", "levels"]) == 0
   np.testing.assert_allclose(np.load(tmp_path / "o.npy"),
                              inference.restore_whole(gray, params, TINY), atol=1e-6)
 
@@ -254,7 +277,7 @@ def _other_architecture(folder):
 BAD_RESTORE = [
     ("garbage.png", _garbage, [], "not a readable image"),
     ("truncated.png", _truncated, [], "truncated"),
-    ("notes.txt", lambda p: p.write_text("hi") or p, [], "unsupported input format"),
+    ("notes.txt", lambda p: (p.write_text("hi"), p)[1], [], "unsupported input format"),
     ("empty.tif", _zero_size, [], "zero-size"),
     ("line.png", lambda p: _write_png(p, np.zeros((1, 30), np.uint8)), [], "minimum 2x2"),
     ("color.png", lambda p: _write_png(p, np.random.default_rng(0).integers(0, 256, (9, 9, 3),
@@ -266,7 +289,7 @@ BAD_RESTORE = [
     ("big.tif", lambda p: tifffile.imwrite(p, np.zeros((20, 20), np.uint8)) or p,
      ["--max-pixels", "3e2"], "exceeds --max-pixels 300"),
     ("bomb.png", lambda p: _write_png(p, np.zeros((20, 20), np.uint8)), ["--max-pixels", "100"],
-     "exceeds --max-pixels 100 by more than twice"),
+     "exceeds --max-pixels 100"),
 ]
 
 
@@ -282,12 +305,14 @@ def test_bad_restore_inputs_fail_cleanly(tmp_path, model_dir, capsys, name, make
   assert _listing(tmp_path) == before
 
 
-def test_pixel_limit_is_restored_after_the_command(tmp_path, gray_png, model_dir):
-  limit = Image.MAX_IMAGE_PIXELS
-  src, _ = gray_png
+def test_pillow_pixel_limit_is_left_alone(tmp_path, gray_png, model_dir, monkeypatch, recwarn):
+  # A limit below Pillow's own (and an image between them) must not trip Pillow's check.
+  monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 1000)
+  src, _ = gray_png  # 56 x 40 = 2240 pixels: over Pillow's 2 x 1000
   assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir,
                "--max-pixels", "1e4"]) == 0
-  assert Image.MAX_IMAGE_PIXELS == limit
+  assert Image.MAX_IMAGE_PIXELS == 1000
+  assert not [w for w in recwarn if issubclass(w.category, Image.DecompressionBombWarning)]
 
 
 def test_checkpoint_of_another_architecture_is_refused(tmp_path, gray_png, capsys):
@@ -301,7 +326,7 @@ def test_checkpoint_of_another_architecture_is_refused(tmp_path, gray_png, capsy
 
 
 def test_missing_default_weights_say_how_to_train(tmp_path, gray_png, capsys, monkeypatch):
-  monkeypatch.setattr(cli, "DEFAULT_WEIGHTS", tmp_path / "no_weights")
+  monkeypatch.setattr(cli, "DEFAULT_MODEL", str(tmp_path / "no_weights"))
   src, _ = gray_png
   assert _run(["restore", src, "-o", tmp_path / "out.exr"]) == 1
   err = capsys.readouterr().err.strip()
@@ -398,3 +423,438 @@ def test_3600x2500_restores_in_bounded_memory(tmp_path, model_dir):
   peak_bytes = int(proc.stdout.split()[-1]) * 1024
   assert peak_bytes < 3e9, f"peak RSS {peak_bytes / 1e9:.2f} GB"
   assert np.load(out, mmap_mode="r").shape == (2500, 3600)
+
+
+# ----------------------------------------------------------------------------
+# Nothing a user had is lost (issue 18): outputs as a set, inputs never clobbered
+
+
+def _hidden(folder):
+  return [name for name in _listing(folder) if name.startswith(".")]
+
+
+def test_previous_output_survives_a_failing_later_step(tmp_path, gray_png, model_dir, monkeypatch,
+                                                       capsys):
+  src, _ = gray_png
+  old = tmp_path / "old.png"
+  old.write_bytes(b"the user's previous version")
+  def failing_mesh(path, height, args, *, name=None):
+    Path(path).write_bytes(b"half a mesh")
+    raise cli.CliError(f"{name}: mesh step failed")
+  monkeypatch.setattr(cli, "write_relief", failing_mesh)
+  assert _run(["restore", src, "-o", old, "--checkpoint", model_dir, "--mesh", tmp_path / "m.stl",
+               "--preview", tmp_path / "p.png", "-q"]) == 1
+  assert "mesh step failed" in capsys.readouterr().err
+  assert old.read_bytes() == b"the user's previous version"
+  assert _listing(tmp_path) == ["in.png", "old.png"]
+
+
+def test_mesh_base_is_checked_before_any_work(tmp_path, model_dir, monkeypatch, capsys):
+  src = _write_png(tmp_path / "in.png", np.zeros((8, 8), np.uint8))  # lowest level 0
+  old = tmp_path / "old.exr"
+  old.write_bytes(b"previous")
+  monkeypatch.setattr(cli, "load_checkpoint", lambda _: pytest.fail("inference ran"))
+  assert _run(["restore", src, "-o", old, "--checkpoint", model_dir, "--mesh", tmp_path / "m.stl",
+               "--base", "0.2"]) == 1
+  assert "--base 0.2 leaves no solid" in capsys.readouterr().err
+  assert old.read_bytes() == b"previous" and _listing(tmp_path) == ["in.png", "old.exr"]
+
+
+def test_full_disk_leaves_no_partial_file_and_one_line(tmp_path, gray_png, model_dir, monkeypatch,
+                                                       capsys):
+  src, _ = gray_png
+  out = tmp_path / "out.npy"
+  out.write_bytes(b"previous")
+  def full_disk_save(f, *a, **k):
+    f.write(b"\x93NUMPY partial")
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+  monkeypatch.setattr(np, "save", full_disk_save)
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q"]) == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert err == [f"gdc: error: {out}: No space left on device"]
+  assert out.read_bytes() == b"previous" and _listing(tmp_path) == ["in.png", "out.npy"]
+
+
+def test_permission_denied_while_writing_is_one_line(tmp_path, monkeypatch, capsys):
+  src = tmp_path / "h.npy"
+  io.write_height(src, np.zeros((4, 4), np.float32))
+  def denied(*a, **k):
+    raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(tmp_path / ".p.x.tmp.png"))
+  monkeypatch.setattr(io.tempfile, "mkstemp", denied)
+  assert _run(["shade", src, "-o", tmp_path / "p.png"]) == 1
+  assert capsys.readouterr().err.strip() == f"gdc: error: {tmp_path / 'p.png'}: Permission denied"
+
+
+@pytest.mark.parametrize("case", ["restore_in_place", "preview_is_output", "symlink_to_input",
+                                  "displace_in_place", "shade_in_place"])
+def test_outputs_never_clobber_inputs(tmp_path, gray_png, model_dir, capsys, case):
+  src, _ = gray_png
+  base = tmp_path / "base.obj"
+  box = trimesh.creation.box()
+  io.write_obj_with_uv(base, box.vertices, box.faces, np.zeros((len(box.vertices), 2)))
+  height = tmp_path / "h.png"
+  io.write_height(height, np.full((6, 6), 3.0, np.float32))
+  (tmp_path / "link.png").symlink_to(src)
+  argv = {
+      "restore_in_place": ["restore", src, "-o", src],
+      "preview_is_output": ["restore", src, "-o", tmp_path / "o.png", "--preview",
+                            tmp_path / "sub" / ".." / "o.png"],
+      "symlink_to_input": ["restore", src, "-o", tmp_path / "link.png"],
+      "displace_in_place": ["displace", base, height, "-o", base],
+      "shade_in_place": ["shade", height, "-o", height],
+  }[case]
+  (tmp_path / "sub").mkdir()
+  before = {p: p.read_bytes() for p in (src, base, height)}
+  assert _run([*argv, "--checkpoint", model_dir] if argv[0] == "restore" else argv) == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and ("is the input" in err[0] or "name the same file" in err[0]), err
+  assert {p: p.read_bytes() for p in before} == before
+  assert not (tmp_path / "o.png").exists() and not _hidden(tmp_path)
+
+
+def test_an_unrelated_existing_output_is_replaced(tmp_path, gray_png, model_dir):
+  src, gray = gray_png
+  out = tmp_path / "out.exr"
+  out.write_bytes(b"old")
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q"]) == 0
+  np.testing.assert_array_equal(np.round(io.read_height(out)), gray)
+
+
+BAD_FLAGS = [
+    ("mesh", "--z-scale", "nan"), ("mesh", "--z-scale", "0"), ("mesh", "--pixel-size", "-1"),
+    ("mesh", "--base", "-300"), ("displace", "--amount", "inf"), ("displace", "--amount", "0"),
+    ("displace", "--subdivide", "14"), ("displace", "--subdivide", "-1"),
+    ("shade", "--elevation", "nan"), ("shade", "--elevation", "100"), ("shade", "--azimuth", "inf"),
+    ("shade", "--shade-z-scale", "0"), ("restore", "--batch-size", "0"),
+    ("restore", "--max-pixels", "inf"), ("restore", "--max-pixels", "1.5"), ("restore", "--tile", "0"),
+]
+
+
+@pytest.mark.parametrize("command,flag,value", BAD_FLAGS, ids=[f"{f}={v}" for _, f, v in BAD_FLAGS])
+def test_bad_numeric_flags_are_refused_at_parse_time(tmp_path, capsys, command, flag, value):
+  positional = {"mesh": ["h.exr"], "displace": ["b.obj", "h.exr"], "shade": ["h.exr"],
+                "restore": ["in.png"]}[command]
+  with pytest.raises(SystemExit) as exit_info:
+    _run([command, *positional, "-o", tmp_path / "x.obj", f"{flag}={value}"])
+  assert exit_info.value.code == 2
+  assert f"argument {flag}" in capsys.readouterr().err
+  assert _listing(tmp_path) == []
+
+
+def test_subdivision_beyond_the_face_budget_is_refused(tmp_path, monkeypatch, capsys):
+  base = tmp_path / "base.obj"
+  box = trimesh.creation.box()
+  io.write_obj_with_uv(base, box.vertices, box.faces, np.zeros((len(box.vertices), 2)))
+  height = tmp_path / "h.npy"
+  io.write_height(height, np.zeros((4, 4), np.float32))
+  monkeypatch.setattr(cli, "MAX_DISPLACED_FACES", 100)
+  assert _run(["displace", base, height, "-o", tmp_path / "d.obj", "--subdivide", "2"]) == 1
+  assert "would make 192 faces" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------
+# Multi-frame inputs
+
+
+def _frames(k=3, shape=(12, 14)):
+  return [_relief(shape, seed=s) for s in range(k)]
+
+
+def _apng(path, frames):
+  pil = [Image.fromarray(f) for f in frames]
+  pil[0].save(path, save_all=True, append_images=pil[1:])
+  return path
+
+
+@pytest.mark.parametrize("kind", ["tiff", "apng"])
+def test_multi_frame_inputs_restore_frame_by_frame(tmp_path, model_dir, params, kind):
+  frames = _frames()
+  src = tmp_path / ("stack.tif" if kind == "tiff" else "anim.png")
+  if kind == "tiff":
+    tifffile.imwrite(src, np.stack(frames), photometric="minisblack")  # pages, not RGB planes
+  else:
+    _apng(src, frames)
+  out = tmp_path / "frames"
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "--frame-format", "npy",
+               "--units", "levels"]) == 0
+  assert _listing(out) == [f"{src.stem}_{k:04d}.npy" for k in range(3)]
+  np.testing.assert_allclose(np.load(out / f"{src.stem}_0002.npy"),
+                             inference.restore(frames[2], params, TINY), atol=1e-6)
+
+
+def test_animated_input_to_a_file_name_is_refused(tmp_path, model_dir, capsys):
+  src = _apng(tmp_path / "anim.png", _frames())
+  assert _run(["restore", src, "-o", tmp_path / "out.exr", "--checkpoint", model_dir]) == 1
+  err = capsys.readouterr().err
+  assert "3 frames" in err and "folder" in err
+  assert _listing(tmp_path) == ["anim.png"]
+
+
+def test_existing_frames_are_replaced_as_a_set(tmp_path, model_dir):
+  src = _apng(tmp_path / "anim.png", _frames())
+  out = tmp_path / "frames"
+  out.mkdir()
+  (out / "anim_0001.png").write_bytes(b"old frame")
+  (out / "notes.txt").write_text("mine")
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir]) == 0
+  assert _listing(out) == ["anim_0000.png", "anim_0001.png", "anim_0002.png", "notes.txt"]
+  assert io.read_height(out / "anim_0001.png").shape == (12, 14)
+
+
+# ----------------------------------------------------------------------------
+# Messages that say what is wrong
+
+
+def test_planar_rgb_tiff_is_a_color_image(tmp_path, model_dir, capsys):
+  src = tmp_path / "planar.tif"
+  tifffile.imwrite(src, np.random.default_rng(0).integers(0, 256, (3, 64, 64), np.uint8),
+                   photometric="rgb", planarconfig="separate")
+  assert _run(["restore", src, "-o", tmp_path / "o.exr", "--checkpoint", model_dir]) == 1
+  err = capsys.readouterr().err
+  assert "color image" in err and "64 channels" not in err
+
+
+def test_a_folder_of_inputs_needs_an_output_folder(tmp_path, capsys):
+  (tmp_path / "in.png").mkdir()
+  assert _run(["restore", tmp_path / "in.png", "-o", tmp_path / "o.exr"]) == 1
+  assert capsys.readouterr().err.strip() == (
+      f"gdc: error: {tmp_path / 'o.exr'}: several inputs (or a folder or glob) are written to a "
+      f"folder; give -o {tmp_path / 'o.exr'}/ (an existing folder, or a new one with a trailing "
+      "slash)")
+
+
+def test_jpeg_warning_goes_by_content_not_name(tmp_path, gray_png, model_dir, capsys):
+  _, gray = gray_png
+  png_named_jpg = tmp_path / "a.jpg"
+  Image.fromarray(gray).save(png_named_jpg, format="PNG")
+  jpeg_named_png = tmp_path / "b.png"
+  Image.fromarray(gray).save(jpeg_named_png, format="JPEG")
+  assert _run(["restore", png_named_jpg, "-o", tmp_path / "a.npy", "--checkpoint", model_dir]) == 0
+  assert "JPEG" not in capsys.readouterr().err
+  assert _run(["restore", jpeg_named_png, "-o", tmp_path / "b.npy", "--checkpoint", model_dir]) == 0
+  assert "JPEG is lossy" in capsys.readouterr().err
+
+
+def test_whole_floats_out_of_range_are_not_called_high_precision(tmp_path, model_dir, capsys):
+  src = tmp_path / "wide.tif"
+  tifffile.imwrite(src, np.arange(-20, 1000, 17, dtype=np.float32)[:48].reshape(6, 8))
+  assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir]) == 0
+  err = capsys.readouterr().err
+  assert "outside the 8-bit range" in err and "above 8-bit precision" not in err
+
+
+def test_no_pillow_bomb_warning_before_the_real_error(tmp_path, monkeypatch, capsys, recwarn):
+  monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 50)
+  src = _write_png(tmp_path / "big.png", np.zeros((20, 20), np.uint8))
+  assert _run(["restore", src, "-o", tmp_path / "o.exr", "--max-pixels", "300"]) == 1
+  assert "exceeds --max-pixels 300" in capsys.readouterr().err
+  assert not [w for w in recwarn if issubclass(w.category, Image.DecompressionBombWarning)]
+
+
+@pytest.mark.parametrize("case", ["directory", "name_too_long"])
+def test_unwritable_targets_are_one_line_errors(tmp_path, gray_png, model_dir, capsys, case):
+  src, _ = gray_png
+  out = tmp_path / ("outdir" if case == "directory" else "n" * 300 + ".exr")
+  if case == "directory":  # an existing folder: the output is outdir/in.png, here a folder too
+    (out / "in.png").mkdir(parents=True)
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir]) == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and ("is a directory" in err[0] or "too long" in err[0]), err
+
+
+def test_corrupt_model_json_is_one_line(tmp_path, gray_png, model_dir, capsys):
+  src, _ = gray_png
+  bad = tmp_path / "bad_model"
+  shutil.copytree(model_dir, bad)
+  record = json.loads((bad / "model.json").read_text())
+  record["model"]["input_scale"] = float("nan")
+  (bad / "model.json").write_text(json.dumps(record))
+  assert _run(["restore", src, "-o", tmp_path / "o.exr", "--checkpoint", bad]) == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert err == [f"gdc: error: {bad / 'model.json'}: field model.input_scale must be a finite "
+                 "number, got nan"]
+
+
+# ----------------------------------------------------------------------------
+# Interruptions, leftovers, --debug
+
+
+def test_ctrl_c_exits_130_and_leaves_nothing(tmp_path, gray_png, model_dir, monkeypatch, capsys):
+  src, _ = gray_png
+  def interrupted(_):
+    assert _hidden(tmp_path)  # the outputs' temporaries are reserved by now
+    raise KeyboardInterrupt
+  monkeypatch.setattr(cli, "load_checkpoint", interrupted)
+  assert _run(["restore", src, "-o", tmp_path / "o.exr", "--mesh", tmp_path / "m.stl"]) == 130
+  assert capsys.readouterr().err.strip() == "gdc: interrupted"
+  assert _listing(tmp_path) == ["in.png"]
+
+
+def test_sigterm_cleans_up_and_exits_143(tmp_path, gray_png, model_dir, monkeypatch, capsys):
+  src, _ = gray_png
+  def terminated(_):
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(5)
+    pytest.fail("SIGTERM did not interrupt")
+  monkeypatch.setattr(cli, "load_checkpoint", terminated)
+  previous = signal.getsignal(signal.SIGTERM)
+  assert _run(["restore", src, "-o", tmp_path / "o.exr"]) == 143
+  assert capsys.readouterr().err.strip() == "gdc: terminated"
+  assert _listing(tmp_path) == ["in.png"] and signal.getsignal(signal.SIGTERM) is previous
+
+
+def test_stale_temporaries_of_a_killed_run_are_removed(tmp_path, gray_png, model_dir):
+  src, _ = gray_png
+  stale, fresh = tmp_path / ".out.abcd1234.tmp.exr", tmp_path / ".out.wxyz5678.tmp.exr"
+  other = tmp_path / ".out.notours.tmp.exr"
+  for path in (stale, fresh, other):
+    path.write_bytes(b"x")
+  os.utime(stale, (time.time() - 3600,) * 2)
+  os.utime(other, (time.time() - 3600,) * 2)
+  assert _run(["restore", src, "-o", tmp_path / "out.exr", "--checkpoint", model_dir, "-q"]) == 0
+  assert not stale.exists() and fresh.exists() and other.exists()
+
+
+@pytest.mark.parametrize("how", ["flag", "env"])
+def test_debug_shows_the_traceback(tmp_path, monkeypatch, capsys, how):
+  if how == "env":
+    monkeypatch.setenv("GDC_DEBUG", "1")
+  argv = ["restore", tmp_path / "missing.png", "-o", tmp_path / "o.exr"]
+  assert _run(argv + (["--debug"] if how == "flag" else [])) == 1
+  err = capsys.readouterr().err
+  assert "Traceback" in err and err.strip().endswith("no such file")
+
+
+def test_help_imports_no_jax():
+  code = ("import sys\nfrom gdc_jax import cli\ntry:\n  cli.main(['--help'])\nexcept SystemExit:\n"
+          "  pass\nassert 'jax' not in sys.modules, 'jax imported'")
+  proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+  assert proc.returncode == 0, proc.stderr
+
+
+# ----------------------------------------------------------------------------
+# Many inputs into a folder (issue 15)
+
+
+def _maps(folder, count, shape=(20, 24), stem="map"):
+  folder.mkdir(exist_ok=True)
+  return [_write_png(folder / f"{stem}{k}.png", _relief(shape, seed=k)) for k in range(count)]
+
+
+def test_batch_restores_files_folders_and_globs_with_one_compilation(tmp_path, model_dir, params):
+  maps = _maps(tmp_path / "maps", 3)
+  _maps(tmp_path / "more", 2, stem="extra")
+  (tmp_path / "more" / "notes.txt").write_text("not matched by the glob")
+  outdir = tmp_path / "out"
+  apply = inference._jitted_apply(TINY)  # pylint: disable=protected-access
+  compiled_before = apply._cache_size()  # pylint: disable=protected-access
+  assert _run(["restore", tmp_path / "maps", str(tmp_path / "more" / "*.png"), maps[0],
+               "-o", f"{outdir}/", "--format", "exr", "--checkpoint", model_dir, "-q"]) == 0
+  # Five images of one size (map0 named twice is restored once): one compilation.
+  assert _listing(outdir) == ["extra0.exr", "extra1.exr", "map0.exr", "map1.exr", "map2.exr"]
+  assert apply._cache_size() - compiled_before <= 1  # pylint: disable=protected-access
+  np.testing.assert_allclose(io.read_height(outdir / "map1.exr"),
+                             inference.restore(_relief((20, 24), seed=1), params, TINY), atol=3e-5)
+
+
+def test_batch_with_a_corrupt_file_writes_the_others_and_exits_1(tmp_path, model_dir, capsys):
+  maps = _maps(tmp_path / "maps", 3)
+  bad = _garbage(tmp_path / "maps" / "bad.png")
+  outdir = tmp_path / "out"
+  outdir.mkdir()
+  assert _run(["restore", tmp_path / "maps", "-o", outdir, "--checkpoint", model_dir, "-q",
+               "--mesh", "stl", "--preview", "png"]) == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert err[0].startswith(f"gdc: error: {bad}: not a readable image"), err
+  assert err[-1].startswith(f"gdc: restored 3 of 4 into {outdir}; failed: {bad} (not a readable "
+                            "image"), err
+  assert len(err) == 2
+  assert _listing(outdir) == sorted(f"map{k}{suffix}" for k in range(3)
+                                    for suffix in (".png", ".stl", "_preview.png"))
+  assert io.read_height(outdir / "map2.png").shape == (20, 24)
+  del maps
+
+
+def test_batch_outputs_that_collide_or_clobber_are_refused_before_any_work(tmp_path, model_dir,
+                                                                             monkeypatch, capsys):
+  folder = tmp_path / "maps"
+  folder.mkdir()
+  a_png = _write_png(folder / "a.png", _relief((12, 12)))
+  a_tif = folder / "a.tif"
+  tifffile.imwrite(a_tif, _relief((12, 12), seed=1))
+  monkeypatch.setattr(cli, "load_checkpoint", lambda _: pytest.fail("inference ran"))
+  assert _run(["restore", a_png, a_tif, "-o", f"{tmp_path / 'out'}/", "--format", "exr"]) == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "name the same file" in err[0] and "a.png" in err[0] and "a.tif" in err[0]
+  assert not (tmp_path / "out").exists()
+  assert _run(["restore", a_png, a_tif, "-o", folder]) == 1  # png into its own folder
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and "is the input" in err[0], err
+  assert _run(["restore", a_png, a_tif, "-o", tmp_path / "o.exr"]) == 1
+  assert "give -o" in capsys.readouterr().err
+  assert _run(["restore", a_png, a_tif, "-o", f"{tmp_path}/", "--mesh", "m.stl"]) == 1
+  assert "--mesh takes a format" in capsys.readouterr().err
+  assert _listing(folder) == ["a.png", "a.tif"]
+
+
+def test_one_input_into_an_existing_folder(tmp_path, gray_png, model_dir):
+  src, gray = gray_png
+  outdir = tmp_path / "out"
+  outdir.mkdir()
+  assert _run(["restore", src, "-o", outdir, "--format", "tif", "--checkpoint", model_dir,
+               "-q"]) == 0
+  assert _listing(outdir) == ["in.tif"]
+  np.testing.assert_array_equal(np.round(io.read_height(outdir / "in.tif")), gray)
+  assert _run(["restore", src, "-o", f"{tmp_path / 'new'}/", "--checkpoint", model_dir, "-q"]) == 0
+  assert _listing(tmp_path / "new") == ["in.png"]  # a trailing slash makes the folder
+  assert _run(["restore", src, "-o", tmp_path / "x.exr", "--format", "npy"]) == 1
+
+
+# ----------------------------------------------------------------------------
+# Units of float outputs (issue 15)
+
+
+def test_default_exr_is_in_fractions_and_meshes_as_before(tmp_path, gray_png, model_dir, params):
+  import OpenEXR  # pylint: disable=g-import-not-at-top
+
+  src, gray = gray_png
+  assert _run(["restore", src, "-o", tmp_path / "f.exr", "--checkpoint", model_dir, "-q"]) == 0
+  with OpenEXR.File(str(tmp_path / "f.exr")) as f:
+    raw, header = np.array(f.channels()["Y"].pixels), dict(f.header())
+  assert header["gdc_units"] == "fraction" and header["gdc_full_scale"] == 255.0
+  want = inference.restore(gray, params, TINY)
+  np.testing.assert_allclose(raw, want / 255.0, rtol=1e-6)
+  assert 0 <= raw.min() and raw.max() <= 1
+  levels = tmp_path / "l.exr"
+  io.write_height(levels, want)  # gray levels, as EXRs were written before
+  for name in ("f", "l"):
+    assert _run(["mesh", tmp_path / f"{name}.exr", "-o", tmp_path / f"{name}.ply",
+                 "--max-error", "0"]) == 0
+  mesh_f, mesh_l = (trimesh.load(tmp_path / f"{n}.ply", process=False) for n in "fl")
+  np.testing.assert_array_equal(mesh_f.faces, mesh_l.faces)
+  np.testing.assert_allclose(mesh_f.vertices, mesh_l.vertices, atol=3e-5)
+
+
+def test_npy_in_fractions_needs_units_fraction_and_says_so(tmp_path, capsys):
+  height = _relief((10, 12)).astype(np.float32)
+  io.write_height(tmp_path / "h.npy", height, units="fraction")
+  assert _run(["mesh", tmp_path / "h.npy", "-o", tmp_path / "flat.stl", "--base", "1"]) == 0
+  assert "pass --units fraction" in capsys.readouterr().err
+  assert _run(["mesh", tmp_path / "h.npy", "-o", tmp_path / "m.ply", "--units", "fraction",
+               "--max-error", "0"]) == 0
+  assert capsys.readouterr().err == ""
+  top = trimesh.load(tmp_path / "m.ply", process=False).vertices[:120, 2]
+  np.testing.assert_allclose(top, 10.0 + height.ravel(), atol=1e-4)  # base 10 + gray levels
+
+
+def test_batch_names_a_glob_or_folder_that_gives_nothing(tmp_path, model_dir, capsys):
+  _maps(tmp_path / "maps", 1)
+  (tmp_path / "empty").mkdir()
+  pattern = str(tmp_path / "nothing" / "*.png")
+  assert _run(["restore", tmp_path / "maps", tmp_path / "empty", pattern, "-o",
+               f"{tmp_path / 'out'}/", "--checkpoint", model_dir, "-q"]) == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert err[0] == f"gdc: error: {tmp_path / 'empty'}: folder has no image file ({', '.join(io.INPUT_EXTENSIONS)})"
+  assert err[1] == f"gdc: error: {pattern}: no file matches this pattern"
+  assert err[2].startswith("gdc: restored 1 of 3 into ")
+  assert _listing(tmp_path / "out") == ["map0.png"]

@@ -156,3 +156,51 @@ def test_too_large_patch_is_a_clear_error(manifest, dataset_dir):
   config = _config(dataset_dir, patch=80)
   with pytest.raises(data.DatasetError, match="larger than the image"):
     _take(manifest, config, 1)
+
+
+def test_eval_set_uses_the_evaluation_loader(manifest, dataset_dir):
+  from gdc_jax import evaluation  # pylint: disable=g-import-not-at-top
+
+  stacked = data.eval_set(manifest, "val", crop=32)
+  images = evaluation.load_split(dataset_dir, "val", 32, "center")
+  assert stacked["ids"] == [im.name for im in images]
+  for key in ("gray", "truth", "mask"):
+    np.testing.assert_array_equal(stacked[key][..., 0],
+                                  np.stack([getattr(im, key) for im in images]))
+
+
+def test_too_large_eval_crop_is_a_clear_error(manifest):
+  with pytest.raises(data.DatasetError, match="eval crop 80 is larger than the image"):
+    data.eval_set(manifest, "val", crop=80)
+
+
+def test_patches_and_eval_crops_span_images_of_different_sizes(tmp_path):
+  # A combined dataset (data_gen.dataset.combine_datasets) may mix resolutions, e.g. 32² and 64².
+  samples = []
+  for part, resolution in (("small", 32), ("large", 64)):
+    tiny_dataset.make_dataset(tmp_path / part, resolution=resolution, splits=("train", "val"),
+                              seed=resolution)
+    for s in io.read_json(tmp_path / part / "manifest.json")["samples"]:
+      samples.append(dict(s, id=f"{part}/{s['id']}",
+                          **{k: f"{part}/{s[k]}" for k in ("height", "gray", "mask", "record")}))
+  io.write_json(tmp_path / "manifest.json", {"format": data.MANIFEST_FORMAT, "resolution": 64,
+                                             "samples": samples})
+  manifest = data.load_manifest(tmp_path)
+  config = _config(tmp_path, patch=24, batch=8, patches_per_image=1)
+  source = data.ImageSource(manifest.split("train"))
+  seen = {data.make_patch(source, data.PatchOptions.from_config(config), 0, k)["gray"].shape
+          for k in range(16)}
+  assert seen == {(24, 24, 1)}
+  batch = _take(manifest, config, 1)[0]
+  assert batch["gray"].shape == (8, 24, 24, 1) and np.isfinite(batch["truth"]).all()
+  images = {int(_rng_image(config, k)) for k in range(16)}
+  assert images == {0, 1}  # both sizes are drawn
+  crops = data.eval_set(manifest, "val", crop=32)
+  assert crops["gray"].shape == (2, 32, 32, 1)
+  with pytest.raises(data.DatasetError, match="differ in size"):
+    data.eval_set(manifest, "val", crop=None)
+
+
+def _rng_image(config, index):
+  """The image index make_patch draws for patch `index` (its first random number)."""
+  return data._rng(config.seed, 0, index // config.patches_per_image).integers(2)  # pylint: disable=protected-access

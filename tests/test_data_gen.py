@@ -120,7 +120,7 @@ def test_dataset_files_and_manifest(tmp_path):
   assert manifest["format"] == "gdc_jax.dataset/1" and manifest["resolution"] == 32
   ids = [s["id"] for s in manifest["samples"]]
   assert ids == sorted(ids) and len(ids) == (3 + 1) * 2
-  assert {s["split"] for s in manifest["samples"]} == {"train", "test"}
+  assert {s["split"] for s in manifest["samples"]} == {"train", "val", "test"}
   for s in manifest["samples"]:
     assert set(s) == {"id", "scene", "view", "split", "height", "gray", "mask", "record"}
     height = gio.read_height(tmp_path / s["height"])
@@ -134,6 +134,9 @@ def test_dataset_files_and_manifest(tmp_path):
     assert record["id"] == s["id"] and record["compressor"]["alpha"] > 0
     assert record["objects"] and record["camera"]["resolution"] == 32
   assert [dataset.split_of(s, 10) for s in range(10)].count("val") == 2
+  # Fewer than 5 scenes: the last one is val (today's rule would give none); 1 scene: train.
+  assert [dataset.split_of(s, 3) for s in range(4)] == ["train", "train", "val", "test"]
+  assert dataset.split_of(0, 1) == "train" and dataset.split_of(1, 2) == "val"
 
 
 def test_same_seed_gives_bit_identical_samples(tmp_path):
@@ -310,3 +313,107 @@ def test_combined_datasets_load_as_one(tmp_path):
   assert sorted({s.scene for s in manifest.samples}) == [0, 1, 2, 3]
   height, _ = data.read_sample(manifest.samples[3])
   assert height.shape == (32, 32)
+
+
+# ----------------------------------------------------------------------------
+# Checks before writing, one-line errors, clean-up on interruption
+
+
+def test_impossible_values_are_refused_before_anything_is_made():
+  from data_gen import basrelief  # pylint: disable=g-import-not-at-top
+  from gdc_jax import errors  # pylint: disable=g-import-not-at-top
+
+  for field, value in (("num_scenes", 0), ("views", 0), ("resolution", 1), ("spp", 0),
+                       ("test_scenes", -1)):
+    with pytest.raises(errors.ConfigError, match=f"{field} = {value}"):
+      dataset.GenConfig.from_preset("defaults", **{field: value})
+  for field, value in (("alpha", float("nan")), ("alpha", 0.0), ("detail_boost", float("inf")),
+                       ("screen_weight", -1.0), ("top_level", 300.0)):
+    with pytest.raises(errors.ConfigError, match=f"relief {field} = "):
+      basrelief.ReliefParams(**{field: value})
+
+
+def test_a_bad_mesh_dir_fails_before_config_json_so_the_rerun_is_not_refused(tmp_path):
+  out = tmp_path / "out"
+  with pytest.raises(shapes.MeshError, match="does not exist"):
+    dataset.generate_dataset(_tiny_config(tmp_path / "no_such_folder"), out, progress=False)
+  assert not (out / "config.json").exists()
+  meshes = tmp_path / "meshes"
+  meshes.mkdir()
+  trimesh.creation.icosphere(subdivisions=1).export(meshes / "ball.obj")
+  result = dataset.generate_dataset(_tiny_config(meshes), out, progress=False)
+  assert len(result["manifest"]["samples"]) == 1
+
+
+def test_make_dataset_refuses_nan_alpha_in_one_line(tmp_path):
+  out = tmp_path / "ds"
+  cmd = [sys.executable, "-m", "data_gen.make_dataset", f"--out={out}", "--num_scenes=1",
+         "--alpha=nan"]
+  proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+  assert proc.returncode == 1
+  assert proc.stderr.strip().splitlines() == [
+      "data_gen.make_dataset: error: relief alpha = nan: need a finite number > 0"]
+  assert not out.exists()
+
+
+def _children(pid: int) -> list[int]:
+  """Live processes whose parent is `pid` and that are multiprocessing spawn workers."""
+  found = []
+  for stat in Path("/proc").glob("[0-9]*/stat"):
+    try:
+      fields = stat.read_text().rsplit(")", 1)[1].split()
+      cmdline = (stat.parent / "cmdline").read_bytes()
+    except OSError:
+      continue
+    if int(fields[1]) == pid and b"spawn_main" in cmdline:
+      found.append(int(stat.parent.name))
+  return found
+
+
+def _alive(pid: int) -> bool:
+  try:
+    state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+  except OSError:
+    return False
+  return state != "Z"
+
+
+def _start_with_workers(out: Path) -> tuple[subprocess.Popen, list[int]]:
+  cmd = [sys.executable, "-m", "data_gen.make_dataset", f"--out={out}", "--num_scenes=60",
+         "--views=2", "--resolution=64", "--spp=4", "--test_scenes=0", "--workers=2"]
+  proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+  deadline = time.time() + 60
+  while time.time() < deadline:
+    workers = _children(proc.pid)
+    if len(workers) == 2 and list(out.glob("samples/*/record.json")):
+      return proc, workers
+    time.sleep(0.2)
+  proc.kill()
+  pytest.fail("the workers did not start within 60 s")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc")
+def test_workers_die_with_a_killed_parent(tmp_path):
+  proc, workers = _start_with_workers(tmp_path / "ds")
+  proc.kill()  # SIGKILL: no clean-up code of the parent runs
+  proc.wait(timeout=10)
+  deadline = time.time() + 15
+  while any(_alive(w) for w in workers) and time.time() < deadline:
+    time.sleep(0.2)
+  assert not any(_alive(w) for w in workers)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc")
+def test_sigterm_stops_workers_and_leaves_no_temporaries(tmp_path):
+  import signal  # pylint: disable=g-import-not-at-top
+
+  out = tmp_path / "ds"
+  proc, workers = _start_with_workers(out)
+  proc.send_signal(signal.SIGTERM)
+  _, stderr = proc.communicate(timeout=30)
+  assert proc.returncode == 143, stderr[-2000:]
+  assert stderr.strip().splitlines()[-1] == "data_gen.make_dataset: terminated"
+  assert "Traceback" not in stderr
+  assert not any(_alive(w) for w in workers)
+  assert [p for p in out.rglob(".*.tmp*")] == []
+  assert not (out / "manifest.json").exists()

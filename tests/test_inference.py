@@ -1,4 +1,4 @@
-"""Tiled inference: agreement with the whole image, consistency, compiling once."""
+"""Tiled inference: agreement with the whole image, consistency, compiling once, ensemble."""
 
 import functools
 
@@ -13,6 +13,8 @@ from gdc_jax import inference
 from gdc_jax import models
 
 TINY = models.ModelConfig(width=8, depth=2)
+# Radius 3 + 2·(1 + 3) = 11 px: tiles of 32 keep 10 px per window.
+DILATED = models.ModelConfig(width=8, depth=2, architecture="dilated", dilations=(1, 3))
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2))  # one compile instead of op-by-op init
@@ -39,12 +41,14 @@ def tiny_params():
   return _perturbed_params(TINY)
 
 
+@pytest.mark.parametrize("config", [TINY, DILATED], ids=["gdcnet", "dilated"])
 @pytest.mark.parametrize("shape,tile", [((61, 83), 32), ((61, 83), 33), ((40, 200), 64),
-                                        ((31, 31), 64), ((2, 2), 32)])
-def test_tiled_agrees_with_whole_image(tiny_params, shape, tile):
+                                        ((31, 31), 64), ((5, 70), 24), ((2, 2), 32)])
+def test_tiled_agrees_with_whole_image(config, shape, tile):
+  params = _perturbed_params(config)
   gray = _relief(shape)
-  whole = inference.restore_whole(gray, tiny_params, TINY)
-  tiled = inference.restore(gray, tiny_params, TINY, tile=tile, batch_size=3)
+  whole = inference.restore_whole(gray, params, config)
+  tiled = inference.restore(gray, params, config, tile=tile, batch_size=3)
   assert tiled.shape == gray.shape and tiled.dtype == np.float32
   assert np.abs(whole - gray).max() > 0.1  # the residual is not trivially zero
   np.testing.assert_allclose(tiled, whole, rtol=0, atol=1e-5)
@@ -70,7 +74,7 @@ def test_padding_only_the_input_would_not_reproduce_the_borders(tiny_params):
 
 def test_uint8_and_float_inputs_agree_and_config_dict_is_accepted(tiny_params):
   gray = _relief((20, 30))
-  config = ml_collections.ConfigDict(dict(width=8, depth=2, bounded=True, patch_size=64))
+  config = ml_collections.ConfigDict(dict(TINY.to_dict(), patch_size=64))
   a = inference.restore(gray, tiny_params, TINY, tile=32)
   b = inference.restore(gray.astype(np.float32), tiny_params, config, tile=32)
   np.testing.assert_array_equal(a, b)
@@ -124,7 +128,8 @@ def test_window_size_shrinks_without_adding_windows(length, tile, halo_px):
 ])
 def test_plan_shrinks_the_batch_to_the_fewest_windows_per_call(shape, tile, batch_size,
                                                                windows, batch):
-  plan = inference.plan_windows(*shape, depth=1, tile=tile, batch_size=batch_size)
+  plan = inference.plan_windows(*shape, models.ModelConfig(depth=1), tile=tile,
+                                batch_size=batch_size)
   assert plan.windows == windows and plan.batch_size == batch
   calls = -(-windows // batch_size)
   assert -(-windows // plan.batch_size) == calls
@@ -156,17 +161,79 @@ def test_images_below_the_minimum_side_are_refused(tiny_params, shape):
 
 def test_tile_must_exceed_the_halo(tiny_params):
   with pytest.raises(ValueError, match="halo"):
-    inference.restore(_relief((100, 100)), tiny_params, TINY, tile=2 * inference.halo(2))
+    inference.restore(_relief((100, 100)), tiny_params, TINY, tile=2 * inference.halo(TINY))
 
 
 def test_halo_is_the_dependency_radius():
   for depth in (1, 2, 16):
-    assert inference.halo(depth) >= models.receptive_field(depth) // 2 == 2 * depth + 3
+    config = models.ModelConfig(depth=depth)
+    assert inference.halo(config) == models.receptive_field(config) // 2 == 2 * depth + 3
+  assert inference.halo(DILATED) == models.receptive_field(DILATED) // 2 == 3 + 2 * (1 + 3)
 
 
-def test_a_halo_one_pixel_short_of_the_radius_breaks_the_agreement(tiny_params, monkeypatch):
+@pytest.mark.parametrize("config", [TINY, DILATED], ids=["gdcnet", "dilated"])
+def test_a_halo_one_pixel_short_of_the_radius_breaks_the_agreement(config, monkeypatch):
+  params = _perturbed_params(config)
   gray = _relief((61, 83))
-  whole = inference.restore_whole(gray, tiny_params, TINY)
+  whole = inference.restore_whole(gray, params, config)
+  np.testing.assert_allclose(inference.restore(gray, params, config, tile=32, batch_size=3), whole,
+                             rtol=0, atol=1e-5)
   monkeypatch.setattr(inference, "HALO_MARGIN", inference.HALO_MARGIN - 1)
-  tiled = inference.restore(gray, tiny_params, TINY, tile=32, batch_size=3)
+  tiled = inference.restore(gray, params, config, tile=32, batch_size=3)
   assert np.abs(tiled - whole).max() > 1e-3
+
+
+def test_the_dihedral_transforms_are_the_8_symmetries_and_invert():
+  image = np.arange(12.0).reshape(1, 3, 4)
+  moved = [inference.dihedral(image, k) for k in inference.DIHEDRAL]
+  assert len({m.tobytes() + bytes(m.shape) for m in moved}) == 8
+  for k, m in zip(inference.DIHEDRAL, moved):
+    np.testing.assert_array_equal(inference.dihedral_inverse(m, k), image)
+
+
+def test_ensemble_averages_the_8_transformed_restores(tiny_params):
+  """Φ̄ = clip(1/8 Σ_g g⁻¹ Φ(g h_g)): the mean of the raw residuals, clipped once."""
+  gray = _relief((30, 41)).astype(np.float32)
+  phi = lambda x: np.asarray(models.make_model(TINY).apply({"params": tiny_params},
+                                                           x[None, ..., None]))[0, ..., 0]
+  want = np.mean([inference.dihedral_inverse(phi(inference.dihedral(gray, k)), k)
+                  for k in inference.DIHEDRAL], axis=0)
+  want = np.clip(want, -inference.RESIDUAL_CLIP, inference.RESIDUAL_CLIP)
+  got = inference.restore(gray, tiny_params, TINY, tile=32, ensemble=True) - gray
+  np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+  # The ensemble is itself equivariant: restoring a rotated mirror rotates the restore.
+  for k in (1, 6):
+    np.testing.assert_allclose(
+        inference.restore(inference.dihedral(gray, k), tiny_params, TINY, tile=32, ensemble=True),
+        inference.dihedral(got + gray, k), rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("config", [TINY, DILATED], ids=["gdcnet", "dilated"])
+def test_ensemble_requantizes_to_the_input(config):
+  params = _perturbed_params(config, seed=3)
+  params["output"]["kernel"] = params["output"]["kernel"] * 1e3  # saturated residuals
+  rng = np.random.default_rng(0)
+  for shape in [(6, 256), (33, 20)]:
+    gray = rng.integers(0, 256, shape).astype(np.uint8)
+    gray[0, :min(256, shape[1])] = np.arange(min(256, shape[1]))
+    mask = rng.random(shape) < 0.8
+    restored = inference.restore(gray, params, config, tile=32, ensemble=True, mask=mask)
+    np.testing.assert_array_equal(np.round(restored), gray)
+    np.testing.assert_array_equal(restored[~mask], gray[~mask])
+    assert np.abs(restored - gray).max() <= inference.RESIDUAL_CLIP + 1e-4
+
+
+def test_restore_with_another_apply_fn_uses_the_same_windows_and_clip(tiny_params):
+  calls = []
+  model = models.make_model(TINY)
+
+  def apply_fn(params, windows):
+    calls.append(windows.shape)
+    return 1e3 * np.asarray(model.apply({"params": params}, windows))  # saturates: clip applies
+
+  gray = _relief((61, 83))
+  plan = inference.plan_windows(61, 83, TINY, tile=32, batch_size=3)
+  restored = inference.restore(gray, tiny_params, TINY, tile=32, batch_size=3, apply_fn=apply_fn)
+  assert calls == [(plan.batch_size, plan.win_h, plan.win_w, 1)] * -(-plan.windows // 3)
+  np.testing.assert_array_equal(np.round(restored), gray)
+  assert np.abs(restored - gray).max() == pytest.approx(inference.RESIDUAL_CLIP, abs=1e-4)

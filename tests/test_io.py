@@ -1,7 +1,14 @@
 """File formats: round trips, atomic writes, clear errors."""
 
+import errno
+import os
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
+import tifffile
+from PIL import Image
 
 from gdc_jax import io
 
@@ -14,7 +21,7 @@ def test_height_round_trip(tmp_path, ext):
   io.write_height(path, height)
   back = io.read_height(path)
   assert back.shape == height.shape and back.dtype == np.float32
-  tol = 0.5 / io.PNG16_PER_GRAY_LEVEL + 1e-6 if ext == ".png" else 0.0
+  tol = 0.5 / io.LEVELS_PER_16BIT + 1e-6 if ext == ".png" else 0.0
   np.testing.assert_allclose(back, height, atol=tol)
   assert [p.name for p in tmp_path.iterdir()] == [path.name]
 
@@ -88,3 +95,222 @@ def test_json_and_mesh_round_trip(tmp_path):
   (tmp_path / "empty.off").write_text("OFF\n0 0 0\n")
   with pytest.raises(io.FormatError, match="empty.off"):
     io.read_mesh(tmp_path / "empty.off")
+
+
+# ----------------------------------------------------------------------------
+# Atomic sets of outputs, atomic folders, leftovers
+
+
+def test_atomic_outputs_commit_together_or_not_at_all(tmp_path):
+  a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+  a.write_text("old a")
+  with pytest.raises(RuntimeError):
+    with io.atomic_outputs([a, b]) as (ta, tb):
+      ta.write_text("new a")
+      raise RuntimeError("the second output failed")
+  assert a.read_text() == "old a" and sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
+  with io.atomic_outputs([a, b]) as (ta, tb):
+    ta.write_text("new a")
+    tb.write_text("new b")
+  assert (a.read_text(), b.read_text()) == ("new a", "new b")
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]
+
+
+def test_a_failed_rename_undoes_the_renames_before_it(tmp_path, monkeypatch):
+  a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+  a.write_text("old a")
+  b.write_text("old b")
+  real_replace = os.replace
+  def replace(src, dst):
+    if Path(dst) == b:
+      raise OSError(errno.EXDEV, os.strerror(errno.EXDEV), str(src))
+    real_replace(src, dst)
+  monkeypatch.setattr(io.os, "replace", replace)
+  with pytest.raises(OSError):
+    with io.atomic_outputs([a, b]) as (ta, tb):
+      ta.write_text("new a")
+      tb.write_text("new b")
+  assert (a.read_text(), b.read_text()) == ("old a", "old b")
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]
+
+
+def test_writers_into_a_reserved_temporary_write_in_place(tmp_path):
+  out = tmp_path / "h.exr"
+  with io.atomic_outputs([out]) as (tmp,):
+    io.write_height(tmp, np.ones((3, 4), np.float32))
+    assert sorted(p.name for p in tmp_path.iterdir()) == [tmp.name]  # no nested temporary
+  np.testing.assert_array_equal(io.read_height(out), np.ones((3, 4)))
+
+
+def test_oserrors_name_the_final_file(tmp_path, monkeypatch):
+  def full(f, *a, **k):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+  monkeypatch.setattr(np, "save", full)
+  with pytest.raises(OSError) as info:
+    io.write_height(tmp_path / "h.npy", np.zeros((2, 2)))
+  assert info.value.errno == errno.ENOSPC and info.value.filename == str(tmp_path / "h.npy")
+  assert list(tmp_path.iterdir()) == []
+
+
+def test_atomic_directory_replaces_or_keeps_the_old_folder(tmp_path):
+  target = tmp_path / "model"
+  target.mkdir()
+  (target / "old.txt").write_text("old")
+  with pytest.raises(RuntimeError):
+    with io.atomic_directory(target) as staging:
+      (staging / "new.txt").write_text("new")
+      raise RuntimeError("killed")
+  assert [p.name for p in target.iterdir()] == ["old.txt"]
+  with io.atomic_directory(target) as staging:
+    (staging / "new.txt").write_text("new")
+  assert [p.name for p in target.iterdir()] == ["new.txt"]
+  with io.atomic_directory(target, merge=True) as staging:
+    (staging / "more.txt").write_text("more")
+    (staging / "new.txt").write_text("newer")
+  assert sorted(p.name for p in target.iterdir()) == ["more.txt", "new.txt"]
+  assert (target / "new.txt").read_text() == "newer"
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]
+
+
+def test_stale_temporaries_only_old_and_only_ours(tmp_path):
+  out = tmp_path / "out.png"
+  names = [".out.abcd1234.tmp.png", ".out.abcd1234.old.png",  # ours
+           ".out.zz_99aab.tmp", ".out.abcd1234.tmp.exr", ".other.abcd1234.tmp.png",
+           ".out.short.tmp.png"]  # not ours
+  for name in names:
+    (tmp_path / name).write_bytes(b"x")
+    os.utime(tmp_path / name, (time.time() - 3600,) * 2)
+  (tmp_path / ".out.png.k3y7_8ab.tmp").mkdir()  # an atomic_directory staging folder
+  os.utime(tmp_path / ".out.png.k3y7_8ab.tmp", (time.time() - 3600,) * 2)
+  (tmp_path / ".out.fresh123.tmp.png").write_bytes(b"a concurrent run's")
+  removed = sorted(p.name for p in io.remove_stale_temporaries(out))
+  assert removed == [".out.abcd1234.old.png", ".out.abcd1234.tmp.png", ".out.png.k3y7_8ab.tmp"]
+
+
+# ----------------------------------------------------------------------------
+# The input policy (io.read_gray_input and its parts)
+
+
+def test_input_file_checks_say_what_is_wrong(tmp_path):
+  (tmp_path / "d.png").mkdir()
+  with pytest.raises(io.FormatError, match="is a directory"):
+    io.read_gray_input(tmp_path / "d.png")
+  with pytest.raises(io.FormatError, match="no such file"):
+    io.read_gray_input(tmp_path / "missing.png")
+  (tmp_path / "x.txt").write_text("hi")
+  with pytest.raises(io.FormatError, match="unsupported input format"):
+    io.read_gray_input(tmp_path / "x.txt")
+
+
+def test_multi_frame_files_give_every_frame(tmp_path):
+  frames = [np.full((6, 7), 40 * k, np.uint8) for k in range(3)]
+  tifffile.imwrite(tmp_path / "s.tif", np.stack(frames), photometric="minisblack")
+  pil = [Image.fromarray(f) for f in frames]
+  pil[0].save(tmp_path / "a.png", save_all=True, append_images=pil[1:])
+  pil[0].save(tmp_path / "a.gif", save_all=True, append_images=pil[1:])
+  for name, fmt in (("s.tif", "TIFF"), ("a.png", "PNG"), ("a.gif", "GIF")):
+    read, got_fmt = io.read_input_frames(tmp_path / name)
+    assert got_fmt == fmt and len(read) == 3
+    np.testing.assert_array_equal(np.stack(read), np.stack(frames))  # gray GIF frames stay gray
+
+
+def test_planar_tiff_has_samples_last(tmp_path):
+  rgb = np.random.default_rng(0).integers(0, 256, (3, 8, 9), np.uint8)
+  tifffile.imwrite(tmp_path / "p.tif", rgb, photometric="rgb", planarconfig="separate")
+  (frame,), _ = io.read_input_frames(tmp_path / "p.tif")
+  np.testing.assert_array_equal(frame, np.moveaxis(rgb, 0, -1))
+
+
+def test_interpret_image_policy_and_messages():
+  notes = []
+  gray = io.interpret_image("g", np.stack([np.full((4, 4), 7, np.uint8)] * 3, -1), warn=notes.append)
+  assert gray.levels.dtype == np.uint8 and not gray.passthrough and "equal channels" in notes[-1]
+  wide = io.interpret_image("w", np.array([[-3.0, 300.0], [1.0, 2.0]], np.float32), warn=notes.append)
+  assert wide.passthrough and "outside the 8-bit range" in notes[-1]
+  assert "above 8-bit precision" not in notes[-1]
+  forced = io.interpret_image("w", np.array([[-3.0, 300.0]], np.float32), force=True,
+                              warn=notes.append)
+  np.testing.assert_array_equal(forced.levels, [[0, 255]])
+  with pytest.raises(io.InputError, match="color image"):
+    io.interpret_image("c", np.arange(12, dtype=np.uint8).reshape(2, 2, 3))
+  with pytest.raises(io.InputError, match="NaN or Inf"):
+    io.interpret_image("n", np.array([[np.nan, 1.0]], np.float32))
+
+
+def test_jpeg_warning_by_decoded_format(tmp_path):
+  gray = np.random.default_rng(0).integers(0, 256, (16, 16), np.uint8)
+  Image.fromarray(gray).save(tmp_path / "png.jpg", format="PNG")
+  Image.fromarray(gray).save(tmp_path / "jpeg.png", format="JPEG")
+  notes = []
+  io.read_gray_input(tmp_path / "png.jpg", warn=notes.append)
+  assert notes == []
+  io.read_gray_input(tmp_path / "jpeg.png", warn=notes.append)
+  assert any("JPEG is lossy" in n for n in notes)
+
+
+def test_pixel_limit_without_touching_pillows(tmp_path, monkeypatch, recwarn):
+  monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 10)
+  io.write_png(tmp_path / "p.png", np.zeros((10, 12), np.uint8))
+  (g,) = io.read_gray_input(tmp_path / "p.png", max_pixels=1000)  # over Pillow's 2 x 10
+  assert g.levels.shape == (10, 12) and Image.MAX_IMAGE_PIXELS == 10
+  with pytest.raises(io.InputError, match="exceeds max_pixels 100"):
+    io.read_gray_input(tmp_path / "p.png", max_pixels=100)
+  assert not [w for w in recwarn if issubclass(w.category, Image.DecompressionBombWarning)]
+
+
+# ----------------------------------------------------------------------------
+# Units of float heights (fraction of full scale, or gray levels)
+
+
+@pytest.mark.parametrize("ext", [".exr", ".tif"])
+def test_fraction_units_are_recorded_and_read_back_as_levels(tmp_path, ext):
+  import OpenEXR  # pylint: disable=g-import-not-at-top
+
+  height = np.random.default_rng(2).uniform(0, 255, (6, 7)).astype(np.float32)
+  path = tmp_path / f"h{ext}"
+  io.write_height(path, height, units="fraction")
+  if ext == ".exr":
+    with OpenEXR.File(str(path)) as f:
+      raw, header = f.channels()["Y"].pixels, dict(f.header())
+  else:
+    with tifffile.TiffFile(path) as tif:
+      raw, header = tif.asarray(), tif.shaped_metadata[0]
+  np.testing.assert_allclose(raw, height / 255.0, rtol=1e-6)
+  assert raw.min() >= 0 and raw.max() <= 1
+  assert header[io.UNITS_KEY] == "fraction" and header[io.FULL_SCALE_KEY] == 255.0
+  assert io.height_record(path) == ("fraction", 255.0)
+  np.testing.assert_allclose(io.read_height(path), height, rtol=1e-6)
+  with pytest.raises(io.FormatError, match="records gdc_units 'fraction'"):
+    io.read_height(path, units="levels")
+  io.write_height(path, height)  # the library's default: gray levels, recorded as such
+  assert io.height_record(path) == ("levels", 255.0)
+  np.testing.assert_array_equal(io.read_height(path), height)
+
+
+def test_npy_and_foreign_files_have_no_record_and_take_the_callers_units(tmp_path):
+  height = np.full((3, 4), 51.0, np.float32)
+  io.write_height(tmp_path / "h.npy", height, units="fraction")
+  np.testing.assert_allclose(np.load(tmp_path / "h.npy"), 0.2, rtol=1e-6)
+  assert io.height_record(tmp_path / "h.npy") is None
+  np.testing.assert_allclose(io.read_height(tmp_path / "h.npy", units="fraction"), height, rtol=1e-6)
+  tifffile.imwrite(tmp_path / "other.tif", np.full((3, 4), 0.5, np.float32))
+  assert io.height_record(tmp_path / "other.tif") is None
+  np.testing.assert_array_equal(io.read_height(tmp_path / "other.tif"), 0.5)  # gray levels
+  with pytest.raises(ValueError, match="units must be one of"):
+    io.write_height(tmp_path / "h.exr", height, units="metres")
+  io.write_height(tmp_path / "p.png", height, units="fraction")  # 16-bit PNG: gray·257 always
+  np.testing.assert_array_equal(io.read_raster(tmp_path / "p.png"), 51 * 257)
+
+
+def test_unknown_recorded_units_are_refused(tmp_path):
+  io.write_exr(tmp_path / "h.exr", np.zeros((2, 2)), attributes={io.UNITS_KEY: "metres"})
+  with pytest.raises(io.FormatError, match="unknown gdc_units 'metres'"):
+    io.read_height(tmp_path / "h.exr")
+
+
+def test_our_own_fraction_tiff_is_read_back_in_gray_levels_as_an_input(tmp_path):
+  height = np.random.default_rng(3).uniform(10, 200, (8, 9)).astype(np.float32)
+  io.write_height(tmp_path / "h.tif", height, units="fraction")
+  (frame,) = io.read_gray_input(tmp_path / "h.tif", warn=lambda message: None)
+  assert frame.passthrough  # above 8-bit precision: written through, in gray levels
+  np.testing.assert_allclose(frame.levels, height, rtol=1e-6)

@@ -64,3 +64,35 @@ def test_height_loss_value():
 def test_unknown_loss_names_choices():
   with pytest.raises(ValueError, match="normal"):
     losses.get_loss("l1")
+
+
+def test_a_weighted_loss_spec_is_the_weighted_sum():
+  truth = jnp.asarray(_surface())
+  gray = quantize.quantize(truth)
+  pred = jnp.full_like(truth, 0.1)
+  assert losses.parse_loss_spec("normal+0.01*laplacian") == ((1.0, "normal"), (0.01, "laplacian"))
+  assert losses.parse_loss_spec(" 2e-3*height + gradient") == ((0.002, "height"), (1.0, "gradient"))
+  combined = losses.weighted_loss(losses.parse_loss_spec("normal+0.01*laplacian"))
+  expected = losses.normal_loss(pred, gray, truth) + 0.01 * losses.laplacian_loss(pred, gray, truth)
+  np.testing.assert_allclose(combined(pred, gray, truth), expected, rtol=1e-6)
+  assert losses.weighted_loss(losses.parse_loss_spec("normal")) is losses.normal_loss
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("normal+0.01*lapl", "unknown loss 'lapl'"), ("normal+nan*height", "cannot read"),
+    ("normal+-1*height", "finite number >= 0"), ("", "cannot read"), ("normal++height", "cannot read")])
+def test_bad_loss_specs_name_the_term(spec, message):
+  with pytest.raises(ValueError, match=message):
+    losses.parse_loss_spec(spec)
+
+
+@pytest.mark.parametrize("name", sorted(losses.LOSSES))
+def test_losses_refuse_a_single_unbatched_image(name):
+  image = jnp.zeros((16, 16, 1))
+  with pytest.raises(ValueError, match=r"add a batch axis"):
+    losses.get_loss(name)(image, image, image)
+
+
+def test_losses_refuse_mismatched_shapes():
+  with pytest.raises(ValueError, match="shapes differ"):
+    losses.normal_loss(jnp.zeros((2, 8, 8, 1)), jnp.zeros((2, 8, 8, 1)), jnp.zeros((2, 8, 9, 1)))

@@ -77,3 +77,13 @@ def test_evaluate_pair_keys():
   estimate, truth = _hand_built()
   out = metrics.evaluate_pair(estimate, truth)
   assert set(out) == {"psnr_db", "capped_mean_deg", "mean_deg", "max_deg", "bad_percent"}
+
+
+def test_metrics_refuse_batches_with_a_hint():
+  batch = np.zeros((2, 16, 16, 1))
+  with pytest.raises(ValueError, match="one map at a time"):
+    metrics.normal_errors(batch, batch)
+  with pytest.raises(ValueError, match="one map at a time"):
+    metrics.psnr(batch, batch)
+  with pytest.raises(ValueError, match="shapes differ"):
+    metrics.psnr(np.zeros((4, 4)), np.zeros((4, 5)))

@@ -1,4 +1,8 @@
-"""GDCNet: bounded output, parameter count, receptive field."""
+"""GDCNet and DilatedNet: bounded output, parameter count, receptive field, ModelConfig."""
+
+import dataclasses
+import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -52,10 +56,13 @@ def test_unbounded_model_can_leave_the_cell():
   assert np.abs(out).max() > 0.5
 
 
-@pytest.mark.parametrize("depth", [1, 2, 3])
-def test_receptive_field_measured_from_gradient_support(depth):
-  model = models.GDCNet(width=4, depth=depth, bounded=False)
-  size = 4 * depth + 7 + 10
+@pytest.mark.parametrize("config", [
+    models.ModelConfig(width=4, depth=1), models.ModelConfig(width=4, depth=3),
+    models.ModelConfig(width=4, depth=2, architecture="dilated", dilations=(1, 3)),
+    models.ModelConfig(width=4, depth=3, architecture="dilated", dilations=(2, 1))])
+def test_receptive_field_measured_from_gradient_support(config):
+  model = models.make_model(dataclasses.replace(config, bounded=False))
+  size = models.receptive_field(config) + 10
   params = _perturbed_params(model, patch=size)
   centre = size // 2
 
@@ -66,7 +73,37 @@ def test_receptive_field_measured_from_gradient_support(depth):
   grad = np.asarray(jax.grad(centre_output)(jnp.asarray(gray)))[0, ..., 0]
   rows, cols = np.nonzero(np.abs(grad) > 0)
   side = rows.max() - rows.min() + 1
-  assert side == cols.max() - cols.min() + 1 == models.receptive_field(depth) == 4 * depth + 7
+  assert side == cols.max() - cols.min() + 1 == models.receptive_field(config)
+  assert side == 2 * (3 + 2 * sum(models.block_dilations(config.depth, config.dilations))) + 1
+
+
+def test_gdcnet_receptive_field_is_4d_plus_7():
+  for depth in (1, 8, 16):
+    assert models.receptive_field(models.ModelConfig(depth=depth)) == 4 * depth + 7
+
+
+def test_dilated_w32_d8_reaches_127_px_at_gdcnet_cost():
+  gdcnet = models.ModelConfig(width=32, depth=8)
+  dilated = models.ModelConfig(width=32, depth=8, architecture="dilated", dilations=(1, 2, 4, 8))
+  assert models.block_dilations(8, (1, 2, 4, 8)) == (1, 2, 4, 8, 1, 2, 4, 8)
+  assert (models.receptive_field(gdcnet), models.receptive_field(dilated)) == (39, 127)
+  shapes = [jax.eval_shape(lambda c=c: models.init_params(models.make_model(c), jax.random.key(0),
+                                                          patch=8)) for c in (gdcnet, dilated)]
+  assert jax.tree_util.tree_map(lambda x: x.shape, shapes[0]) == jax.tree_util.tree_map(
+      lambda x: x.shape, shapes[1])  # same parameters, same FLOPs per pixel
+  assert isinstance(models.make_model(dilated), models.DilatedNet)
+  assert type(models.make_model(gdcnet)) is models.GDCNet  # pylint: disable=unidiomatic-typecheck
+
+
+def test_dilated_net_is_a_zero_initialised_bounded_residual():
+  model = models.make_model(models.ModelConfig(width=4, depth=2, architecture="dilated",
+                                               dilations=(1, 4)))
+  assert np.all(np.asarray(model.apply({"params": models.init_params(model, jax.random.key(0))},
+                                       jnp.full((1, 8, 8, 1), 77.0))) == 0.0)
+  params = _perturbed_params(model, scale=10.0)
+  gray = np.random.default_rng(0).choice([0.0, 255.0], (1, 12, 12, 1)).astype(np.float32)
+  out = np.asarray(model.apply({"params": params}, gray))
+  assert np.all(np.abs(out) <= models.RESIDUAL_BOUND) and np.abs(out).max() > 0.1
 
 
 def test_rejects_wrong_input_shape():
@@ -75,7 +112,77 @@ def test_rejects_wrong_input_shape():
     model.init(jax.random.key(0), jnp.zeros((8, 8)))
 
 
-def test_model_config_round_trip_from_mapping():
-  cfg = models.ModelConfig.from_config({"width": 16, "depth": 3, "bounded": False, "lr": 1e-3})
+def _fields(**overrides):
+  fields = dict(width=16, depth=3, bounded=False, input_offset=127.5, input_scale=1 / 32,
+                architecture="gdcnet", dilations=(1, 2))
+  return dict(fields, **overrides)
+
+
+def test_model_config_reads_every_field_from_a_mapping():
+  cfg = models.ModelConfig.from_config(dict(_fields(), lr=1e-3))
   assert cfg == models.ModelConfig(width=16, depth=3, bounded=False)
+  assert cfg.dilations == ()  # GDCNet's blocks are undilated: equal configs, equal networks
   assert models.make_model(cfg).width == 16
+  dilated = models.ModelConfig.from_config(_fields(architecture="dilated"))
+  assert dilated.dilations == (1, 2) and models.make_model(dilated).dilations == (1, 2)
+
+
+def test_model_config_from_a_config_without_a_field_fails_naming_it():
+  fields = _fields()
+  del fields["architecture"]
+  with pytest.raises(ValueError, match="architecture"):
+    models.ModelConfig.from_config(fields)
+
+
+def test_model_config_reads_the_default_config():
+  from experiments.configs import default
+  config = default.get_config()
+  cfg = models.ModelConfig.from_config(config)
+  assert cfg.architecture == config.architecture == "gdcnet"
+  config.architecture = "dilated"
+  assert models.ModelConfig.from_config(config).dilations == tuple(config.dilations)
+
+
+@pytest.mark.parametrize("fields,match", [(dict(architecture="unet"), "architecture 'unet'"),
+                                          (dict(architecture="dilated", dilations=()), "dilations"),
+                                          (dict(architecture="dilated", dilations=(1, 0)),
+                                           "dilations"),
+                                          (dict(depth=0), "depth 0")])
+def test_model_config_rejects_bad_fields(fields, match):
+  with pytest.raises(ValueError, match=match):
+    models.ModelConfig(**fields)
+
+
+def test_model_config_json_round_trip_keeps_equality():
+  cfg = models.ModelConfig(width=8, depth=2, architecture="dilated", dilations=(1, 2, 4))
+  record = json.loads(json.dumps(cfg.to_dict()))
+  assert record["dilations"] == [1, 2, 4]
+  assert models.ModelConfig(**record) == cfg and hash(models.ModelConfig(**record)) == hash(cfg)
+
+
+def test_old_checkpoints_without_architecture_load_as_gdcnet(tmp_path):
+  """A model.json written before `architecture` and `dilations` existed (as the shipped one)."""
+  from gdc_jax import checkpoint
+  from gdc_jax import io as gio
+  cfg = models.ModelConfig(width=4, depth=1)
+  params = _perturbed_params(models.make_model(cfg))
+  path = checkpoint.save_model(tmp_path / "old", params, cfg, {"step": 7})
+  record = gio.read_json(path / checkpoint.MODEL_JSON)
+  for name in ("architecture", "dilations"):
+    del record["model"][name]
+  gio.write_json(path / checkpoint.MODEL_JSON, record)
+  loaded, loaded_cfg, metadata = checkpoint.load_model(path)
+  assert loaded_cfg == cfg and loaded_cfg.architecture == "gdcnet" and metadata == {"step": 7}
+  jax.tree_util.tree_map(np.testing.assert_array_equal, loaded, params)
+  shipped = Path(models.__file__).parent / "weights" / "default"
+  assert checkpoint.load_model_config(shipped)[0].architecture == "gdcnet"
+
+
+def test_dilated_checkpoint_round_trip(tmp_path):
+  from gdc_jax import checkpoint
+  cfg = models.ModelConfig(width=4, depth=2, architecture="dilated", dilations=(1, 3))
+  params = _perturbed_params(models.make_model(cfg))
+  checkpoint.save_model(tmp_path / "m", params, cfg)
+  loaded, loaded_cfg, _ = checkpoint.load_model(tmp_path / "m", expect=cfg)
+  assert loaded_cfg == cfg
+  jax.tree_util.tree_map(np.testing.assert_array_equal, loaded, params)

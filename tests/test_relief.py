@@ -84,3 +84,67 @@ def test_vertices_split_at_a_seam_move_together():
   normals = relief.shared_vertex_normals(tilted, faces)
   np.testing.assert_allclose(normals[1], normals[3])
   np.testing.assert_allclose(normals[2], normals[5])
+
+
+# ----------------------------------------------------------------------------
+# Error-bounded simplification (pydelatin)
+
+
+def _smooth_relief(shape=(48, 64), seed=0):
+  """A smooth relief in gray levels with sub-level detail (a restored map's kind)."""
+  rng = np.random.default_rng(seed)
+  i, j = np.mgrid[:shape[0], :shape[1]]
+  h = 120 + 30 * np.sin(j / 15.0 + rng.uniform(0, 3)) * np.cos(i / 19.0) + 0.4 * j
+  h[10:20, 30:40] = 200.0  # a plateau with steep sides
+  return h.astype(np.float32)
+
+
+def max_vertical_deviation(vertices, faces, height, *, z_scale=1.0, base=0.0, pixel_size=1.0):
+  """max over pixels |surface(x, y) − (base + z_scale·h)|: the top faces linearly interpolated."""
+  import matplotlib.tri as mtri  # pylint: disable=g-import-not-at-top
+
+  rows, cols = height.shape
+  top = faces[np.all(vertices[faces][..., 2] > 0, axis=1)] if base > 0 else faces
+  used = np.unique(top)
+  remap = np.full(len(vertices), -1)
+  remap[used] = np.arange(len(used))
+  v = vertices[used]
+  tri = mtri.Triangulation(v[:, 0], v[:, 1], remap[top])
+  i, j = np.mgrid[:rows, :cols]
+  surface = mtri.LinearTriInterpolator(tri, v[:, 2])(pixel_size * j, pixel_size * (rows - 1 - i))
+  assert not np.ma.is_masked(surface) or not surface.mask.any(), "a pixel outside the surface"
+  return float(np.max(np.abs(np.asarray(surface) - (base + z_scale * height.astype(np.float64)))))
+
+
+@pytest.mark.parametrize("max_error,z_scale", [(0.1, 1.0), (0.5, 0.25), (2.0, 2.0)])
+def test_simplified_solid_is_watertight_and_within_the_error(max_error, z_scale):
+  h = _smooth_relief()
+  full_v, full_f = relief.relief_solid(h, z_scale=z_scale, base=3.0, pixel_size=0.5)
+  vertices, faces = relief.relief_solid(h, z_scale=z_scale, base=3.0, pixel_size=0.5,
+                                        max_error=max_error)
+  mesh = trimesh.Trimesh(vertices, faces, process=False)
+  assert mesh.is_watertight and mesh.is_winding_consistent and mesh.is_volume
+  assert len(faces) < len(full_f) / 2
+  full_volume = trimesh.Trimesh(full_v, full_f, process=False).volume
+  # The volumes differ by at most max_error over the area, and the mesh lies within the bound.
+  assert abs(mesh.volume - full_volume) <= max_error * (47 * 0.5) * (63 * 0.5)
+  deviation = max_vertical_deviation(vertices, faces, h, z_scale=z_scale, base=3.0, pixel_size=0.5)
+  assert 0 < deviation <= max_error
+
+
+def test_simplified_surface_of_a_plane_is_two_triangles_and_full_grid_at_zero():
+  i, j = np.mgrid[:9, :13]
+  vertices, faces = relief.relief_solid(2.0 * j - 1.0 * i + 50.0, surface_only=True, max_error=0.01)
+  assert len(faces) == 2 and len(vertices) == 4
+  assert np.all(trimesh.Trimesh(vertices, faces, process=False).face_normals[:, 2] > 0)
+  h = _smooth_relief((20, 30))
+  exact_v, exact_f = relief.relief_solid(h, base=2.0, max_error=0.0)
+  assert len(exact_v) == relief.relief_vertex_count(20, 30)
+  assert max_vertical_deviation(exact_v, exact_f, h, base=2.0) < 1e-9
+
+
+def test_boundary_ring_of_the_full_grid_runs_once_around():
+  rows, cols = 4, 5
+  points = np.stack(np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij"), -1).reshape(-1, 2)
+  ring = relief.boundary_ring(points, rows, cols)
+  np.testing.assert_array_equal(ring, [0, 1, 2, 3, 4, 9, 14, 19, 18, 17, 16, 15, 10, 5])

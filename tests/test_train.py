@@ -15,6 +15,7 @@ import pytest
 
 from gdc_jax import checkpoint
 from gdc_jax import data
+from gdc_jax import errors
 from gdc_jax import models
 from gdc_jax import train
 
@@ -75,7 +76,8 @@ def test_one_step_lowers_the_loss(fixed_batch, loss, bounded):
   loss_fn = train.make_loss_fn(config.loss)
   state = train.init_train_state(config, model, optimizer, train.make_mesh())
   step = jax.jit(functools.partial(train.train_step, model=model, optimizer=optimizer,
-                                   loss_fn=loss_fn))
+                                   loss_fn=loss_fn,
+                                   saturation_threshold=config.saturation_threshold))
   state, before = step(state, fixed_batch)
   _, after = step(state, fixed_batch)  # Metrics are of the params before each step.
   assert float(after["loss"]) < float(before["loss"])
@@ -101,7 +103,9 @@ def test_train_step_compiles_once(fixed_batch):
     return train.train_step(state, batch, **kwargs)
 
   step = jax.jit(functools.partial(counted, model=model, optimizer=optimizer,
-                                   loss_fn=train.make_loss_fn(config.loss)), donate_argnums=0)
+                                   loss_fn=train.make_loss_fn(config.loss),
+                                   saturation_threshold=config.saturation_threshold),
+                 donate_argnums=0)
   library_step = train.jit_train_step(config, model, optimizer, mesh)
   state = train.init_train_state(config, model, optimizer, mesh)
   other = train.init_train_state(config, model, optimizer, mesh)
@@ -130,11 +134,26 @@ def test_run_writes_the_workdir_layout(full_run):
   assert json.loads((workdir / "results.json").read_text())["step"] == 8
 
 
-def test_resumed_run_matches_an_uninterrupted_one(full_run, four_step_run, tmp_path):
+def _metric_rows(workdir):
+  return [json.loads(l) for l in (workdir / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_resumed_run_matches_an_uninterrupted_one(full_run, four_step_run, tmp_path, caplog):
   config, full_dir, _ = full_run
   shutil.copytree(four_step_run, tmp_path, dirs_exist_ok=True)
-  resumed = train.train_and_evaluate(config, str(tmp_path))
+  # What a kill after the log of step 6 leaves: a row the resumed run writes again, half a row.
+  with open(tmp_path / "metrics.jsonl", "a", encoding="utf-8") as f:
+    f.write(json.dumps({"step": 6, "split": "train", "loss": 123.0}) + "\n" + '{"step": 7, "spl')
+  (tmp_path / ".config.abcd1234.tmp.json").write_text("{")  # a killed write's temporary
+  with caplog.at_level("WARNING"):
+    resumed = train.train_and_evaluate(config, str(tmp_path))
   assert resumed["step"] == 8
+  assert "changed schedule (steps 4 → 8)" in caplog.text  # four_step_run had steps = 4
+  rows = _metric_rows(tmp_path)
+  assert [(r["step"], r["split"]) for r in rows] == [
+      (r["step"], r["split"]) for r in _metric_rows(full_dir)]
+  assert all(r["loss"] != 123.0 for r in rows)
+  assert not (tmp_path / ".config.abcd1234.tmp.json").exists()
   _assert_trees_close(_params(tmp_path, config), _params(full_dir, config), rtol=1e-6, atol=1e-7)
   state, _ = train.load_train_state(tmp_path, config)
   reference, _ = train.load_train_state(full_dir, config)
@@ -177,9 +196,9 @@ def test_training_on_four_devices_matches_one(full_run, tmp_path):
 
 
 def test_early_stopping_fires_on_a_plateau(dataset_dir, tmp_path):
-  # lr = 0: the validation loss never improves after the first evaluation.
-  config = tiny_dataset.micro_config(dataset_dir, schedule="constant", lr=0.0, steps=40,
-                                     eval_every=2, patience=2)
+  # A tiny lr and min_delta 10 dB: val PSNR never improves after the first evaluation.
+  config = tiny_dataset.micro_config(dataset_dir, schedule="constant", lr=1e-9, steps=40,
+                                     eval_every=2, patience=2, min_delta=10.0)
   results = train.train_and_evaluate(config, str(tmp_path))
   assert results["stopped_early"]
   assert results["step"] == 6 and results["best_step"] == 2
@@ -209,3 +228,133 @@ def test_nan_batch_stops_and_keeps_the_last_good_checkpoint(full_run, four_step_
   assert progress["step"] == 4 and int(state.step) == 4
   _assert_trees_close(jax.device_get(state.params), good, rtol=0, atol=0)
   assert checkpoint.load_model(tmp_path)[2]["step"] == 4
+
+
+def test_the_train_main_makes_its_dataset_then_trains(tmp_path):
+  # experiments.train: data_gen makes <workdir>/dataset (dataset_dir empty), the library trains.
+  overrides = dict(generate_scenes=5, generate_views=1, generate_resolution=32, width=4, depth=1,
+                   patch=16, batch=2, steps=2, warmup_steps=1, eval_every=2, log_every=1,
+                   eval_crop=16, eval_max_images=1, eval_batch=1, data_threads=1,
+                   progress_bar=False)
+  cmd = [sys.executable, "-m", "experiments.train", "--config=experiments/configs/tiny.py",
+         f"--workdir={tmp_path}", *(f"--config.{k}={v}" for k, v in overrides.items())]
+  env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+  proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  assert (tmp_path / "dataset" / "manifest.json").is_file()
+  recorded = json.loads((tmp_path / "config.json").read_text())
+  assert recorded["dataset_dir"] == str(tmp_path / "dataset")
+  assert json.loads((tmp_path / "results.json").read_text())["step"] == 2
+
+
+def test_an_empty_dataset_dir_is_a_clear_error(tmp_path):
+  config = tiny_dataset.micro_config("")
+  with pytest.raises(data.DatasetError, match="config.dataset_dir is empty"):
+    train.train_and_evaluate(config, str(tmp_path))
+
+
+def test_resume_with_a_changed_width_fails_before_config_json_changes(four_step_run, tmp_path):
+  shutil.copytree(four_step_run, tmp_path, dirs_exist_ok=True)
+  before = (tmp_path / "config.json").read_bytes()
+  config = tiny_dataset.micro_config(json.loads(before)["dataset_dir"],
+                                     **{**RUN, "steps": 4, "width": 16})
+  with pytest.raises(errors.ConfigError, match=r"width 8 → 16.*new --workdir"):
+    train.train_and_evaluate(config, str(tmp_path))
+  assert (tmp_path / "config.json").read_bytes() == before
+  other_data = tiny_dataset.micro_config(str(tmp_path / "elsewhere"), **{**RUN, "steps": 4})
+  with pytest.raises(errors.ConfigError, match="dataset_dir"):
+    train.train_and_evaluate(other_data, str(tmp_path))
+  assert (tmp_path / "config.json").read_bytes() == before
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("batch", 0, "config.batch = 0"), ("patch", 0, "config.patch = 0"),
+    ("steps", 0, "config.steps = 0"), ("warmup_steps", 9, "warmup_steps <= steps = 8"),
+    ("lr", float("nan"), "config.lr = nan"), ("lr", -1e-3, "config.lr = -0.001"),
+    ("loss", "normal+0.1*lapl", "unknown loss 'lapl'"),
+    ("early_stopping_metric", "psnr", "early_stopping_metric")])
+def test_impossible_configs_fail_before_the_workdir_is_made(dataset_dir, tmp_path, field, value,
+                                                            message):
+  config = tiny_dataset.micro_config(dataset_dir, **{**RUN, "schedule": "cosine"})
+  setattr(config, field, value)
+  with pytest.raises(errors.ConfigError, match=message):
+    train.train_and_evaluate(config, str(tmp_path / "w"))
+  assert not (tmp_path / "w").exists()
+
+
+def test_a_corrupt_latest_checkpoint_falls_back_to_an_older_one(full_run, tmp_path, caplog):
+  config, full_dir, full_results = full_run
+  shutil.copytree(full_dir, tmp_path, dirs_exist_ok=True)
+  latest = tmp_path / "checkpoints" / "latest" / "8"
+  for data_file in (latest / "state" / "d").iterdir():
+    data_file.write_bytes(b"")  # truncated
+  with caplog.at_level("WARNING"):
+    results = train.train_and_evaluate(config, str(tmp_path))
+  assert f"{latest}: checkpoint unreadable" in caplog.text
+  assert (latest.parent / "8.unreadable").is_dir()
+  assert results["step"] == 8
+  assert results["final"]["psnr_db"] == pytest.approx(full_results["final"]["psnr_db"], abs=1e-4)
+  steps = [(r["step"], r["split"]) for r in _metric_rows(tmp_path)]
+  assert len(steps) == len(set(steps))
+
+
+def test_trim_metrics_log_keeps_rows_up_to_the_step(tmp_path):
+  path = tmp_path / "metrics.jsonl"
+  path.write_text("".join(json.dumps({"step": s, "split": "train"}) + "\n" for s in (2, 4, 6))
+                  + "garbage\n")
+  assert train.trim_metrics_log(path, 4) == 2
+  assert [json.loads(l)["step"] for l in path.read_text().splitlines()] == [2, 4]
+  assert train.trim_metrics_log(path, 4) == 0
+
+
+def _train_main(dataset_dir, workdir, **overrides) -> list[str]:
+  """The command of experiments.train with a micro model on `dataset_dir`."""
+  overrides = dict(dict(dataset_dir=dataset_dir, width=4, depth=1, patch=16, batch=2,
+                        warmup_steps=1, eval_crop=16, eval_max_images=1, eval_batch=1,
+                        data_threads=1), **overrides)
+  return [sys.executable, "-m", "experiments.train", "--config=experiments/configs/tiny.py",
+          f"--workdir={workdir}", *(f"--config.{k}={v}" for k, v in overrides.items())]
+
+
+CPU_ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
+
+
+def test_a_30_step_run_of_the_train_main_prints_under_30_lines(dataset_dir, tmp_path):
+  cmd = _train_main(dataset_dir, tmp_path, steps=30, eval_every=10, log_every=5)
+  proc = subprocess.run(cmd, cwd=REPO, env=CPU_ENV, capture_output=True, text=True, timeout=300)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  lines = (proc.stdout + proc.stderr).count("\n")  # a tqdm bar redraws with \r: one line
+  assert lines < 30, proc.stdout + proc.stderr
+  assert "orbax" not in proc.stderr and "step_s" not in proc.stderr
+  assert proc.stderr.count("step 10: val loss") == 1
+
+
+def test_ctrl_c_stops_the_train_main_with_130_and_no_traceback(dataset_dir, tmp_path):
+  import signal  # pylint: disable=g-import-not-at-top
+  import time  # pylint: disable=g-import-not-at-top
+
+  cmd = _train_main(dataset_dir, tmp_path / "w", steps=100_000, eval_every=50, log_every=10)
+  log = tmp_path / "stderr.txt"
+  with open(log, "w") as stderr:
+    proc = subprocess.Popen(cmd, cwd=REPO, env=CPU_ENV, stdout=subprocess.DEVNULL, stderr=stderr)
+    deadline = time.time() + 120
+    while "step 50: val" not in log.read_text() and time.time() < deadline:
+      time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=60)
+  text = log.read_text()
+  assert proc.returncode == 130, text[-3000:]
+  assert "Traceback" not in text and text.rstrip().endswith("experiments.train: interrupted")
+  assert (tmp_path / "w" / "config.json").is_file()
+
+
+def test_checkpoints_of_another_width_are_refused_and_kept(four_step_run, tmp_path):
+  # Without config.json to compare with, the restore itself finds the mismatch.
+  shutil.copytree(four_step_run, tmp_path, dirs_exist_ok=True)
+  dataset = json.loads((tmp_path / "config.json").read_text())["dataset_dir"]
+  (tmp_path / "config.json").unlink()
+  config = tiny_dataset.micro_config(dataset, **{**RUN, "steps": 4, "width": 16})
+  with pytest.raises(checkpoint.CheckpointError, match="none of the checkpoints restores"):
+    train.train_and_evaluate(config, str(tmp_path))
+  assert not list((tmp_path / "checkpoints").glob("*/*.unreadable"))  # nothing set aside
+  assert not (tmp_path / "config.json").exists()

@@ -62,6 +62,7 @@ def micro_config(dataset_dir, **overrides):
   config.patch = 32
   config.batch = 4
   config.steps = 8
+  config.warmup_steps = 1
   config.eval_every = 4
   config.log_every = 2
   config.eval_crop = 32

@@ -45,7 +45,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.ablation.test_split = "test"  # in-domain; falls back to 'val' if the dataset has none
   config.ablation.test_crop = 0
   config.ablation.test_max_images = 8
-  config.ablation.ood_dir = "auto"     # <repo>/../shared/data/heightmaps if it exists; '' for none
+  config.ablation.ood_dir = "auto"     # main: <repo>/../shared/data/heightmaps if present
   config.ablation.ood_crop = 256       # top-left crops, as in METHOD.md's table
   config.ablation.ood_max_images = 8
   config.ablation.closeups = 3

@@ -20,13 +20,18 @@ import ml_collections
 def get_config() -> ml_collections.ConfigDict:
   config = ml_collections.ConfigDict()
 
-  # Data. An empty dataset_dir makes a small procedural dataset in <workdir>/dataset.
+  # Data. An empty dataset_dir: the mains make a procedural dataset with data_gen
+  # (data_gen/ensure.py, in <workdir>/dataset) from the generate_* fields.
   config.dataset_dir = ""
   config.generate_scenes = 64          # procedural scenes when dataset_dir is empty
   config.generate_views = 2            # viewpoints per scene
   config.generate_resolution = 256     # their side in pixels
   config.generate_test_scenes = 0      # extra held-out scenes (split 'test')
+  config.generate_mesh_dir = ""        # '' : procedural shapes only; a folder: + its meshes
   config.generate_workers = 1          # data_gen processes
+  config.generate_height_maps = 0      # + procedural height maps (terrain, textures; 0: none)
+  config.generate_height_resolution = 256
+  config.generate_height_families = ""  # comma-separated data_gen.height_dataset families ('': all)
   config.patch = 96                    # training patch side (pixels)
   config.batch = 16                    # global batch (split across devices and hosts)
   config.mask_fraction = 0.9           # patches centred on a relief pixel with this probability
@@ -41,15 +46,18 @@ def get_config() -> ml_collections.ConfigDict:
   config.data_prefetch = 64            # patches buffered ahead
 
   # Model (top-level: read by gdc_jax.models.ModelConfig.from_config).
+  config.architecture = "gdcnet"       # 'gdcnet' (the paper's) | 'dilated' (more receptive field per FLOP)
+  config.dilations = (1, 2, 4, 8)      # 'dilated': dilation of each residual block, cycled over depth
   config.width = 64
   config.depth = 16
   config.bounded = True                # Φ = 0.5·tanh(·); False for the ablation losses
   config.input_offset = 127.5
   config.input_scale = 1.0 / 32.0
 
-  # Loss: 'normal' (the paper's), 'height', 'laplacian' or 'gradient', plus
-  # height_weight · height loss (0: the pure loss). The normal loss does not see
-  # a constant offset of Φ, which can drift into tanh saturation; a small
+  # Loss: 'normal' (the paper's), 'height', 'laplacian' or 'gradient', or a
+  # weighted sum of them such as 'normal+0.01*laplacian' (gdc_jax.losses.parse_loss_spec),
+  # plus height_weight · height loss (0: the pure loss). The normal loss does not
+  # see a constant offset of Φ, which can drift into tanh saturation; a small
   # height term (e.g. 1e-3) pins the offset.
   config.loss = "normal"
   config.height_weight = 0.0
@@ -74,12 +82,13 @@ def get_config() -> ml_collections.ConfigDict:
   config.eval_crop = 256               # side of the fixed validation crops (0: whole images)
   config.eval_max_images = 64
   config.eval_batch = 4
-  config.early_stopping_metric = "loss"  # 'loss' | 'psnr_db' | 'capped_mean_deg' | 'mean_deg'
+  # The best model is the one of the best val PSNR: losses differ in scale, PSNR does not.
+  config.early_stopping_metric = "psnr_db"  # 'psnr_db' | 'loss' | 'capped_mean_deg' | 'mean_deg'
   config.patience = 10                 # validations without improvement before stopping
   config.min_delta = 0.0               # improvement smaller than this does not count
   config.keep_checkpoints = 1          # latest train states kept
   config.log_every = 100
-  config.progress_bar = True
+  config.progress_bar = True           # tqdm bars (training, data generation)
 
   config.seed = 0
   config.distributed = False           # call jax.distributed.initialize() (multi-host)

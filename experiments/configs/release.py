@@ -20,17 +20,19 @@ Model and training, chosen to fit about two hours of a 2-core CPU:
     on validation PSNR with patience 8.
 """
 
+import ml_collections
+
 from experiments.configs import default
 
 
 def get_config():
   config = default.get_config()
-  config.dataset_dir = ""  # experiments.release makes <workdir>/data
-  config.release_scenes = 60
-  config.release_views = 2
-  config.release_resolution = 256
-  config.release_test_scenes = 5
-  config.release_mesh_dir = "../shared/data/meshes"  # relative to the repository root; skipped if absent
+  config.dataset_dir = ""  # experiments.release makes <workdir>/data (data_gen/ensure.py)
+  config.generate_scenes = 60
+  config.generate_views = 2
+  config.generate_resolution = 256
+  config.generate_test_scenes = 5
+  config.generate_mesh_dir = "../shared/data/meshes"  # from the repository root; skipped if absent
   config.width = 32
   config.depth = 8
   config.patch = 64
@@ -49,4 +51,16 @@ def get_config():
   config.patience = 8
   config.log_every = 20
   config.data_threads = 2
+
+  # Evaluation of the best model (experiments.release.evaluate_model).
+  config.release = ml_collections.ConfigDict()
+  config.release.baselines = ("gaussian", "bilateral", "tv", "nlm", "wavelet", "guided", "bm3d",
+                              "box", "box_thin_plate")
+  config.release.tune_metric = "psnr"
+  config.release.tune_crop = 128       # val crops centred on the relief that tune the baselines
+  config.release.tune_max_images = 8
+  config.release.test_crop = 256       # in-domain: val crops centred on the relief
+  config.release.test_max_images = 24
+  config.release.ood_crop = 256        # out-of-domain: top-left crops of the height-map folder
+  config.release.ood_max_images = 0    # 0: all
   return config
