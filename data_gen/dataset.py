@@ -21,9 +21,22 @@ Resuming: every file is written under a temporary name and renamed
 its record exists (and names the files, which exist). A rerun skips finished
 samples, removes temporary leftovers of its own scenes and redoes the rest.
 The manifest is rebuilt atomically from the finished records at the end of
-every run, sorted by id, with no timestamps: it depends only on what is on
-disk. Sharding: shard k of n handles the scenes with s % n == k; the last
-shard to finish (or any rerun) writes the complete manifest.
+every unsharded run, sorted by id, with no timestamps: it depends only on
+what is on disk.
+
+Sharding: shard k of n (n > 1) handles the scenes with s % n == k and, once
+all of them are finished, writes only its manifest part
+
+  manifest.parts/shard-0000k-of-0000n.json  {"format": PART_FORMAT, "shard_index", "num_shards",
+                                             "expected", "resolution", "presets", "samples"}
+
+never manifest.json (a shard that finished first would list part of the
+data). merge_manifest_parts (python -m data_gen.make_dataset --merge DIR)
+then checks that every shard 0..n−1 has a part, that the parts agree with
+each other and with config.json, and that every sample they list is
+finished, and writes manifest.json from the records: byte-identical to the
+manifest of one unsharded run. A missing or unfinished shard is an error
+naming it and the command that completes it.
 """
 
 from __future__ import annotations
@@ -35,11 +48,12 @@ import dataclasses
 import math
 import multiprocessing
 import os
+import re
 import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -52,6 +66,12 @@ from gdc_jax import io as gio
 from gdc_jax import quantize
 
 FORMAT = "gdc_jax.dataset/1"
+PART_FORMAT = "gdc_jax.dataset-part/1"
+PARTS_DIR = "manifest.parts"
+_PART_NAME = re.compile(r"shard-(\d{5})-of-(\d{5})\.json")
+# Where --shard_index comes from when not given (and --num_shards > 1): a SLURM
+# array task, a Kubernetes indexed job.
+SHARD_INDEX_ENV = ("SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX")
 VAL_EVERY = 5  # scene s is val when s % 5 == 4: an 80/20 split by scene.
 MIN_RESOLUTION = 16  # smaller images hold no patch or validation crop worth the name
 # Temporary files in the dataset root older than this are leftovers of a kill.
@@ -271,20 +291,158 @@ def check_config(out: Path, config: GenConfig) -> None:
     gio.write_json(path, wanted)
 
 
+def _sample_entry(out: Path, sid: str) -> dict[str, Any]:
+  """The manifest entry of a finished sample: id, scene, view, split (from its record) and paths."""
+  record = gio.read_json(out / sample_files(sid)["record"])
+  return {"id": sid, "scene": record["scene"], "view": record["view"], "split": record["split"],
+          **sample_files(sid)}
+
+
+def _presets(config) -> dict[str, Any]:
+  return {"name": config.preset, "config": config.to_dict()}
+
+
+def _manifest(resolution: int, presets: dict[str, Any], samples: list[dict[str, Any]]) -> dict[str, Any]:
+  """The manifest.json object; samples sorted by id (so it depends only on which are finished)."""
+  return {"format": FORMAT, "resolution": resolution, "presets": presets,
+          "samples": sorted(samples, key=lambda s: s["id"])}
+
+
 def write_manifest(out: Path, config: GenConfig) -> dict[str, Any]:
   """Rebuilds <out>/manifest.json from the finished records (sorted by id)."""
   out = Path(out)
-  samples = []
-  for folder in sorted((out / "samples").glob("s*_v*")):
-    sid = folder.name
-    if not is_finished(out, sid):
-      continue
-    record = gio.read_json(out / sample_files(sid)["record"])
-    samples.append({"id": sid, "scene": record["scene"], "view": record["view"],
-                    "split": record["split"], **sample_files(sid)})
-  samples.sort(key=lambda s: s["id"])
-  manifest = {"format": FORMAT, "resolution": config.resolution,
-              "presets": {"name": config.preset, "config": config.to_dict()}, "samples": samples}
+  samples = [_sample_entry(out, folder.name) for folder in sorted((out / "samples").glob("s*_v*"))
+             if is_finished(out, folder.name)]
+  manifest = _manifest(config.resolution, _presets(config), samples)
+  gio.write_json(out / "manifest.json", manifest)
+  return manifest
+
+
+class ShardError(errors.ConfigError):
+  """A manifest part that is missing, unfinished or from another run; str() names the shard."""
+
+
+def part_path(out: str | Path, shard_index: int, num_shards: int) -> Path:
+  """<out>/manifest.parts/shard-KKKKK-of-NNNNN.json."""
+  return Path(out) / PARTS_DIR / f"shard-{shard_index:05d}-of-{num_shards:05d}.json"
+
+
+def _rerun(shard_index: int, num_shards: int) -> str:
+  return (f"run --shard_index {shard_index} --num_shards {num_shards} with the flags of the other "
+          "shards, then --merge again")
+
+
+def shard_index_from_env(environ: Mapping[str, str] = os.environ) -> int | None:
+  """The shard index a job array gives this task (SHARD_INDEX_ENV), or None when none is set.
+
+  Raises:
+    errors.ConfigError: a value that is not a whole number >= 0, or two that disagree.
+  """
+  found = {name: environ[name] for name in SHARD_INDEX_ENV if environ.get(name, "") != ""}
+  for name, value in found.items():
+    if not value.isdigit():
+      raise errors.ConfigError(f"{name} = {value!r}: need a whole number >= 0 for --shard_index")
+  if len({int(v) for v in found.values()}) > 1:
+    raise errors.ConfigError(f"{found}: the job array variables disagree; pass --shard_index")
+  return int(next(iter(found.values()))) if found else None
+
+
+def finish_run(out: Path, config, shard_index: int, num_shards: int,
+               sample_ids: list[str]) -> dict[str, Any]:
+  """Ends a run whose samples `sample_ids` are all finished.
+
+  Unsharded (num_shards 1): rewrites manifest.json (write_manifest). Shard k
+  of n > 1: writes only its part (part_path), which lists these samples, the
+  config and the shard; merge_manifest_parts makes manifest.json from the parts.
+
+  Returns:
+    The manifest, or for a shard its part.
+  """
+  if num_shards == 1:
+    return write_manifest(out, config)
+  unfinished = [sid for sid in sample_ids if not is_finished(out, sid)]
+  if unfinished:  # a bug, not a user error: the run should have made them
+    raise RuntimeError(f"{out}: shard {shard_index} of {num_shards} ends with unfinished samples "
+                       f"{unfinished[:5]}")
+  part = {"format": PART_FORMAT, "shard_index": shard_index, "num_shards": num_shards,
+          "expected": len(sample_ids), "resolution": config.resolution, "presets": _presets(config),
+          "samples": sorted((_sample_entry(out, sid) for sid in sample_ids), key=lambda s: s["id"])}
+  path = part_path(out, shard_index, num_shards)
+  path.parent.mkdir(exist_ok=True)
+  gio.write_json(path, part)
+  return part
+
+
+def _read_parts(out: Path) -> tuple[int, dict[int, dict[str, Any]]]:
+  """(num_shards, {shard_index: part}) of <out>/manifest.parts, checked for one sharding."""
+  folder = out / PARTS_DIR
+  named = {}
+  for path in sorted(folder.glob("shard-*-of-*.json")):
+    match = _PART_NAME.fullmatch(path.name)
+    if match:
+      named[path] = (int(match[1]), int(match[2]))
+  if not named:
+    raise ShardError(f"{folder}: no manifest parts; the shards of a run with --num_shards N > 1 "
+                     "write them (an unsharded run writes manifest.json itself)")
+  counts = sorted({n for _, n in named.values()})
+  if len(counts) > 1:
+    raise ShardError(f"{folder}: parts of different shardings (num_shards {counts}); keep the parts "
+                     "of one run, remove the others, and --merge again")
+  parts = {}
+  for path, (k, n) in named.items():
+    part = gio.read_json(path)
+    for field, wanted in (("format", PART_FORMAT), ("shard_index", k), ("num_shards", n)):
+      if not isinstance(part, dict) or part.get(field) != wanted:
+        got = part.get(field) if isinstance(part, dict) else part
+        raise gio.FormatError(f"{path}: field {field!r} is {got!r}, expected {wanted!r}")
+    parts[k] = part
+  return counts[0], parts
+
+
+def merge_manifest_parts(out: str | Path) -> dict[str, Any]:
+  """Writes <out>/manifest.json from the shards' parts; the same bytes as one unsharded run.
+
+  The entries are rebuilt from the finished records (as write_manifest), so
+  the result depends only on what is finished; merging again rewrites the same file.
+
+  Raises:
+    ShardError: no parts; a shard 0..n−1 without a part; a part whose samples
+      are not all finished; parts of different num_shards, or whose config
+      differs from another part's or from config.json. The message names the
+      shard and the command that makes it.
+    gdc_jax.io.FormatError: a part that does not read.
+  """
+  out = Path(out)
+  num_shards, parts = _read_parts(out)
+  missing = [k for k in range(num_shards) if k not in parts]
+  if missing:
+    raise ShardError("; ".join(f"shard {k} of {num_shards} has no manifest part "
+                               f"({part_path(out, k, num_shards)}): {_rerun(k, num_shards)}"
+                               for k in missing))
+  first = parts[0]
+  config_path = out / "config.json"
+  if config_path.is_file() and first["presets"]["config"] != gio.read_json(config_path):
+    raise ShardError(f"{part_path(out, 0, num_shards)}: made with a config other than "
+                     f"{config_path}; remove the stale parts and rerun the shards")
+  samples, seen = [], set()
+  for k in range(num_shards):
+    part = parts[k]
+    for field in ("resolution", "presets"):
+      if part.get(field) != first.get(field):
+        raise ShardError(f"{part_path(out, k, num_shards)}: field {field!r} differs from shard 0's "
+                         f"({part_path(out, 0, num_shards)}); the shards ran with different flags")
+    ids = [s["id"] for s in part["samples"]]
+    unfinished = [sid for sid in ids if not is_finished(out, sid)]
+    if unfinished or len(ids) != part["expected"]:
+      raise ShardError(f"shard {k} of {num_shards} is unfinished ({len(ids) - len(unfinished)} of "
+                       f"{part['expected']} samples finished; not finished: {unfinished[:3]}): "
+                       f"{_rerun(k, num_shards)}")
+    if seen & set(ids):
+      raise ShardError(f"{part_path(out, k, num_shards)}: samples {sorted(seen & set(ids))[:3]} "
+                       "are listed by another shard's part too")
+    seen.update(ids)
+    samples.extend(_sample_entry(out, sid) for sid in ids)
+  manifest = _manifest(first["resolution"], first["presets"], samples)
   gio.write_json(out / "manifest.json", manifest)
   return manifest
 
@@ -390,19 +548,21 @@ def remove_sample_leftovers(out: Path, sample_ids) -> None:
 def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, num_shards: int = 1,
                      workers: int = 1, progress: bool = True,
                      on_sample: Callable[[str], None] | None = None) -> dict[str, Any]:
-  """Makes (or completes) this shard's part of the dataset and rebuilds the manifest.
+  """Makes (or completes) this shard's part of the dataset, then its manifest (finish_run).
 
   Args:
     config: what to generate.
     out: dataset root (created).
-    shard_index, num_shards: this run handles scenes s with s % num_shards == shard_index.
+    shard_index, num_shards: this run handles scenes s with s % num_shards == shard_index;
+      with num_shards > 1 it writes its manifest part, not manifest.json
+      (merge_manifest_parts joins the parts).
     workers: processes (spawned; each renders whole scenes). 1 runs in-process.
     progress: show a tqdm bar (samples, samples/s).
     on_sample: called with each finished sample id (in-process runs only; tests
       use it to interrupt a run).
 
   Returns:
-    {"manifest": the manifest, "generated": new samples, "skipped": already
+    {"manifest": the manifest (a shard's: its part), "generated": new samples, "skipped": already
      finished, "render_s", "relief_s": seconds spent in each stage}.
   """
   from absl import logging  # pylint: disable=g-import-not-at-top
@@ -414,7 +574,8 @@ def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, n
   source = shapes_lib.make_source(config.mesh_dir, config.skip_bad_meshes, config.mesh_resolution)
   (out / "samples").mkdir(parents=True, exist_ok=True)
   check_config(out, config)
-  remove_leftovers(out, min_age_s=ROOT_LEFTOVER_AGE_S)
+  for shared in (out, out / PARTS_DIR):  # folders every shard writes to
+    remove_leftovers(shared, min_age_s=ROOT_LEFTOVER_AGE_S)
   total = len(scenes) * config.views
   done = sum(is_finished(out, sample_id(s, v)) for s in scenes for v in range(config.views))
   pending = [s for s in scenes if not all(is_finished(out, sample_id(s, v)) for v in range(config.views))]
@@ -450,7 +611,8 @@ def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, n
     raise
   finally:
     bar.close()
-  manifest = write_manifest(out, config)
+  manifest = finish_run(out, config, shard_index, num_shards,
+                        [sample_id(s, v) for s in scenes for v in range(config.views)])
   if stats["generated"]:
     logging.info("generated %d samples (render %.2f s, relief %.2f s per sample)", stats["generated"],
                  stats["render_s"] / stats["generated"], stats["relief_s"] / stats["generated"])

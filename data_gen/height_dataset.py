@@ -202,7 +202,8 @@ def generate_height_dataset(config: HeightConfig, out: str | Path, shard_index: 
           bar.update(1)
   finally:
     bar.close()
-  return dict(stats, manifest=dataset.write_manifest(out, config))
+  return dict(stats, manifest=dataset.finish_run(out, config, shard_index, num_shards,
+                                               [dataset.sample_id(k, 0) for k in indices]))
 
 
 def write_height_dataset(out: str | Path, families: tuple[str, ...] = DEFAULT_FAMILIES,

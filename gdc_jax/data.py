@@ -111,6 +111,10 @@ def load_manifest(dataset_dir: str | os.PathLike, check_files: bool = True) -> M
   """
   root = Path(dataset_dir).absolute()
   path = root / MANIFEST
+  if not path.is_file() and (root / "manifest.parts").is_dir():
+    raise DatasetError(
+        f"{path}: no dataset manifest yet, but shard parts in {root / 'manifest.parts'}: once "
+        f"every shard has finished, run `python -m data_gen.make_dataset --merge {root}`")
   if not path.is_file():
     raise DatasetError(
         f"{path}: no dataset manifest here; make a dataset with data_gen or set "

@@ -611,6 +611,27 @@ def init_train_state(config, model: nn.Module, optimizer: optax.GradientTransfor
   return init(jax.random.key(config.seed))
 
 
+def start_from_model(config, state: TrainState, optimizer: optax.GradientTransformation,
+                     mesh: jax.sharding.Mesh) -> TrainState:
+  """`state` with the params of config.init_from (fine-tuning), or unchanged when it is ''.
+
+  config.init_from names shipped weights ('default') or a model directory /
+  training workdir; its architecture must equal this config's (a
+  CheckpointError otherwise). The optimizer state starts afresh at step 0;
+  a resumed run's checkpoint replaces all of this.
+  """
+  if not config.init_from:
+    return state
+  import gdc_jax  # pylint: disable=g-import-not-at-top  (the package's model lookup)
+  source = config.init_from
+  path = gdc_jax.shipped_model_dir(source) if source in gdc_jax.SHIPPED_MODELS else Path(source)
+  params, _, _ = checkpoint.load_model(path, expect=models.ModelConfig.from_config(config))
+  replicated = NamedSharding(mesh, P())
+  params = jax.device_put(params, replicated)
+  opt_state = jax.jit(optimizer.init, out_shardings=replicated)(params)
+  return state.replace(params=params, opt_state=opt_state)
+
+
 def load_train_state(workdir: str | Path, config, which: str = "latest",
                      step: int | None = None) -> tuple[TrainState, dict]:
   """(TrainState, progress) of a run's 'latest' or 'best' checkpoint, on this host's devices.
@@ -700,7 +721,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
   optimizer = make_optimizer(config)
   p_train_step = jit_train_step(config, model, optimizer, mesh)
   p_eval_step = jit_eval_step(config, model, mesh)
-  state = init_train_state(config, model, optimizer, mesh)
+  state = start_from_model(config, init_train_state(config, model, optimizer, mesh), optimizer,
+                           mesh)
 
   with contextlib.ExitStack() as stack:
     workdir.mkdir(parents=True, exist_ok=True)

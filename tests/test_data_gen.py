@@ -191,7 +191,13 @@ def test_shards_make_the_same_dataset(tmp_path):
   dataset.generate_dataset(config, tmp_path / "whole", progress=False)
   for k in (1, 0):
     dataset.generate_dataset(config, tmp_path / "sharded", shard_index=k, num_shards=2, progress=False)
-  assert _tree(tmp_path / "whole") == _tree(tmp_path / "sharded")
+  assert not (tmp_path / "sharded" / "manifest.json").exists()  # shards write only their parts
+  dataset.merge_manifest_parts(tmp_path / "sharded")
+  sharded = _tree(tmp_path / "sharded")
+  assert sorted(k for k in sharded if k.startswith(dataset.PARTS_DIR)) == [
+      "manifest.parts/shard-00000-of-00002.json", "manifest.parts/shard-00001-of-00002.json"]
+  assert _tree(tmp_path / "whole") == {k: v for k, v in sharded.items()
+                                       if not k.startswith(dataset.PARTS_DIR)}
   with pytest.raises(ValueError, match="different config"):
     dataset.generate_dataset(dataclass_replace(config, resolution=64), tmp_path / "whole", progress=False)
 
@@ -327,7 +333,7 @@ def test_impossible_values_are_refused_before_anything_is_made():
                        ("test_scenes", -1)):
     with pytest.raises(errors.ConfigError, match=f"{field} = {value}"):
       dataset.GenConfig.from_preset("defaults", **{field: value})
-  for field, value in (("alpha", float("nan")), ("alpha", 0.0), ("detail_boost", float("inf")),
+  for field, value in (("alpha", float("nan")), ("alpha", -1.0), ("detail_boost", float("inf")),
                        ("screen_weight", -1.0), ("top_level", 300.0)):
     with pytest.raises(errors.ConfigError, match=f"relief {field} = "):
       basrelief.ReliefParams(**{field: value})
@@ -352,7 +358,7 @@ def test_make_dataset_refuses_nan_alpha_in_one_line(tmp_path):
   proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
   assert proc.returncode == 1
   assert proc.stderr.strip().splitlines() == [
-      "data_gen.make_dataset: error: relief alpha = nan: need a finite number > 0"]
+      "data_gen.make_dataset: error: relief alpha = nan: need a finite number >= 0"]
   assert not out.exists()
 
 

@@ -99,12 +99,19 @@ def test_combines_with_other_parts_into_one_manifest(tmp_path):
 
 def test_sharded_runs_fill_the_same_folder(tmp_path):
   config = height_dataset.HeightConfig(seed=5, **TINY)
-  for shard in (0, 1):
-    result = height_dataset.generate_height_dataset(config, tmp_path / "s", shard_index=shard,
-                                                    num_shards=2, progress=False)
-  assert len(result["manifest"]["samples"]) == 7
+  parts = [height_dataset.generate_height_dataset(config, tmp_path / "s", shard_index=shard,
+                                                   num_shards=2, progress=False)
+           for shard in (0, 1)]
+  assert sum(len(p["manifest"]["samples"]) for p in parts) == 7
+  assert not (tmp_path / "s" / "manifest.json").exists()  # shards write parts only
+  with pytest.raises(dataset.ShardError, match="shard 1 of 2"):
+    (tmp_path / "s" / "manifest.parts" / "shard-00001-of-00002.json").rename(tmp_path / "part1")
+    dataset.merge_manifest_parts(tmp_path / "s")
+  (tmp_path / "part1").rename(tmp_path / "s" / "manifest.parts" / "shard-00001-of-00002.json")
+  dataset.merge_manifest_parts(tmp_path / "s")
   height_dataset.generate_height_dataset(config, tmp_path / "one", progress=False)
-  assert _tree(tmp_path / "s") == _tree(tmp_path / "one")
+  sharded = {k: v for k, v in _tree(tmp_path / "s").items() if not k.startswith("manifest.parts/")}
+  assert sharded == _tree(tmp_path / "one")
 
 
 def test_main(tmp_path):

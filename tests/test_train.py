@@ -358,3 +358,19 @@ def test_checkpoints_of_another_width_are_refused_and_kept(four_step_run, tmp_pa
     train.train_and_evaluate(config, str(tmp_path))
   assert not list((tmp_path / "checkpoints").glob("*/*.unreadable"))  # nothing set aside
   assert not (tmp_path / "config.json").exists()
+
+
+def test_init_from_starts_from_a_model_and_refuses_another_architecture(full_run, dataset_dir,
+                                                                       tmp_path):
+  config, workdir, _ = full_run
+  source = checkpoint.resolve_model_dir(workdir)
+  want, _, _ = checkpoint.load_model(source)
+  tuned = tiny_dataset.micro_config(dataset_dir, **{**RUN, "steps": 4, "lr": 1e-9,
+                                                    "init_from": str(source)})
+  train.train_and_evaluate(tuned, str(tmp_path / "tuned"))
+  got = _params(tmp_path / "tuned", tuned)
+  for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+    np.testing.assert_allclose(a, b, atol=1e-6)  # lr 1e-9: still the source's params
+  wider = tiny_dataset.micro_config(dataset_dir, **{**RUN, "width": 12, "init_from": str(source)})
+  with pytest.raises(checkpoint.CheckpointError):
+    train.train_and_evaluate(wider, str(tmp_path / "wider"))

@@ -46,6 +46,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.data_prefetch = 64            # patches buffered ahead
 
   # Model (top-level: read by gdc_jax.models.ModelConfig.from_config).
+  config.init_from = ""                # fine-tune: shipped weights ('default') or a model dir; '': random init
   config.architecture = "gdcnet"       # 'gdcnet' (the paper's) | 'dilated' (more receptive field per FLOP)
   config.dilations = (1, 2, 4, 8)      # 'dilated': dilation of each residual block, cycled over depth
   config.width = 64
