@@ -172,13 +172,14 @@ def check_outputs(inputs: Sequence[tuple[str, Path]], outputs: Sequence[tuple[st
   """
   input_of = {}
   for name, path in inputs:
-    input_of.setdefault(_file_key(path), name)
+    input_of.setdefault(_file_key(path), (name, path))
   output_of: dict[tuple, str] = {}
   for flag, path in outputs:
     key = _file_key(path)
     if key in input_of:
-      raise CliError(f"{path}: {flag} is the input {input_of[key]}; writing it would destroy the "
-                     "input, choose another output name")
+      name, in_path = input_of[key]
+      raise CliError(f"{path}: {flag} is the input {in_path} ({name.split()[0]}); writing it would "
+                     "destroy the input, choose another output name")
     if key in output_of:
       raise CliError(f"{path}: {output_of[key]} and {flag} name the same file")
     output_of[key] = flag
