@@ -266,11 +266,15 @@ def _portable_label(label: str, config: GenConfig) -> str:
   return label
 
 
-def shard_scenes(config: GenConfig, shard_index: int = 0, num_shards: int = 1) -> list[int]:
+def shard_indices(total: int, shard_index: int = 0, num_shards: int = 1) -> list[int]:
+  """The s in [0, total) with s % num_shards == shard_index (scenes; maps in height_dataset)."""
   if not 0 <= shard_index < num_shards:
     raise errors.ConfigError(f"shard_index {shard_index} outside [0, num_shards = {num_shards})")
-  total = config.num_scenes + config.test_scenes
   return [s for s in range(total) if s % num_shards == shard_index]
+
+
+def shard_scenes(config: GenConfig, shard_index: int = 0, num_shards: int = 1) -> list[int]:
+  return shard_indices(config.num_scenes + config.test_scenes, shard_index, num_shards)
 
 
 def check_config(out: Path, config: GenConfig) -> None:
@@ -545,6 +549,18 @@ def remove_sample_leftovers(out: Path, sample_ids) -> None:
     remove_leftovers(out / "samples" / sid)
 
 
+def start_run(out: Path, config) -> None:
+  """Creates <out>/samples, writes or checks config.json (check_config), clears old leftovers.
+
+  Only the old temporaries of the folders every shard writes to (the root,
+  manifest.parts) go; a sample's own are cleared before it is written.
+  """
+  (out / "samples").mkdir(parents=True, exist_ok=True)
+  check_config(out, config)
+  for shared in (out, out / PARTS_DIR):
+    remove_leftovers(shared, min_age_s=ROOT_LEFTOVER_AGE_S)
+
+
 def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, num_shards: int = 1,
                      workers: int = 1, progress: bool = True,
                      on_sample: Callable[[str], None] | None = None) -> dict[str, Any]:
@@ -572,10 +588,7 @@ def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, n
   # Every check before anything is written: the shard, the mesh folder, the config.
   scenes = shard_scenes(config, shard_index, num_shards)
   source = shapes_lib.make_source(config.mesh_dir, config.skip_bad_meshes, config.mesh_resolution)
-  (out / "samples").mkdir(parents=True, exist_ok=True)
-  check_config(out, config)
-  for shared in (out, out / PARTS_DIR):  # folders every shard writes to
-    remove_leftovers(shared, min_age_s=ROOT_LEFTOVER_AGE_S)
+  start_run(out, config)
   total = len(scenes) * config.views
   done = sum(is_finished(out, sample_id(s, v)) for s in scenes for v in range(config.views))
   pending = [s for s in scenes if not all(is_finished(out, sample_id(s, v)) for v in range(config.views))]

@@ -15,7 +15,8 @@ Map k (k = 0..N+T−1) is the only view (v00) of "scene" k:
           span ~ U[span_min, span_max], lo ~ U[0, 255 − span], so that the
           8-bit rounding h_g = round(h_o) is the only degradation;
   mask    all 255 (every pixel is relief);
-  split   as dataset.split_of: k < N train, except k mod 5 = 4 val; k ≥ N test.
+  split   dataset.split_of(k, N): k < N train, or val when k mod 5 = 4 (or k
+          is the last of 2 ≤ N < 5 maps); k ≥ N test.
 record.json holds the family, its parameters, the fit (lo, span) and slope
 statistics. Resumable and atomic as dataset.py: every file goes through
 gdc_jax.io's temp + rename, record.json last; a rerun skips finished maps.
@@ -150,9 +151,7 @@ def write_map(out: Path, config: HeightConfig, index: int) -> bool:
 
 
 def shard_maps(config: HeightConfig, shard_index: int = 0, num_shards: int = 1) -> list[int]:
-  if not 0 <= shard_index < num_shards:
-    raise ValueError(f"shard_index {shard_index} outside [0, {num_shards})")
-  return [k for k in range(config.num_maps + config.test_maps) if k % num_shards == shard_index]
+  return dataset.shard_indices(config.num_maps + config.test_maps, shard_index, num_shards)
 
 
 def _worker_map(out: str, config: HeightConfig, index: int) -> bool:
@@ -179,10 +178,8 @@ def generate_height_dataset(config: HeightConfig, out: str | Path, shard_index: 
   import tqdm  # pylint: disable=g-import-not-at-top
 
   out = Path(out)
-  (out / "samples").mkdir(parents=True, exist_ok=True)
-  dataset.check_config(out, config)
-  dataset.remove_leftovers(out, min_age_s=dataset.ROOT_LEFTOVER_AGE_S)
-  indices = shard_maps(config, shard_index, num_shards)
+  indices = shard_maps(config, shard_index, num_shards)  # checked before anything is written
+  dataset.start_run(out, config)
   pending = [k for k in indices if not dataset.is_finished(out, dataset.sample_id(k, 0))]
   stats = {"generated": 0, "skipped": len(indices) - len(pending)}
   bar = tqdm.tqdm(total=len(indices), initial=stats["skipped"], unit="map", disable=not progress,

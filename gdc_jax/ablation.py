@@ -273,11 +273,8 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
   unknown = set(config.losses) - set(LOSSES)
   if unknown:
     raise ValueError(f"unknown loss(es) {sorted(unknown)} in config.losses; use {LOSSES}")
-  if not config.dataset_dir:
-    raise data.DatasetError("config.dataset_dir is empty: make a dataset with data_gen "
-                            "(experiments.ablate_losses does) and set it")
+  dataset_dir = data.require_dataset_dir(config, "experiments.ablate_losses")
   ab = config.ablation
-  dataset_dir = Path(config.dataset_dir)
   training = train_losses(config, workdir, dataset_dir)
   labels = method_labels(config.losses, config.bound_all)
 

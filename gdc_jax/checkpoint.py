@@ -47,9 +47,8 @@ def save_model(path: str | os.PathLike, params, model_config: models.ModelConfig
     checkpointer = ocp.StandardCheckpointer()
     try:
       checkpointer.save(staging / PARAMS_DIR, jax.device_get(params))
-      checkpointer.wait_until_finished()
-    finally:
-      checkpointer.close()
+    finally:  # close() waits for orbax's writer threads, also when interrupted, so they
+      checkpointer.close()  # are done before atomic_directory removes a failed staging folder
     io.write_json(staging / MODEL_JSON, {"model": model_config.to_dict(), "metadata": metadata or {}})
   return path
 

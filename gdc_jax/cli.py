@@ -194,7 +194,7 @@ def _check_output_folder(path: Path, parent: Path) -> None:
     raise CliError(f"{path}: output folder {parent} is not writable")
 
 
-def _check_file_output(path: Path, allowed: tuple[str, ...]) -> Path:
+def _check_file_output(path: Path, allowed: tuple[str, ...] | None) -> Path:
   io.check_output_path(path, allowed)
   if path.is_dir():
     raise CliError(f"{path}: is a directory, not a file to write")
@@ -377,9 +377,7 @@ def _check_job_outputs(job: RestoreJob) -> None:
     io.remove_stale_temporaries(job.output)
     return
   for _, path in job.outputs():
-    if path.is_dir():
-      raise CliError(f"{path}: is a directory, not a file to write")
-    io.remove_stale_temporaries(path)
+    _check_file_output(path, None)  # names made of OUTDIR and a checked format
 
 
 def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: bool) -> None:

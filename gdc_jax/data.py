@@ -64,6 +64,14 @@ class DatasetError(ValueError):
   """A dataset directory or manifest that cannot be used (names file and field)."""
 
 
+def require_dataset_dir(config, maker: str) -> Path:
+  """Path(config.dataset_dir); a DatasetError naming `maker` (the main that makes one) if empty."""
+  if not config.dataset_dir:
+    raise DatasetError(f"config.dataset_dir is empty: make a dataset with data_gen ({maker} "
+                       "does) and set it")
+  return Path(config.dataset_dir)
+
+
 # ----------------------------------------------------------------------------
 # Manifest
 

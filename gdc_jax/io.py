@@ -225,16 +225,22 @@ def remove_stale_temporaries(path: str | os.PathLike,
   untouched for `older_than_s` seconds, so a concurrent writer's are safe.
   """
   path = Path(path).absolute()
-  folder = path.parent
-  patterns = (re.compile(rf"\.{re.escape(path.stem)}\.[a-z0-9_]{{8}}\.(tmp|old){re.escape(path.suffix)}"),
-              re.compile(rf"\.{re.escape(path.name)}\.[a-z0-9_]{{8}}\.(tmp|old)"))
+  return _remove_stale(path.parent, (
+      rf"\.{re.escape(path.stem)}\.[a-z0-9_]{{8}}\.(tmp|old){re.escape(path.suffix)}",
+      rf"\.{re.escape(path.name)}\.[a-z0-9_]{{8}}\.(tmp|old)"), older_than_s)
+
+
+def _remove_stale(folder: Path, patterns: Sequence[str], older_than_s: float) -> list[Path]:
+  """Removes the entries of `folder` whose names fully match one of `patterns` (regexes)
+  and that are untouched for `older_than_s` seconds; returns them."""
+  compiled = [re.compile(p) for p in patterns]
   removed = []
   try:
     entries = list(os.scandir(folder))
   except OSError:
     return removed
   for entry in entries:
-    if not any(p.fullmatch(entry.name) for p in patterns):
+    if not any(p.fullmatch(entry.name) for p in compiled):
       continue
     try:
       if time.time() - entry.stat(follow_symlinks=False).st_mtime < older_than_s:

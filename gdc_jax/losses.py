@@ -149,8 +149,10 @@ def weighted_loss(terms: Sequence[tuple[float, str]]) -> LossFn:
   if len(terms) == 1 and terms[0][0] == 1.0:
     return get_loss(terms[0][1])
 
+  fns = tuple((w, get_loss(name)) for w, name in terms)
+
   def combined(residual_pred, gray, truth, mask=None):
-    return sum(w * get_loss(name)(residual_pred, gray, truth, mask) for w, name in terms)
+    return sum(w * fn(residual_pred, gray, truth, mask) for w, fn in fns)
 
   combined.__name__ = "+".join(f"{w:g}*{name}" for w, name in terms)
   return combined

@@ -96,12 +96,10 @@ def run_release(config: ml_collections.ConfigDict, workdir: str | Path, export_d
     {"training": train results (None when skipped), "reports": key → report,
      "export": the export folder}.
   """
-  if not config.dataset_dir:
-    raise data.DatasetError("config.dataset_dir is empty: make a dataset with data_gen "
-                            "(experiments.release does) and set it")
+  dataset_dir = data.require_dataset_dir(config, "experiments.release")
   workdir = Path(workdir).absolute()
   workdir.mkdir(parents=True, exist_ok=True)
-  dataset_dir, train_dir = Path(config.dataset_dir), workdir / TRAIN_DIR
+  train_dir = workdir / TRAIN_DIR
   training = None
   if not skip_train:
     training = train.train_and_evaluate(config, str(train_dir))

@@ -457,11 +457,11 @@ def trim_metrics_log(path: Path, last_step: int) -> int:
       keep = int(row["step"]) <= last_step
     except (ValueError, TypeError, KeyError):
       keep = False
-    kept.extend([line] if keep else [])
+    if keep:
+      kept.append(line)
     dropped += not keep
   if dropped:
-    with io.atomic_output(path) as tmp:
-      tmp.write_text("".join(f"{line}\n" for line in kept), encoding="utf-8")
+    io.write_text(path, "".join(f"{line}\n" for line in kept))
   return dropped
 
 
@@ -702,9 +702,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
     checkpoint.CheckpointError: no checkpoint in checkpoints/latest (or best) restores.
   """
   check_config(config)
-  if not config.dataset_dir:
-    raise data.DatasetError("config.dataset_dir is empty: make a dataset with data_gen "
-                            "(experiments.train does) and set it")
+  data.require_dataset_dir(config, "experiments.train")
   workdir = Path(workdir).absolute()
   check_resume(config, workdir)
   is_chief = jax.process_index() == 0
