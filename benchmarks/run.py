@@ -15,6 +15,12 @@ Parts (--parts, comma-separated):
              depth and size (the restore cost per pixel)
   train      (b) the jitted train_step of experiments/configs/<name>.py, pixels/s
   datagen    (c) seconds per sample for the mitsuba render and the bas-relief
+  loader     the training loader at scale (not in the default parts; minutes):
+             host RSS and patches/s of the packed form against the EXR/PNG
+             loader on fBm datasets of --loader_images sizes, and the patches/s
+             the train step of --loader_consumed_config consumes
+             (benchmarks/loader.py), e.g.
+               nice -n 5 python -m benchmarks.run --parts loader --no_torch
 PyTorch (d) is the peer of inference and train when it is installed (the
 `bench` extra); otherwise those rows are skipped with a note.
 
@@ -35,7 +41,10 @@ import sys
 import time
 
 QUICK = dict(sizes="64x64,160x96", widths="8,16", depth=2, train_configs="tiny", repeats=2,
-             matmul_n=512, datagen_resolution=64, spp=1, tile=64)
+             matmul_n=512, datagen_resolution=64, spp=1, tile=64, loader_images="8,16",
+             loader_resolution=128, loader_steps=10, loader_train_steps=4,
+             loader_consumed_config="tiny")
+PARTS = ("matmul", "inference", "train", "datagen", "loader")
 
 
 def parse_sizes(text: str) -> list[tuple[int, int]]:
@@ -77,6 +86,17 @@ def parse_args(argv=None) -> argparse.Namespace:
   parser.add_argument("--matmul_n", type=int, default=4096)
   parser.add_argument("--datagen_resolution", type=int, default=1024)
   parser.add_argument("--spp", type=int, default=16)
+  parser.add_argument("--loader_images", default="200,2000", help="dataset sizes, images")
+  parser.add_argument("--loader_resolution", type=int, default=512)
+  parser.add_argument("--loader_steps", type=int, default=1000,
+                      help="batches per loader-only measurement")
+  parser.add_argument("--loader_train_steps", type=int, default=200,
+                      help="batches per measurement with a train step consuming them")
+  parser.add_argument("--loader_train_config", default="ablation_micro",
+                      help="experiments/configs/<name>.py whose model consumes the batches")
+  parser.add_argument("--loader_consumed_config", default="default",
+                      help="the train step whose patches/s the loader is compared with")
+  parser.add_argument("--loader_tmp", default=None, help="folder for the loader's datasets")
   parser.add_argument("--no_torch", action="store_true", help="skip the PyTorch peer")
   parser.add_argument("--xla_flags", default=None, help="XLA_FLAGS for this process")
   parser.add_argument("--quick", action="store_true", help="tiny sizes and nets: a smoke run")
@@ -101,7 +121,7 @@ def run(args: argparse.Namespace) -> dict:
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top
 
   parts = [p.strip() for p in args.parts.split(",") if p.strip()]
-  unknown = set(parts) - {"matmul", "inference", "train", "datagen"}
+  unknown = set(parts) - set(PARTS)
   if unknown:
     raise SystemExit(f"unknown parts {sorted(unknown)}")
   threads = suite.thread_count()
@@ -131,6 +151,14 @@ def run(args: argparse.Namespace) -> dict:
       rows += suite.bench_datagen(args.datagen_resolution, args.spp, args.repeats)
     except ImportError as e:
       notes.append(f"datagen skipped: {e}")
+  loader_rows = []
+  if "loader" in parts:
+    from benchmarks import loader  # pylint: disable=g-import-not-at-top
+    loader_rows = [loader.consumed_row(args.loader_consumed_config)] + loader.bench_loader(
+        [int(n) for n in args.loader_images.split(",")], args.loader_resolution,
+        args.loader_steps, args.loader_train_steps, args.loader_train_config,
+        workdir=args.loader_tmp)
+    rows += loader_rows
   limit = report.matmul_limit(rows)
   if limit is None and any("gflops_per_s" in r for r in rows):
     notes.append("no matmul part: fractions of the limit not computed")
@@ -139,7 +167,11 @@ def run(args: argparse.Namespace) -> dict:
   machine["wall_s"] = time.perf_counter() - start
   if hasattr(os, "getloadavg"):
     machine["load_average_end"] = list(os.getloadavg())
-  return {"machine": machine, "notes": notes, "results": rows, "table": report.format_table(rows)}
+  table = report.format_table(rows)
+  if loader_rows:
+    from benchmarks import loader  # pylint: disable=g-import-not-at-top
+    table += "\n\n" + loader.format_loader_table(loader_rows)
+  return {"machine": machine, "notes": notes, "results": rows, "table": table}
 
 
 def main(argv=None) -> int:

@@ -14,6 +14,9 @@ Config fields read (experiments/configs/default.py):
                          a folder → <target>/procedural and, when the folder
                          exists, <target>/meshes (unreadable meshes skipped),
                          combined under <target>/manifest.json
+  generate_mesh_extra    ((side, scenes, test_scenes), ...): more mesh parts,
+                         <target>/meshes_<side>, rendered at that side (e.g. 512,
+                         1024) with generate_views views and the seed + side
   generate_workers       data_gen processes
   generate_height_maps   > 0: also <target>/heights, that many procedural height
                          maps (data_gen.height_dataset: terrain and relief
@@ -46,12 +49,31 @@ MESH_PART = "meshes"
 HEIGHT_PART = "heights"
 
 
-def gen_config(config, mesh_dir: str | None = None) -> dataset_lib.GenConfig:
-  """The data_gen GenConfig of the config's generate_* fields ('defaults' preset otherwise)."""
+def gen_config(config, mesh_dir: str | None = None, extra: tuple[int, int, int] | None = None
+               ) -> dataset_lib.GenConfig:
+  """The data_gen GenConfig of the config's generate_* fields ('defaults' preset otherwise).
+
+  `extra` = (side, scenes, test_scenes) of a generate_mesh_extra part replaces
+  the resolution, the scene counts and offsets the seed by the side.
+  """
+  side, scenes, test_scenes = extra or (int(config.generate_resolution),
+                                        int(config.generate_scenes),
+                                        int(config.generate_test_scenes))
   return dataset_lib.GenConfig.from_preset(
-      "defaults", num_scenes=int(config.generate_scenes), views=int(config.generate_views),
-      resolution=int(config.generate_resolution), test_scenes=int(config.generate_test_scenes),
-      mesh_dir=mesh_dir, skip_bad_meshes=mesh_dir is not None, seed=int(config.seed))
+      "defaults", num_scenes=int(scenes), views=int(config.generate_views), resolution=int(side),
+      test_scenes=int(test_scenes), mesh_dir=mesh_dir, skip_bad_meshes=mesh_dir is not None,
+      seed=int(config.seed) + (int(side) if extra else 0))
+
+
+def mesh_extras(config) -> list[tuple[int, int, int]]:
+  """config.generate_mesh_extra as (side, scenes, test_scenes) triples; ConfigError if malformed."""
+  extras = []
+  for entry in config.generate_mesh_extra:
+    if len(entry) != 3 or not all(isinstance(v, int) and v >= 0 for v in entry) or entry[1] < 1:
+      raise errors.ConfigError(f"config.generate_mesh_extra entry {entry!r}: need (side, scenes >= 1,"
+                               " test_scenes >= 0) integers")
+    extras.append(tuple(entry))
+  return extras
 
 
 def height_config(config) -> height_dataset.HeightConfig:
@@ -73,6 +95,8 @@ def check_generation(config) -> None:
                              "need >= 0")
   if config.generate_height_maps:
     sides["generate_height_resolution"] = height_config(config).resolution
+  for extra in mesh_extras(config):
+    sides["generate_mesh_extra side"] = gen_config(config, "", extra).resolution
   for field, side in sides.items():
     for need in ("eval_crop", "patch"):
       if int(config[need]) > side:
@@ -87,6 +111,8 @@ def _parts(config) -> list[tuple[str, Any]]:
     mesh_dir = Path(config.generate_mesh_dir)
     if mesh_dir.is_dir():
       parts.append((MESH_PART, gen_config(config, str(mesh_dir))))
+      parts += [(f"{MESH_PART}_{extra[0]}", gen_config(config, str(mesh_dir), extra))
+                for extra in mesh_extras(config)]
     else:
       logging.warning("config.generate_mesh_dir = %s is not a folder: the dataset has procedural "
                       "shapes only", mesh_dir)

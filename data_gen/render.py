@@ -157,6 +157,11 @@ class Renderer:
     channel = lambda n: data[..., names.index(n)].astype(np.float64)  # pylint: disable=unnecessary-lambda-assignment
     coverage = channel("cov.R")
     normal_sum = np.stack([channel("nrm.X"), channel("nrm.Y"), channel("nrm.Z")], -1)
+    # Degenerate faces of a mesh (zero area) give NaN normals: such pixels are
+    # no hit, so they neither poison the integration nor count as relief.
+    unusable = ~np.all(np.isfinite(normal_sum), -1) | ~np.isfinite(coverage)
+    normal_sum = np.where(unusable[..., None], 0.0, normal_sum)
+    coverage = np.where(unusable, 0.0, coverage)
     right, up, forward = scene_lib.camera_axes(camera)
     n_cam = np.stack([normal_sum @ right, -(normal_sum @ up), -(normal_sum @ forward)], -1)
     n_cam = np.where(n_cam[..., 2:] < 0, -n_cam, n_cam)

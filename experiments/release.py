@@ -8,12 +8,13 @@ skips what is finished):
      config.generate_mesh_dir (relative to the repository root) exists,
      <workdir>/data/meshes, combined under <workdir>/data/manifest.json;
   2. training: gdc_jax.train.train_and_evaluate(config, <workdir>/train);
-  3. evaluation of the best model against the 8-bit input and every
-     baseline (tuned on the val split): in-domain on the val split and
-     out-of-domain on --heightmaps (256² top-left crops), in
-     <workdir>/eval_val and <workdir>/eval_heightmaps;
+  3. evaluation of the best model on the test split (never val) against the
+     8-bit input, the model it was fine-tuned from and the baselines tuned on
+     the val split: each part of config.release.test_sets (held-out meshes at
+     256², 512², 1024²; procedural shapes; procedural height maps) and the
+     full maps of --heightmaps, in <workdir>/test/<set>;
   4. export (--export, default gdc_jax/weights/default): the model directory
-     plus config.json, metrics.jsonl and the evaluation reports.
+     plus config.json, metrics.jsonl, results.json and the test reports.
 """
 
 from pathlib import Path
@@ -38,7 +39,7 @@ _CONFIG = config_flags.DEFINE_config_file("config", str(REPO / "experiments/conf
 _WORKDIR = flags.DEFINE_string("workdir", "runs/release", "Run directory.")
 _EXPORT = flags.DEFINE_string("export", str(DEFAULT_EXPORT), "Where to put the shipped model.")
 _HEIGHTMAPS = flags.DEFINE_string("heightmaps", str(DEFAULT_HEIGHTMAPS),
-                                  "Real height maps for the out-of-domain test (if present).")
+                                  "Real height maps, tested as full maps (if present).")
 _SKIP_TRAIN = flags.DEFINE_bool("skip_train", False, "Evaluate and export the existing best model.")
 
 

@@ -4,12 +4,17 @@ The one-call API:
 
     import gdc_jax
     restored = gdc_jax.restore(gray)          # [H, W] or [N, H, W] gray levels -> float32
+    restored = gdc_jax.restore(levels16, bits=10)           # 10-bit levels in 0..1023
+    restored = gdc_jax.restore(decoded, jpeg=True)          # a decoded JPEG: the JPEG model
 
-``restore`` uses the weights shipped with the package (``model="default"``);
+``restore`` uses the weights shipped with the package (``model="auto"``:
+"jpeg" for a JPEG input, else "default");
 ``load_model(name_or_path)`` loads shipped weights by name or any model
 directory (or training workdir) by path, once per process. Heights are in
-gray levels (0..255) in and out; round(restored) == gray for the bounded
-models (the consistency of Eq. 1, see gdc_jax.inference).
+levels in and out (0..255 for 8-bit, 0..2^b − 1 for b bits: the problem is
+scale-invariant, so heights stay in units of the step); round(restored) ==
+gray for the rounding models (the consistency of Eq. 1, see
+gdc_jax.inference).
 
 Importing the package imports no JAX: the heavy modules load on first use,
 so the `gdc` command answers `--help` at once.
@@ -26,8 +31,9 @@ __all__ = ["Model", "SHIPPED_MODELS", "load_model", "restore", "shipped_model_di
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
-# Names of the weights shipped in gdc_jax/weights/<name>/.
-SHIPPED_MODELS = ("default",)
+# Names of the weights shipped in gdc_jax/weights/<name>/: "default" (8-bit rounding) and
+# "jpeg" (decoded 8-bit JPEG, experiments/configs/jpeg.py; its README has how and how well).
+SHIPPED_MODELS = ("default", "jpeg")
 
 
 class Model(NamedTuple):
@@ -76,31 +82,41 @@ def load_model(name_or_path: str | os.PathLike = "default") -> Model:
   return _load_cached(str(_model_dir(name_or_path)))
 
 
-def restore(gray, *, model: str | os.PathLike | Model = "default", mask=None,
-            ensemble: bool = False, tile: int | None = None,
-            batch_size: int | None = None, progress: bool = False):
-  """ĥ = h_g + Φ(h_g): restores quantized height maps with a trained model.
+def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None = None,
+            mask=None, ensemble: bool = False, tile: int | None = None,
+            batch_size: int | None = None, progress: bool = False, jpeg: bool = False):
+  """ĥ = h_g + Φ(h_g): restores quantized (or JPEG'd) height maps with a trained model.
 
   Args:
-    gray: 8-bit height maps in gray levels, [H, W] or [N, H, W]; uint8, or
-      float arrays holding whole gray levels 0..255. A trailing channel axis
-      ([H, W, 1]) is refused with a hint rather than read as N images.
-    model: a shipped model's name, a model directory / training workdir, or
-      a Model from load_model.
+    gray: height maps in levels, [H, W] or [N, H, W]: uint8 (8-bit), uint16
+      (b-bit levels 0..2^b − 1, or 16-bit container values whose step is
+      detected, e.g. 10-bit data as multiples of 64: io.detect_depth), or
+      float arrays of whole levels. A trailing channel axis ([H, W, 1]) is
+      refused with a hint rather than read as N images.
+    model: "auto" ("jpeg" when `jpeg`, else "default"), a shipped model's
+      name, a model directory / training workdir, or a Model from load_model.
+    bits: the bit depth b of gray's levels (a step of 1 in 0..2^b − 1); None:
+      8 for uint8 and for floats up to 255, detected for uint16, the bits
+      of the largest value for larger floats.
     mask: optional bool validity of gray's shape; ĥ = h_g outside it.
     ensemble: average Φ over the 8 flips and rotations (self-ensemble; about
       8× the time, a few tenths of a dB better); round(ĥ) == h_g still holds.
     tile, batch_size: tiling of the network (gdc_jax.inference defaults).
     progress: a progress bar over the windows of large images.
+    jpeg: gray is a decoded JPEG (8-bit); picks the JPEG model for "auto".
 
   Returns:
-    float32 ĥ, the shape of gray, in gray levels.
+    float32 ĥ, the shape of gray, in gray's levels (container values for a
+    uint16 gray with a detected step). round(ĥ) == h_g for the rounding
+    models (residual bound 0.5); the JPEG model's residual is bounded by
+    gdc_jax.jpeg.JPEG_RESIDUAL_BOUND instead.
 
   Raises:
-    ValueError: a shape, dtype or value the model cannot take, named.
+    ValueError: a shape, dtype, bit depth or value the model cannot take, named.
   """
   import numpy as np  # pylint: disable=g-import-not-at-top
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top
+  from gdc_jax import io  # pylint: disable=g-import-not-at-top
 
   gray = np.asarray(gray)
   if gray.ndim == 3 and gray.shape[-1] == 1 and gray.shape[0] > 1:
@@ -112,15 +128,39 @@ def restore(gray, *, model: str | os.PathLike | Model = "default", mask=None,
   if gray.dtype == np.bool_ or not (np.issubdtype(gray.dtype, np.integer)
                                     or np.issubdtype(gray.dtype, np.floating)):
     raise ValueError(f"gray must hold numbers (gray levels), got dtype {gray.dtype}")
-  if np.issubdtype(gray.dtype, np.integer) and gray.dtype != np.uint8:
-    if gray.size and (gray.min() < 0 or gray.max() > 255):
-      raise ValueError(f"gray of dtype {gray.dtype} has values {gray.min()}..{gray.max()}, outside "
-                       "the 8-bit range 0..255")
-  loaded = model if isinstance(model, Model) else load_model(model)
+  if bits is not None and not 1 <= int(bits) <= 16:
+    raise ValueError(f"bits must be in 1..16, got {bits}")
+  if jpeg and bits not in (None, 8):
+    raise ValueError(f"a JPEG is 8-bit; bits={bits} does not apply to it")
+  depth = None
+  if bits is None and gray.dtype == np.uint16:
+    depth = io.detect_depth(gray, 16)
+    if depth.step == 1.0:  # levels with a step of 1: their own range says the bits
+      depth = None
+      bits = max(8, int(gray.max(initial=0)).bit_length())
+    else:
+      bits = depth.bits
+      gray = np.round((gray.astype(np.float64) - depth.offset) / depth.step)
+  elif bits is None:
+    top = float(gray.max(initial=0)) if gray.size else 0.0
+    bits = 8 if top <= 255 else min(16, int(np.ceil(np.log2(top + 1))))
+  top_level = 2**int(bits) - 1
+  if gray.size and (gray.min() < 0 or gray.max() > top_level):
+    raise ValueError(f"gray of dtype {gray.dtype} has values {gray.min():g}..{gray.max():g}, "
+                     f"outside the {bits}-bit range 0..{top_level}")
+  if isinstance(model, Model):
+    loaded = model
+  else:
+    if model == "auto":
+      model = "jpeg" if jpeg and "jpeg" in SHIPPED_MODELS else "default"
+    loaded = load_model(model)
   kwargs = {}
   if tile is not None:
     kwargs["tile"] = tile
   if batch_size is not None:
     kwargs["batch_size"] = batch_size
-  return inference.restore(gray, loaded.params, loaded.config, mask=mask, progress=progress,
-                           ensemble=ensemble, **kwargs)
+  restored = inference.restore(gray, loaded.params, loaded.config, mask=mask, progress=progress,
+                               ensemble=ensemble, bits=int(bits), **kwargs)
+  if depth is not None:  # back in the container's values
+    restored = (restored.astype(np.float64) * depth.step + depth.offset).astype(np.float32)
+  return restored

@@ -16,6 +16,7 @@ Training state (optimizer, rng, data position) is checkpointed separately by
 from __future__ import annotations
 
 import dataclasses
+import errno
 import math
 import os
 from pathlib import Path
@@ -39,18 +40,44 @@ class CheckpointError(ValueError):
 
 def save_model(path: str | os.PathLike, params, model_config: models.ModelConfig,
                metadata: dict[str, Any] | None = None) -> Path:
-  """Writes params and architecture to `path` (replaced atomically if present)."""
+  """Writes params and architecture to `path` (replaced atomically if present).
+
+  Only the calling process writes (in a multi-host run, call it from one
+  process; the others do not take part).
+  """
   path = Path(path).absolute()
   if not path.parent.is_dir():
     raise CheckpointError(f"{path}: folder {path.parent} does not exist")
   with io.atomic_directory(path) as staging:
-    checkpointer = ocp.StandardCheckpointer()
     try:
-      checkpointer.save(staging / PARAMS_DIR, jax.device_get(params))
-    finally:  # close() waits for orbax's writer threads, also when interrupted, so they
-      checkpointer.close()  # are done before atomic_directory removes a failed staging folder
-    io.write_json(staging / MODEL_JSON, {"model": model_config.to_dict(), "metadata": metadata or {}})
+      checkpointer = ocp.StandardCheckpointer(multiprocessing_options=_this_process_only())
+      try:
+        checkpointer.save(staging / PARAMS_DIR, jax.device_get(params))
+      finally:  # close() waits for orbax's writer threads, also when interrupted, so they
+        checkpointer.close()  # are done before atomic_directory removes a failed staging folder
+      io.write_json(staging / MODEL_JSON, {"model": model_config.to_dict(),
+                                           "metadata": metadata or {}})
+    except Exception as e:  # pylint: disable=broad-except  (orbax raises many kinds)
+      raise _write_failed(path, e) from e
   return path
+
+
+def _write_failed(path: Path, error: Exception) -> Exception:
+  """The error of a failed model write, about `path` (not its staging folder): a full disk is
+  OSError(ENOSPC) naming it (orbax reports one as a ValueError from tensorstore)."""
+  text = str(error)
+  if getattr(error, "errno", None) == errno.ENOSPC or "No space left on device" in text:
+    return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+  if isinstance(error, OSError) and error.errno is not None:
+    return OSError(error.errno, error.strerror or os.strerror(error.errno), str(path))
+  return CheckpointError(f"{path}: cannot write the model ({type(error).__name__}: "
+                         f"{' '.join(text.split())[:300]})")
+
+
+def _this_process_only() -> ocp.options.MultiprocessingOptions:
+  """Orbax options for a write by this process alone (multi-host runs export from process 0)."""
+  me = jax.process_index()
+  return ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
 
 
 def resolve_model_dir(path: str | os.PathLike) -> Path:

@@ -1,10 +1,11 @@
-"""The `gdc` command: restore | mesh | displace | shade.
+"""The `gdc` command: restore | mesh | displace | shade | app.
 
     gdc restore IN -o OUT [--checkpoint DIR] [--mesh M.stl --z-scale S --base T] [--preview P.png]
     gdc restore IN... -o OUTDIR/ [--format png|exr|tif|npy] [--mesh stl] [--preview png]
     gdc mesh HEIGHT -o M.stl [--z-scale S --base T --pixel-size P --max-error E] [--surface-only]
     gdc displace BASE.obj HEIGHT -o OUT.obj [--amount A] [--subdivide N]
     gdc shade HEIGHT -o P.png [--z-scale S --azimuth A --elevation E]
+    gdc app [--host 127.0.0.1 --port 7860]   (needs the extra: pip install 'gdc_jax[app]')
 
 Heights are gray levels (0..255) inside. Outputs go by extension: .png
 (16-bit, gray·257, i.e. 0..65535 = 0..1 of full scale), .exr, .tif/.tiff,
@@ -31,10 +32,18 @@ grid), see gdc_jax.relief; solids stay closed.
 
 Input policy of `restore` (see :func:`gdc_jax.io.read_gray_input`): 8-bit
 gray is restored; RGB with three equal channels is read as gray (warning),
-other RGB is refused; an alpha channel is the validity mask; 16-bit or float
-data with more than 256 levels is already above 8-bit precision and is
-written through unchanged unless --force (then it is rounded to 8 bits and
-restored).
+other RGB is refused; an alpha channel is the validity mask. 16-bit data is
+read at its effective bit depth b, detected from the levels it uses
+(io.detect_depth) or given by --bits N: b <= 8 is restored in b-bit levels
+and written back in the file's full scale (16-bit PNG at full precision);
+b of 9..15 is written through at full precision with a warning (the shipped
+model makes such data worse, MAX_MODEL_BITS) unless --checkpoint names
+another model; data using all 16 bits, or float data with more than 256
+levels, is written through unchanged unless --force (then it is rounded to 8
+bits and restored). JPEG files are restored by the JPEG model (--model
+auto; --model default|jpeg overrides); a 12-bit or CMYK JPEG, or --bits
+other than 8 for a JPEG, is refused. --bits outside 1..the container's depth
+is an error before anything is written.
 
 What a run promises about files:
   * every check (flags, inputs, output names and folders) runs before any work;
@@ -67,6 +76,7 @@ from typing import Callable, NamedTuple, Sequence
 import numpy as np
 
 import gdc_jax
+from gdc_jax import app as web_app  # imports neither gradio nor jax until `gdc app` runs
 from gdc_jax import errors
 from gdc_jax import io
 
@@ -75,6 +85,10 @@ from gdc_jax import io
 
 PROG = "gdc"
 DEFAULT_MODEL = "default"  # a name of gdc_jax.SHIPPED_MODELS, or a model directory (tests)
+# Deepest data the shipped models restore: at 10 and 12 bits the 8-bit model loses 2.5 and
+# 5.4 dB against its input (README, "Bit depth and JPEG"), so deeper data is written through.
+MAX_MODEL_BITS = 8
+MODEL_CHOICES = ("auto", "default", "jpeg")
 OUTPUT_FORMATS = ("png", "exr", "tif", "npy")  # of folder outputs: a batch, frames
 MESH_FORMATS = tuple(ext[1:] for ext in io.MESH_EXTENSIONS)
 DEFAULT_MAX_ERROR_LEVELS = 0.1  # mesh simplification bound, gray levels (x --z-scale)
@@ -127,16 +141,25 @@ def read_finite_height(path: str | os.PathLike, units: str | None = None) -> np.
   return height
 
 
-def load_checkpoint(path: str | None):
-  """(params, ModelConfig) from --checkpoint, or of the shipped model DEFAULT_MODEL.
+def model_name(choice: str, jpeg: bool) -> str:
+  """The shipped model of --model for one input: 'auto' is 'jpeg' for a JPEG input, else DEFAULT_MODEL."""
+  if choice != "auto":
+    return choice
+  return "jpeg" if jpeg and "jpeg" in gdc_jax.SHIPPED_MODELS and DEFAULT_MODEL == "default" \
+      else DEFAULT_MODEL
+
+
+def load_checkpoint(path: str | None, name: str | None = None):
+  """(params, ModelConfig) from --checkpoint, or of the shipped model `name` (DEFAULT_MODEL).
 
   Loaded once per process (gdc_jax.load_model caches), however many inputs.
   """
   from gdc_jax import checkpoint  # pylint: disable=g-import-not-at-top
 
   if path is None:
-    folder = (gdc_jax.shipped_model_dir(DEFAULT_MODEL) if DEFAULT_MODEL in gdc_jax.SHIPPED_MODELS
-              else Path(DEFAULT_MODEL))
+    name = name or DEFAULT_MODEL
+    folder = (gdc_jax.shipped_model_dir(name) if name in gdc_jax.SHIPPED_MODELS
+              else Path(name))
     if not (folder / checkpoint.MODEL_JSON).is_file():
       raise ModelError(f"{folder}: no default weights are installed with gdc_jax yet; "
                        f"{TRAIN_HINT}")
@@ -385,29 +408,39 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top  (jax is slow to import)
 
   source = job.source
+  warn = lambda m: say(f"{PROG}: warning: {m}")  # noqa: E731
   gray_inputs = io.read_gray_input(source, force=args.force, max_pixels=args.max_pixels,
-                                   warn=lambda m: say(f"{PROG}: warning: {m}"),
-                                   limit_name="--max-pixels")
+                                   warn=warn, limit_name="--max-pixels", bits=args.bits)
   shape = gray_inputs[0].levels.shape
   if min(shape) < inference.MIN_SIDE:
     raise CliError(f"{source}: image of {shape[1]}x{shape[0]} pixels is smaller than the "
                    f"minimum {inference.MIN_SIDE}x{inference.MIN_SIDE}")
-  passthrough = gray_inputs[0].passthrough
+  first = gray_inputs[0]
+  passthrough = first.passthrough
+  if not passthrough and first.bits > MAX_MODEL_BITS and args.checkpoint is None:
+    warn(f"{source}: {first.bits}-bit data: the shipped models are trained on steps of 8-bit "
+         "data and make deeper data worse (README, 'Bit depth and JPEG'); writing it "
+         "through at full precision (--checkpoint DIR restores it with another model)")
+    passthrough = True
   levels = np.stack([g.levels for g in gray_inputs])
-  if job.mesh:  # restored heights stay within 0.5 of their levels (bounded residual)
-    _check_relief_base(source, float(levels.min()) - (0.0 if passthrough else 0.5), args)
+  if job.mesh:  # restored heights stay within the residual bound of their levels
+    lowest = float(first.to_gray(levels.min()))
+    _check_relief_base(source, lowest - (0.0 if passthrough else first.gray_per_level * 0.5),
+                       args)
 
   def restored_heights() -> np.ndarray:
+    """Every frame's heights in full-scale gray levels (what write_height takes)."""
     if passthrough:
-      return levels.astype(np.float32)
-    params, config = load_checkpoint(args.checkpoint)
+      return first.to_gray(levels)
+    params, config = load_checkpoint(args.checkpoint, model_name(args.model, first.jpeg))
     masks = [g.mask for g in gray_inputs]
     mask = None if all(m is None for m in masks) else np.stack(
         [np.ones(shape, bool) if m is None else m for m in masks])
     try:
-      return inference.restore(levels, params, config, tile=args.tile,
-                               batch_size=args.batch_size, progress=progress, mask=mask,
-                               ensemble=args.ensemble)
+      return first.to_gray(inference.restore(levels, params, config, tile=args.tile,
+                                              batch_size=args.batch_size, progress=progress,
+                                              mask=mask, ensemble=args.ensemble,
+                                              bits=first.bits))
     except ValueError as e:
       raise CliError(f"{source}: {e}") from e
 
@@ -427,7 +460,7 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
     if job.preview:
       from gdc_jax import shading  # pylint: disable=g-import-not-at-top
 
-      image = shading.before_after(levels[0].astype(np.float32), restored,
+      image = shading.before_after(first.to_gray(levels[0]), restored,
                                    mask=gray_inputs[0].mask, **_shade_kwargs(args))
       io.write_png(temp_of["--preview"], image)
 
@@ -438,6 +471,10 @@ def _stderr(message: str) -> None:
 
 def cmd_restore(args) -> int:
   """gdc restore IN... -o OUT: restores 8-bit images (or each frame of an animation) to float heights."""
+  if args.bits is not None and not 1 <= args.bits <= 16:
+    raise CliError(f"--bits {args.bits}: the effective bits of an image lie in 1..16")
+  if args.model == "jpeg" and "jpeg" not in gdc_jax.SHIPPED_MODELS and args.checkpoint is None:
+    raise CliError("--model jpeg: no JPEG weights are installed in gdc_jax/weights/jpeg")
   if len(args.inputs) == 1 and not _is_glob(args.inputs[0]) and not Path(args.inputs[0]).is_dir():
     source = io.check_input_path(args.inputs[0])
     job, new_folder = _single_job(source, args)
@@ -696,6 +733,12 @@ def build_parser() -> argparse.ArgumentParser:
                  "with several inputs `png`, for OUTDIR/<stem>_preview.png")
   p.add_argument("--force", action="store_true",
                  help="restore inputs above 8-bit precision (rounded to 8 bits first)")
+  p.add_argument("--bits", type=int, default=None, metavar="N",
+                 help="effective bits of the input's levels, 1..its container depth (default: "
+                      "8 for 8-bit files, detected from the levels used for 16-bit ones)")
+  p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
+                 help="shipped weights: 'jpeg' for JPEG inputs and 'default' otherwise (auto, "
+                      "the default), or one of them for every input; --checkpoint overrides")
   p.add_argument("--max-pixels", type=_number(1, integer=True), default=io.DEFAULT_MAX_PIXELS,
                  help="refuse larger images (decompression bombs; default %(default)s)")
   p.add_argument("--tile", type=_number(1, integer=True),
@@ -730,6 +773,12 @@ def build_parser() -> argparse.ArgumentParser:
   p = _height_command(sub, common, cmd_shade, "lit rendering of a height map",
                       ("P.png", "rendering (.png)"))
   _add_shade_options(p)
+
+  p = sub.add_parser("app", help="a local web page: drop a height map, see it lit, download it",
+                     description="Starts a local page (gdc_jax.app) and prints its URL.",
+                     parents=[common])
+  web_app.add_arguments(p)
+  p.set_defaults(func=web_app.main)
   return parser
 
 

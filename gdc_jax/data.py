@@ -27,7 +27,13 @@ position to checkpoint is the step itself. For each patch:
              probability ½, then heights h' = clip(s·h + o, 0, 255) with
              s ~ U[scale_min, scale_max] (lowered if needed so that
              s·max(h) + o stays ≤ 255) and a sub-level offset o ~ U[−o_max, o_max],
-  4. quantize g = clip(round(h'), 0, 255) on the fly (gdc_jax.quantize).
+  4. quantize g = clip(round(h'), 0, 255) on the fly (gdc_jax.quantize),
+  4b. bits    (when config.bits_max > 0) the patch at b ~ U{bits_min..bits_max}
+             bits instead: h'·(2^b − 1)/255 quantized with step 1, shifted by
+             its whole-level window offset (data._bits_patch),
+  5. JPEG     (when config.jpeg_quality_max > 0) g = D(E_q(g)), g encoded as
+             JPEG at quality q ~ U{jpeg_quality_min..jpeg_quality_max} and
+             decoded (gdc_jax.jpeg.jpeg_roundtrip, Pillow).
 
 The offset moves the rounding residual r = h' − g without changing the
 surface's shape, and the scale changes slopes, so the network cannot learn
@@ -51,6 +57,7 @@ import grain
 import numpy as np
 
 from gdc_jax import io
+from gdc_jax import jpeg
 from gdc_jax import quantize
 
 MANIFEST = "manifest.json"
@@ -238,10 +245,17 @@ class PatchOptions:
   height_scale_min: float
   height_scale_max: float
   height_offset_max: float
+  # JPEG degradation (step 5 of the module doc): quality ~ U{min..max}; 0: off.
+  # Defaults only so that configs and callers from before the fields keep working.
+  jpeg_quality_min: int = 0
+  jpeg_quality_max: int = 0
+  # Bit depth (step 4b of the module doc): b ~ U{bits_min..bits_max}; 0: 8-bit only.
+  bits_min: int = 0
+  bits_max: int = 0
 
   @classmethod
   def from_config(cls, config) -> "PatchOptions":
-    return cls(**{f.name: config[f.name] for f in dataclasses.fields(cls)})
+    return cls(**{f.name: config[f.name] for f in dataclasses.fields(cls) if f.name in config})
 
 
 def _rng(seed: int, *indices: int) -> np.random.Generator:
@@ -252,8 +266,8 @@ def make_patch(source: ImageSource, options: PatchOptions, seed: int, index: int
   """Patch number `index` of the stream of `seed` (see the module docstring).
 
   Returns:
-    dict of float32 [P, P, 1]: 'gray' = clip(round(h'), 0, 255), 'truth' = h',
-    'mask' ∈ {0, 1}.
+    dict of float32 [P, P, 1]: 'gray' = clip(round(h'), 0, 255) (JPEG'd when
+    options say so), 'truth' = h', 'mask' ∈ {0, 1}.
   """
   p = options.patch
   group = index // max(1, options.patches_per_image)
@@ -285,8 +299,29 @@ def make_patch(source: ImageSource, options: PatchOptions, seed: int, index: int
   truth = np.clip(scale * truth.astype(np.float32) + np.float32(offset), 0.0, MAX_GRAY)
   truth = truth.astype(np.float32)
   gray = quantize.quantize(truth).astype(np.float32)
+  if options.bits_max:
+    truth, gray = _bits_patch(truth, int(rng.integers(options.bits_min, options.bits_max + 1)))
+  if options.jpeg_quality_max:
+    quality = int(rng.integers(options.jpeg_quality_min, options.jpeg_quality_max + 1))
+    gray = jpeg.jpeg_roundtrip(gray.astype(np.uint8), quality).astype(np.float32)
   return {"gray": gray[..., None], "truth": truth[..., None],
           "mask": valid.astype(np.float32)[..., None]}
+
+
+def _bits_patch(truth: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray]:
+  """(truth, gray) of a patch at b bits, in levels shifted as inference shifts a window.
+
+  truth_b = h'·(2^b − 1)/255 and gray = quantize(truth_b, b) (gdc_jax.quantize,
+  in units of the b-bit step), both minus the window's whole-level offset
+  (gdc_jax.inference.window_offset), so the network sees what it sees at
+  restore time.
+  """
+  from gdc_jax import inference  # pylint: disable=g-import-not-at-top  (jax, only when asked)
+
+  truth = quantize.to_bits_scale(truth.astype(np.float64), bits)
+  gray = quantize.quantize(truth, bits)
+  offset = inference.window_offset(gray)
+  return (truth - offset).astype(np.float32), (gray - offset).astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -314,7 +349,9 @@ def train_batches(manifest: Manifest, config, *, start_step: int = 0, num_steps:
   Args:
     manifest: the dataset.
     config: fields ``batch`` (global batch size), ``seed``, ``data_threads``,
-      ``data_prefetch``, ``image_cache`` and the :class:`PatchOptions` fields.
+      ``data_prefetch``, ``image_cache`` (EXR/PNG only) and the
+      :class:`PatchOptions` fields. The images come from the dataset's packed
+      form when it has one (:func:`open_source`; ``python -m data_gen.pack``).
     start_step: the first step to read (resume position).
     num_steps: number of batches (default: up to ``config.steps``).
     process_index, process_count: this process's slice of each global batch
@@ -329,7 +366,7 @@ def train_batches(manifest: Manifest, config, *, start_step: int = 0, num_steps:
   local_batch = config.batch // process_count
   if num_steps is None:
     num_steps = int(config.steps) - start_step
-  source = ImageSource(manifest.split(split) or _no_split(manifest, split),
+  source = open_source(manifest, manifest.split(split) or _no_split(manifest, split),
                        cache_size=config.image_cache)
   patch_at = _PatchAt(source, PatchOptions.from_config(config), int(config.seed),
                       config.batch, local_batch, process_index)
@@ -341,6 +378,20 @@ def train_batches(manifest: Manifest, config, *, start_step: int = 0, num_steps:
              .to_iter_dataset(read_options)
              .batch(local_batch, drop_remainder=True))
   return iter(dataset)
+
+
+def open_source(manifest: Manifest, samples: Sequence[Sample], cache_size: int = 0):
+  """The packed form of the dataset when it has one (gdc_jax.patch_store), else the EXR/PNG files.
+
+  Both give the same arrays, so the same patches; the packed one maps an
+  image per access (host memory independent of the dataset size), the
+  EXR/PNG one decodes it (kept in a cache of `cache_size` images, 0: all).
+  """
+  from gdc_jax import patch_store  # pylint: disable=g-import-not-at-top  (patch_store reads data)
+
+  if patch_store.has_packed(manifest.root):
+    return patch_store.PackedSource(manifest.root, samples)
+  return ImageSource(samples, cache_size=cache_size)
 
 
 def _no_split(manifest: Manifest, split: str):

@@ -41,6 +41,8 @@ Averages are means over images of the per-image values (as the paper's
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import logging
 import math
 import os
@@ -126,7 +128,11 @@ def crop_origin(mask: np.ndarray, crop: int, anchor: str = "top-left") -> tuple[
 
 def make_test_image(name: str, truth, mask=None, crop: int | None = None,
                     anchor: str = "top-left") -> TestImage | None:
-  """A TestImage from a truth in gray levels (cropped if asked); None without enough valid pixels.
+  """A TestImage from a truth in gray levels (cropped if asked); None if too small or flat.
+
+  None when the crop has fewer than MIN_VALID_PIXELS valid pixels or its
+  valid heights are all equal (e.g. a render whose mesh had no usable
+  normals).
 
   A crop larger than the image keeps the whole image along that axis.
   """
@@ -137,6 +143,8 @@ def make_test_image(name: str, truth, mask=None, crop: int | None = None,
     truth = truth[top:top + crop, left:left + crop]
     mask = mask[top:top + crop, left:left + crop]
   if mask.sum() < MIN_VALID_PIXELS or min(truth.shape) < 2:
+    return None
+  if np.ptp(truth[mask]) == 0:  # flat: nothing to restore, and the input's PSNR is infinite
     return None
   truth = np.where(mask, truth, 0.0).astype(np.float32)
   gray = np.asarray(quantize.quantize(truth), np.float32)
@@ -188,7 +196,7 @@ def load_samples(samples: Sequence[Any], crop: int | None = None, anchor: str = 
   Used by :func:`load_split` and by training-time validation
   (gdc_jax.data.eval_set). Heights are already in gray levels; each is
   cropped (:func:`crop_origin`) and quantized by :func:`make_test_image`.
-  Samples with no relief pixel in the crop are skipped with a warning;
+  Samples with no relief pixel in the crop, or a flat one, are skipped with a warning;
   `max_images` counts the images kept.
   """
   from gdc_jax import data  # pylint: disable=g-import-not-at-top  (grain is heavy)
@@ -200,21 +208,29 @@ def load_samples(samples: Sequence[Any], crop: int | None = None, anchor: str = 
     height, mask = data.read_sample(sample)
     image = make_test_image(sample.id, height, mask, crop, anchor)
     if image is None:
-      logging.warning("%s: skipped, no relief pixel in the crop", sample.id)
+      logging.warning("%s: skipped, no relief (or a flat one) in the crop", sample.id)
       continue
     images.append(image)
   return images
 
 
 def load_split(dataset_dir: str | os.PathLike, split: str = "test", crop: int | None = None,
-               anchor: str = "center", max_images: int | None = None) -> list[TestImage]:
-  """Test images from one split of a data_gen dataset (heights already in gray levels)."""
+               anchor: str = "center", max_images: int | None = None,
+               part: str | None = None) -> list[TestImage]:
+  """Test images from one split of a data_gen dataset (heights already in gray levels).
+
+  `part`: only the samples of that part of a combined dataset (ids "<part>/…",
+  data_gen.dataset.combine_datasets), e.g. 'meshes' or 'meshes_1024'.
+  """
   from gdc_jax import data  # pylint: disable=g-import-not-at-top  (grain is heavy)
 
   manifest = data.load_manifest(dataset_dir)
   samples = manifest.split(split)
+  if part:
+    samples = tuple(s for s in samples if s.id.startswith(f"{part}/"))
   if not samples:
-    raise ValueError(f"{manifest.root}: no sample in split {split!r}")
+    where = f" of part {part!r}" if part else ""
+    raise ValueError(f"{manifest.root}: no sample in split {split!r}{where}")
   images = load_samples(samples, crop, anchor, max_images)
   if not images:
     raise ValueError(f"{manifest.root}: no {split!r} sample has relief pixels")
@@ -248,6 +264,7 @@ class Method:
   restore: RestoreFn
   jitted: bool = False
   info: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+  cache_dir: str | None = None  # keep each ĥ (and its seconds) here: see :func:`_restore_timed`
 
 
 def parse_named_path(spec: str) -> tuple[str, str]:
@@ -261,13 +278,16 @@ def parse_named_path(spec: str) -> tuple[str, str]:
 
 
 def checkpoint_method(name: str, path: str | os.PathLike, tile: int | None = None,
-                      batch_size: int | None = None) -> Method:
-  """A trained GDCNet (model dir or training workdir) as a method: ĥ = h_g + Φ(h_g), tiled."""
+                      batch_size: int | None = None, ensemble: bool = False) -> Method:
+  """A trained GDCNet (model dir or training workdir) as a method: ĥ = h_g + Φ(h_g), tiled.
+
+  ensemble: Φ averaged over the 8 flips and rotations (inference.restore).
+  """
   from gdc_jax import checkpoint  # pylint: disable=g-import-not-at-top
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top
 
   params, config, metadata = checkpoint.load_model(path)
-  kwargs = {}
+  kwargs = {"ensemble": True} if ensemble else {}
   if tile:
     kwargs["tile"] = int(tile)
   if batch_size:
@@ -277,7 +297,8 @@ def checkpoint_method(name: str, path: str | os.PathLike, tile: int | None = Non
     return np.asarray(inference.restore(gray, params, config, mask=mask, **kwargs), np.float32)
 
   info = {"checkpoint": str(path), "width": config.width, "depth": config.depth,
-          "bounded": config.bounded, **{k: v for k, v in metadata.items() if k == "loss"}}
+          "architecture": config.architecture, "bounded": config.bounded, "ensemble": ensemble,
+          **{k: v for k, v in metadata.items() if k == "loss"}}
   return Method(name=name, restore=restore, jitted=True, info=info)
 
 
@@ -394,6 +415,40 @@ def closeup_window(image: TestImage, side_px: int) -> tuple[int, int, int]:
   return int(top), int(left), side
 
 
+def _cache_path(method: Method, image: TestImage) -> Path:
+  """<cache_dir>/<method>-<sha1 of the method's info, h_g and the mask>.npz."""
+  digest = hashlib.sha1(json.dumps(dict(method.info), sort_keys=True, default=str).encode())
+  digest.update(np.ascontiguousarray(image.gray, np.float32).tobytes())
+  digest.update(np.ascontiguousarray(image.mask, bool).tobytes())
+  digest.update(repr(image.gray.shape).encode())
+  return Path(method.cache_dir) / f"{_safe_name(method.name)}-{digest.hexdigest()}.npz"
+
+
+def _restore_timed(method: Method, image: TestImage, warm: set) -> tuple[np.ndarray, float]:
+  """(ĥ, wall seconds) of one method on one image; a jitted method is compiled off the clock.
+
+  With method.cache_dir, an ĥ computed before for the same method info and
+  input is read back with the seconds it took then (slow baselines at 1024²
+  run once per test set, not once per report).
+  """
+  path = _cache_path(method, image) if method.cache_dir else None
+  if path is not None and path.is_file():
+    with np.load(path) as cached:
+      return cached["restored"].astype(np.float32), float(cached["seconds"])
+  if method.jitted and (method.name, image.gray.shape) not in warm:
+    method.restore(image.gray, image.mask)  # compile outside the clock
+    warm.add((method.name, image.gray.shape))
+  start = time.perf_counter()
+  restored = np.asarray(method.restore(image.gray, image.mask), np.float32)
+  seconds = time.perf_counter() - start
+  if path is not None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with io.atomic_output(path) as tmp:
+      with open(tmp, "wb") as f:
+        np.savez(f, restored=restored, seconds=seconds)
+  return restored, seconds
+
+
 def evaluate(images: Sequence[TestImage], methods: Sequence[Method], num_closeups: int = 4,
              closeup_px: int = 96, progress: bool = False) -> Evaluation:
   """Restores every image with every method and measures it (see module docstring).
@@ -422,12 +477,7 @@ def evaluate(images: Sequence[TestImage], methods: Sequence[Method], num_closeup
       closeups[image.name] = {"origin": (top, left), "truth": cut(image.truth),
                               "mask": cut(image.mask), "methods": {}}
     for method in methods:
-      if method.jitted and (method.name, image.gray.shape) not in warm:
-        method.restore(image.gray, image.mask)  # compile outside the clock
-        warm.add((method.name, image.gray.shape))
-      start = time.perf_counter()
-      restored = np.asarray(method.restore(image.gray, image.mask), np.float32)
-      seconds = time.perf_counter() - start
+      restored, seconds = _restore_timed(method, image, warm)
       if restored.shape != image.truth.shape:
         raise ValueError(f"method {method.name!r} returned shape {restored.shape} for "
                          f"{image.name} of shape {image.truth.shape}")

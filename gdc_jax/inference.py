@@ -1,6 +1,6 @@
-"""Restoring float height maps from 8-bit ones with a trained network, tiled.
+"""Restoring float height maps from quantized (or JPEG'd) ones with a trained network, tiled.
 
-    ĥ = h_g + clip(Φ(h_g), −c, c)      c = 0.5 − 1e-3 for the bounded model
+    ĥ = h_g + clip(Φ(h_g), −c, c)      c = residual_bound − 1e-3 (0.499 for rounding)
 
 Φ is any architecture of gdc_jax.models (GDCNet or its dilated variant).
 
@@ -63,6 +63,20 @@ result mapped back by g⁻¹, and the clip below applied to the mean. It costs
 shipped w32 d8 weights; on 7 small reliefs it gained 0.33 dB PSNR and
 0.26° of capped mean normal error).
 
+Bit depth. Heights are in units of the quantization step: a b-bit input
+has levels 0..2^b − 1 (quantizing h with step q is quantizing h/q with step
+1). The network's normalization (h − 127.5)/32 and its zero padding are not
+offset-invariant, so each window is shifted by a whole number of levels
+before the network (:func:`window_offset`): 0 when the window lies in
+[0, 255] (so every 8-bit input gives bit-for-bit the network input, and the
+tiling argument above, unchanged), else round(centre − 127.5). The
+residual does not depend on the shift, and windows are still restored
+independently; a deep image's windows may differ in offset, so its tiled
+and whole-image results agree only where the offsets do. Measured with the
+shipped 8-bit weights (README, "Bit depth and JPEG"): a gain at 4 and 6
+bits, a loss at 10 and 12 bits (a surface in units of a finer step is
+steeper than the 8-bit training data).
+
 Consistency. 0.5·tanh can reach exactly ±0.5 in float32, and h_g ± 0.5 is a
 rounding tie (half-to-even rounds 2.5 to 2 but 3.5 to 4). Clipping the
 residual (the ensemble's mean, too) to ±(0.5 − 1e-3) keeps round(ĥ) == h_g
@@ -81,6 +95,7 @@ import numpy as np
 
 from gdc_jax import compile_options
 from gdc_jax import models
+from gdc_jax import quantize
 
 # Largest window side the network sees, and most windows per call. Measured
 # with width 64, depth 16 on 2 CPU cores (python -m benchmarks.run, medians):
@@ -102,6 +117,8 @@ DEFAULT_BATCH_SIZE = 1
 HALO_MARGIN = 0
 # The bounded residual is clipped to ±RESIDUAL_CLIP so h_g + Φ never ties.
 RESIDUAL_CLIP = models.RESIDUAL_BOUND - 1e-3
+# Levels of the range the shipped networks are trained on (8-bit); see window_offset.
+MAX_8BIT = 255.0
 # Smallest image side the restorer accepts: a height map needs two pixels in
 # each direction for a slope (normals, meshes); smaller inputs are refused.
 MIN_SIDE = 2
@@ -208,10 +225,37 @@ def as_model_config(config) -> models.ModelConfig:
   return config if isinstance(config, models.ModelConfig) else models.ModelConfig.from_config(config)
 
 
-def clip_residual(residual, config: models.ModelConfig) -> np.ndarray:
-  """Φ clipped to ±RESIDUAL_CLIP for a bounded model (so round(h_g + Φ) == h_g), else Φ."""
+def residual_clip(config: models.ModelConfig, bits: int = 8) -> float:
+  """c − margin: the clip of a bounded model's Φ, c = config.residual_bound (gray levels).
+
+  margin = max(1e-3, 4 ulp(2^b − 1)) keeps h_g + Φ off the rounding tie in
+  float32 at every b-bit level (1e-3 up to b = 13; RESIDUAL_CLIP for the 8-bit
+  rounding model).
+  """
+  margin = max(1e-3, 4.0 * float(np.spacing(np.float32(quantize.max_level(bits)))))
+  return float(config.residual_bound) - margin
+
+
+def clip_residual(residual, config: models.ModelConfig, bits: int = 8) -> np.ndarray:
+  """Φ clipped to ±residual_clip for a bounded model (c = 0.5: round(h_g + Φ) == h_g), else Φ."""
   residual = np.asarray(residual, np.float32)
-  return np.clip(residual, -RESIDUAL_CLIP, RESIDUAL_CLIP) if config.bounded else residual
+  if not config.bounded:
+    return residual
+  clip = np.float32(residual_clip(config, bits))
+  return np.clip(residual, -clip, clip)
+
+
+def window_offset(window: np.ndarray) -> float:
+  """The whole number of levels subtracted from a window before the network (module doc, "Bit depth").
+
+  0 when the window lies in [0, MAX_8BIT] (every 8-bit input: bit-for-bit
+  today's network input), else round(centre − 127.5) with centre the middle
+  of the window's range, which brings it where the 8-bit model was trained.
+  """
+  low, high = float(window.min()), float(window.max())
+  if low >= 0.0 and high <= MAX_8BIT:
+    return 0.0
+  return float(np.round(0.5 * (low + high) - 0.5 * MAX_8BIT))
 
 
 def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
@@ -219,8 +263,9 @@ def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
   """Φ of float32 images [N, H, W], window by window as `plan` says, [N, H, W] float32.
 
   apply_fn(params, windows [B, win_h, win_w, 1] float32) → Φ [B, win_h, win_w, 1]
-  is called once per batch of plan.batch_size windows; each window's kept
-  region is written into the result (module doc, "Tiling").
+  is called once per batch of plan.batch_size windows, each window shifted
+  by its window_offset; each window's kept region is written into the
+  result (module doc, "Tiling").
   """
   win_h, win_w, batch_size = plan.win_h, plan.win_w, plan.batch_size
   jobs = [(i, r, c) for i in range(len(images)) for r in plan.rows for c in plan.cols]
@@ -233,7 +278,8 @@ def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
   for batch in iterator:
     stack = np.empty((batch_size, win_h, win_w, 1), np.float32)
     for k, (i, r, c) in enumerate(batch):
-      stack[k, ..., 0] = images[i, r.start:r.start + win_h, c.start:c.start + win_w]
+      window = images[i, r.start:r.start + win_h, c.start:c.start + win_w]
+      stack[k, ..., 0] = window - np.float32(window_offset(window))
     stack[len(batch):] = stack[0]  # fixed batch shape: one compilation
     out = np.asarray(apply_fn(params, stack))
     for k, (i, r, c) in enumerate(batch):
@@ -260,7 +306,7 @@ def dihedral_inverse(images: np.ndarray, k: int) -> np.ndarray:
 
 def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
             batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, mask=None,
-            apply_fn=None, ensemble: bool = False) -> np.ndarray:
+            apply_fn=None, ensemble: bool = False, bits: int = 8) -> np.ndarray:
   """ĥ = h_g + Φ(h_g) for one image or a batch, by tiled, batched inference.
 
   Args:
@@ -280,6 +326,8 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
       runs through exactly this tiling and clip.
     ensemble: average Φ over the 8 flips and rotations (module doc,
       "Self-ensemble"); 8× the network time.
+    bits: the bit depth b of gray, whose levels are 0..2^b − 1 with a step
+      of 1 (module doc, "Bit depth"); sets the float32 margin of the clip.
 
   Returns:
     float32 ĥ with the shape of gray. For a bounded model round(ĥ) == h_g
@@ -304,6 +352,10 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
   images = images.astype(np.float32)
   if not np.all(np.isfinite(images)):
     raise ValueError("gray levels contain NaN or Inf")
+  top = quantize.max_level(bits)
+  if bits > 8 and (images.min() < 0 or images.max() > top):
+    raise ValueError(f"{bits}-bit gray levels must lie in 0..{top}, got "
+                     f"{images.min():g}..{images.max():g}")
   if mask is not None:
     mask = np.asarray(mask, bool)
     if mask.shape != gray.shape:
@@ -318,7 +370,7 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
     moved = dihedral(images, k)
     plan = plan_windows(*moved.shape[1:], config, tile, batch_size, n)
     residual += dihedral_inverse(tiled_residual(moved, plan, apply_fn, params, progress), k)
-  residual = clip_residual(residual / np.float32(len(symmetries)), config)
+  residual = clip_residual(residual / np.float32(len(symmetries)), config, bits)
   if mask is not None:
     residual = np.where(mask, residual, np.float32(0.0))
   restored = images + residual

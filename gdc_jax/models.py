@@ -4,7 +4,7 @@
     y0 = conv_head(x)                                            [B, H, W, C]
     y = y0; repeat d times: y = y + conv(relu(conv(y)))          (EDSR block)
     y = conv_body(y) + y0                                        global skip
-    Φ = 0.5·tanh(conv_out(y))   (bounded)   or   conv_out(y)   (unbounded)
+    Φ = c·tanh(conv_out(y))     (bounded, c = residual_bound)   or   conv_out(y)   (unbounded)
 
 All convolutions are 3×3, stride 1, 'SAME' zero padding, no pooling and no
 batch norm. The restored height is ĥ = h_g + Φ(h_g).
@@ -24,6 +24,11 @@ pixel depends on a (4d + 7) × (4d + 7) window of the input: 71 × 71 for
 d = 16 (measured from the support of the input gradient in
 tests/test_models.py). The paper writes (2d + 2) × (2d + 2), which counts one
 convolution per block.
+
+Residual bound c: 0.5 for rounding (the paper's bounded model: |h_o − h_g| ≤
+0.5, so round(ĥ) == h_g); a wider bound for inputs whose error is not a
+rounding residual, such as decoded JPEG (gdc_jax.jpeg.JPEG_RESIDUAL_BOUND and
+why). A model.json without the field loads with c = 0.5.
 
 The output convolution starts at zero (kernel and bias), so an untrained
 model returns Φ = 0, i.e. the 8-bit input itself, and 0.5·tanh starts in its
@@ -102,8 +107,9 @@ class GDCNet(nn.Module):
   Attributes:
     width: channels of every hidden convolution (64 by default; our choice).
     depth: number of residual blocks d (16 in the paper).
-    bounded: 0.5·tanh output in [−0.5, 0.5] (the paper's normal-loss model);
+    bounded: c·tanh output in [−c, c] (the paper's normal-loss model, c = 0.5);
       False for the unbounded height/Laplacian/gradient ablations.
+    residual_bound: c, in gray levels (0.5: rounding; wider for JPEG).
     input_offset, input_scale: x = (h_g − offset) · scale (see module doc).
     dtype: computation dtype (parameters stay float32).
   """
@@ -113,6 +119,7 @@ class GDCNet(nn.Module):
   bounded: bool = True
   input_offset: float = 127.5
   input_scale: float = 1.0 / 32.0
+  residual_bound: float = RESIDUAL_BOUND
   dtype: jnp.dtype = jnp.float32
 
   @nn.compact
@@ -133,7 +140,7 @@ class GDCNet(nn.Module):
                bias_init=nn.initializers.zeros)(y)
     out = out.astype(jnp.float32)
     if self.bounded:
-      out = RESIDUAL_BOUND * jnp.tanh(out)
+      out = self.residual_bound * jnp.tanh(out)
     return out
 
   def block_dilations(self) -> tuple[int, ...]:
@@ -162,6 +169,8 @@ class ModelConfig:
   dilations: DilatedNet's cycle of block dilations (positive ints, a list
     from JSON becomes a tuple); stored as () for 'gdcnet', whose blocks are
     undilated, so two configs are equal exactly when their networks are.
+  residual_bound: c of Φ = c·tanh(·) (gray levels, > 0); 0.5, the default,
+    for rounding, so a model.json without the field is today's model.
   """
 
   width: int = 64
@@ -171,6 +180,7 @@ class ModelConfig:
   input_scale: float = 1.0 / 32.0
   architecture: str = "gdcnet"
   dilations: tuple[int, ...] = ()
+  residual_bound: float = RESIDUAL_BOUND
 
   def __post_init__(self):
     if self.architecture not in ARCHITECTURES:
@@ -183,11 +193,19 @@ class ModelConfig:
       raise ValueError(f"model config: architecture 'dilated' needs positive dilations, "
                        f"got {self.dilations!r}")
     object.__setattr__(self, "dilations", dilations)
+    if not float(self.residual_bound) > 0.0:
+      raise ValueError(f"model config: residual_bound must be > 0, got {self.residual_bound!r}")
+    object.__setattr__(self, "residual_bound", float(self.residual_bound))
 
   @classmethod
   def from_config(cls, config) -> "ModelConfig":
-    """From an ml_collections ConfigDict (or mapping) that has every field (others ignored)."""
+    """From an ml_collections ConfigDict (or mapping) that has every field (others ignored).
+
+    residual_bound may be absent (configs written before it): 0.5.
+    """
     names = [f.name for f in dataclasses.fields(cls)]
+    optional = {"residual_bound": RESIDUAL_BOUND}
+    config = {**optional, **{name: config[name] for name in names if name in config}}
     missing = [name for name in names if name not in config]
     if missing:
       raise ValueError(f"config lacks the model field(s) {missing} "
@@ -212,7 +230,8 @@ def make_model(config, dtype=jnp.float32) -> GDCNet:
   """The network of a ModelConfig (or of a ConfigDict/mapping with its fields)."""
   cfg = config if isinstance(config, ModelConfig) else ModelConfig.from_config(config)
   common = dict(width=cfg.width, depth=cfg.depth, bounded=cfg.bounded,
-                input_offset=cfg.input_offset, input_scale=cfg.input_scale, dtype=dtype)
+                input_offset=cfg.input_offset, input_scale=cfg.input_scale,
+                residual_bound=cfg.residual_bound, dtype=dtype)
   if cfg.architecture == "dilated":
     return DilatedNet(dilations=cfg.dilations, **common)
   return GDCNet(**common)
@@ -225,3 +244,15 @@ def init_params(model: nn.Module, rng: jax.Array, patch: int = 32):
 
 def count_params(params) -> int:
   return int(sum(x.size for x in jax.tree_util.tree_leaves(params)))
+
+
+def rebound_params(params, old_bound: float, new_bound: float):
+  """Params of a bounded model for the residual bound new_bound instead of old_bound.
+
+  The output convolution (kernel and bias) is scaled by old/new, so that
+  new·tanh(old/new · z) ≈ old·tanh(z) wherever tanh is near linear: the
+  network starts from the function it had (the JPEG model's fine-tuning
+  start from the rounding weights, experiments/configs/jpeg.py).
+  """
+  ratio = float(old_bound) / float(new_bound)
+  return {**params, "output": jax.tree_util.tree_map(lambda x: x * ratio, params["output"])}

@@ -1,24 +1,35 @@
-"""The release recipe: train on a given dataset, measure against every baseline, export.
+"""The release recipe: train on a given dataset, measure on the test split against tuned baselines, export.
 
 Steps of :func:`run_release` (each resumable: a rerun skips what is finished):
   1. training: gdc_jax.train.train_and_evaluate(config, <workdir>/train) on
-     config.dataset_dir (experiments.release makes it with data_gen);
-  2. evaluation of the best model against the 8-bit input and the baselines
-     of config.release.baselines, tuned on the val split
-     (:func:`evaluate_model`): in-domain on the val split (crops centred on
-     the relief) in <workdir>/eval_val and, given a folder of real height
-     maps, out-of-domain (top-left crops) in <workdir>/eval_heightmaps;
+     config.dataset_dir (experiments.release makes it with data_gen); val
+     chooses the step;
+  2. evaluation of the best model on the TEST split, never val
+     (:func:`evaluate_model`): one report per test set in <workdir>/test/<key>,
+     each beside the 8-bit input, the model it was fine-tuned from
+     (config.init_from, as 'init'), the self-ensemble and the baselines of
+     config.release.baselines tuned on the val split of a named part:
+       * config.release.test_sets = ((part, tuning part, most images), ...):
+         the test split of each part of a combined dataset (e.g. reliefs of
+         held-out meshes at 256², 512², 1024²; procedural reliefs; height
+         maps), whole images, the first `most images` (0: all); part '' is
+         the whole test split of a one-part dataset;
+       * the full maps of a folder of real height maps (heightmaps_dir), as
+         'heightmaps', tuned on config.release.heightmaps_tuning;
+     parts the dataset does not have are skipped with a warning;
   3. export (:func:`export`) to a target folder given by the caller: the
-     model directory plus config.json, metrics.jsonl, results.json and the
-     evaluation reports, swapped in atomically (gdc_jax.io.atomic_directory).
+     model directory plus config.json, metrics.jsonl, results.json (training
+     results and, under "test", each set's summary) and the test reports,
+     swapped in atomically (gdc_jax.io.atomic_directory).
 
 Config fields: the training ones (experiments/configs/default.py) and
-config.release.{baselines, tune_metric, tune_crop, tune_max_images,
-test_crop, test_max_images, ood_crop, ood_max_images} (experiments/configs/release.py).
+config.release.{baselines, tune_metric, tune_crop, tune_max_images, test_sets,
+heightmaps_tuning, ensemble} (experiments/configs/release.py).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import shutil
 from pathlib import Path
@@ -33,35 +44,89 @@ from gdc_jax import io
 from gdc_jax import train
 
 TRAIN_DIR = "train"
-EVAL_DIRS = ("eval_val", "eval_heightmaps")
-EXPORTED_FILES = ("config.json", "metrics.jsonl", "results.json")
+TEST_DIR = "test"
+HEIGHTMAPS_SET = "heightmaps"
+TEST_RESULTS_JSON = "test_results.json"
+BASELINE_CACHE_DIR = "baseline_cache"  # each baseline's ĥ per test image, reused by reruns
+EXPORTED_FILES = ("config.json", "metrics.jsonl")
 EXPORTED_MARKER = "EXPORTED"
 
 
-def evaluate_model(config: ml_collections.ConfigDict, model_dir: Path, dataset_dir: Path,
+def _parts_with(dataset_dir: Path, split: str) -> set[str]:
+  """The parts of a combined dataset with samples in `split` ('' for a one-part dataset)."""
+  manifest = data.load_manifest(dataset_dir, check_files=False)
+  return {s.id.split("/", 1)[0] if "/" in s.id else "" for s in manifest.split(split)}
+
+
+def _baselines_tuned_on(config, dataset_dir: Path, part: str, workdir: Path,
+                        cache: dict) -> list[evaluation.Method]:
+  """The baselines tuned on the val split of `part` (once per part; cached in tuned_<part>.json)."""
+  if part not in cache:
+    rel = config.release
+    val_images = evaluation.load_split(dataset_dir, "val", int(rel.tune_crop) or None, "center",
+                                       int(rel.tune_max_images) or None, part=part)
+    methods = evaluation.baseline_methods(
+        list(rel.baselines), tune=True, val_images=val_images, metric=rel.tune_metric,
+        cache_path=workdir / f"tuned_{part or 'all'}.json", source=f"{dataset_dir}:{part}:val")
+    cache[part] = [dataclasses.replace(m, cache_dir=str(workdir / BASELINE_CACHE_DIR))
+                   for m in methods]
+  return cache[part]
+
+
+def _init_model_dir(init_from: str) -> Path:
+  """The model folder config.init_from names: shipped weights by name, else a path."""
+  import gdc_jax  # pylint: disable=g-import-not-at-top  (the package's model lookup)
+
+  return gdc_jax.shipped_model_dir(init_from) if init_from in gdc_jax.SHIPPED_MODELS \
+      else Path(init_from)
+
+
+def _models(config, model_dir: Path) -> list[evaluation.Method]:
+  """The trained model, its self-ensemble (config.release.ensemble) and its init model."""
+  methods = [evaluation.checkpoint_method("gdcnet", model_dir)]
+  if config.release.ensemble:
+    methods.append(evaluation.checkpoint_method("gdcnet_ensemble", model_dir, ensemble=True))
+  if config.init_from:
+    methods.append(evaluation.checkpoint_method("init", _init_model_dir(config.init_from)))
+  return methods
+
+
+def evaluate_model(config: ml_collections.ConfigDict, model_dir: Path | None, dataset_dir: Path,
                    workdir: Path, heightmaps_dir: Path | None = None) -> dict[str, Any]:
-  """Step 2: the model against the 8-bit input and every baseline; key → evaluation report."""
+  """Step 2: the model on every test set against the input and tuned baselines; key → report.
+
+  model_dir None measures the baselines alone (e.g. while the model trains):
+  their results are kept in <workdir>/baseline_cache for the real run.
+  """
   rel = config.release
-  val_images = evaluation.load_split(dataset_dir, "val", int(rel.tune_crop) or None, "center",
-                                     int(rel.tune_max_images) or None)
-  methods = evaluation.baseline_methods(
-      list(rel.baselines), tune=True, val_images=val_images, metric=rel.tune_metric,
-      cache_path=workdir / evaluation.TUNED_PARAMS_JSON, source=f"{dataset_dir}:val")
-  methods.append(evaluation.checkpoint_method("gdcnet", model_dir))
-  test_crop, ood_crop = int(rel.test_crop) or None, int(rel.ood_crop) or None
-  test_sets = [(EVAL_DIRS[0], f"in-domain: val split, {test_crop}² crops centred on the relief",
-                evaluation.load_split(dataset_dir, "val", test_crop, "center",
-                                      int(rel.test_max_images) or None))]
+  tested, tunable = _parts_with(dataset_dir, "test"), _parts_with(dataset_dir, "val")
+  tuned, models = {}, _models(config, model_dir) if model_dir is not None else []
+  sets = []
+  for part, tuning, max_images in rel.test_sets:
+    if part not in tested or tuning not in tunable:
+      logging.warning("%s: no test samples of part %r or no val samples of %r to tune on: "
+                      "test set skipped", dataset_dir, part, tuning)
+      continue
+    images = evaluation.load_split(dataset_dir, "test", None, max_images=int(max_images) or None,
+                                   part=part)
+    sets.append((part or TEST_DIR, f"test split of {part or 'the dataset'}, whole images",
+                 tuning, images))
   if heightmaps_dir is not None:
-    test_sets.append((EVAL_DIRS[1], f"out-of-domain: {heightmaps_dir}, top-left {ood_crop}²",
-                      evaluation.load_folder(heightmaps_dir, ood_crop, "top-left",
-                                             int(rel.ood_max_images) or None)))
-  reports = {}
-  for key, title, images in test_sets:
-    report = evaluation.run(images, methods, workdir / key, title=title,
+    images = evaluation.load_folder(heightmaps_dir, None)
+    sets.append((HEIGHTMAPS_SET, f"full maps of {heightmaps_dir}", rel.heightmaps_tuning, images))
+  reports, results = {}, {}
+  for key, title, tuning, images in sets:
+    methods = _baselines_tuned_on(config, dataset_dir, tuning, workdir, tuned) + models
+    title = f"{title} ({len(images)} images; baselines tuned on the val split of {tuning or 'the dataset'})"
+    out_dir = workdir / (TEST_DIR if model_dir is not None else "test_baselines_only") / key
+    report = evaluation.run(images, methods, out_dir, title=title,
                             progress=bool(config.progress_bar))
     logging.info("%s\n%s", title, evaluation.summary_markdown(report["summary"]))
     reports[key] = report
+    results[key] = {"title": title, "images": len(images), "tuned_on": f"{tuning}:val",
+                    "summary": report["summary"]}
+  if model_dir is not None:
+    io.write_json(workdir / TEST_RESULTS_JSON, results)
   return reports
 
 
@@ -72,11 +137,17 @@ def export(train_dir: Path, workdir: Path, target: str | Path) -> Path:
   with io.atomic_directory(target) as staging:
     shutil.copytree(train_dir / checkpoint.BEST_MODEL_DIR, staging, dirs_exist_ok=True)
     for name in EXPORTED_FILES:
-      if (train_dir / name).is_file():  # results.json only once training has finished
+      if (train_dir / name).is_file():
         shutil.copy2(train_dir / name, staging / name)
-    for key in EVAL_DIRS:
-      if (workdir / key).is_dir():
-        shutil.copytree(workdir / key, staging / key)
+    results = {}
+    if (train_dir / "results.json").is_file():  # once training has finished
+      results = io.read_json(train_dir / "results.json")
+    if (workdir / TEST_RESULTS_JSON).is_file():
+      results["test"] = io.read_json(workdir / TEST_RESULTS_JSON)
+    if results:
+      io.write_json(staging / "results.json", results)
+    if (workdir / TEST_DIR).is_dir():
+      shutil.copytree(workdir / TEST_DIR, staging / TEST_DIR)
   return target
 
 
@@ -87,9 +158,9 @@ def run_release(config: ml_collections.ConfigDict, workdir: str | Path, export_d
 
   Args:
     config: a release config with config.dataset_dir set.
-    workdir: run folder (train/, eval_*/, tuned_params.json, EXPORTED).
+    workdir: run folder (train/, test/, tuned_<part>.json, test_results.json, EXPORTED).
     export_dir: where the shipped model goes (replaced as a whole).
-    heightmaps_dir: a folder of real height maps for the out-of-domain test, or None.
+    heightmaps_dir: a folder of real height maps, tested as full maps, or None.
     skip_train: evaluate and export the existing best model of <workdir>/train.
 
   Returns:

@@ -222,10 +222,11 @@ def check_config(config) -> None:
   for field in ("adam_b1", "adam_b2", "mask_fraction"):
     _require(_finite(config[field]) and 0 <= config[field] <= 1, field, config[field],
              "need a number in [0, 1]")
-  _require(_finite(config.height_scale_min) and
-           0 < config.height_scale_min <= config.height_scale_max <= 1,
+  # A scale above 1 steepens slopes; make_patch lowers it per patch to stay within 0..255.
+  _require(_finite(config.height_scale_min) and _finite(config.height_scale_max) and
+           0 < config.height_scale_min <= config.height_scale_max,
            "height_scale_min", config.height_scale_min,
-           f"need 0 < height_scale_min <= height_scale_max = {config.height_scale_max} <= 1")
+           f"need 0 < height_scale_min <= height_scale_max = {config.height_scale_max}")
   _require(config.schedule in SCHEDULES, "schedule", config.schedule, f"use one of {SCHEDULES}")
   if config.schedule == "step":
     _require(isinstance(config.decay_steps, int) and config.decay_steps >= 1, "decay_steps",

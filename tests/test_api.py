@@ -58,7 +58,9 @@ def test_restore_refuses_wrong_shapes(shape, match):
 
 def test_restore_refuses_out_of_range_integers():
   with pytest.raises(ValueError, match="outside the 8-bit range"):
-    gdc_jax.restore(np.full((32, 32), 1000, np.uint16))
+    gdc_jax.restore(np.full((32, 32), 1000, np.uint16), bits=8)
+  with pytest.raises(ValueError, match="bits must be in 1..16"):
+    gdc_jax.restore(np.zeros((32, 32), np.uint8), bits=17)
 
 
 def test_load_model_unknown_name():

@@ -453,7 +453,7 @@ def test_mesh_base_is_checked_before_any_work(tmp_path, model_dir, monkeypatch, 
   src = _write_png(tmp_path / "in.png", np.zeros((8, 8), np.uint8))  # lowest level 0
   old = tmp_path / "old.exr"
   old.write_bytes(b"previous")
-  monkeypatch.setattr(cli, "load_checkpoint", lambda _: pytest.fail("inference ran"))
+  monkeypatch.setattr(cli, "load_checkpoint", lambda *_: pytest.fail("inference ran"))
   assert _run(["restore", src, "-o", old, "--checkpoint", model_dir, "--mesh", tmp_path / "m.stl",
                "--base", "0.2"]) == 1
   assert "--base 0.2 leaves no solid" in capsys.readouterr().err
@@ -623,16 +623,18 @@ def test_a_folder_of_inputs_needs_an_output_folder(tmp_path, capsys):
       "slash)")
 
 
-def test_jpeg_warning_goes_by_content_not_name(tmp_path, gray_png, model_dir, capsys):
+def test_jpeg_model_goes_by_content_not_name(tmp_path, gray_png, model_dir, capsys, monkeypatch):
   _, gray = gray_png
   png_named_jpg = tmp_path / "a.jpg"
   Image.fromarray(gray).save(png_named_jpg, format="PNG")
   jpeg_named_png = tmp_path / "b.png"
   Image.fromarray(gray).save(jpeg_named_png, format="JPEG")
+  picked = []
+  monkeypatch.setattr(cli, "model_name", lambda choice, jpeg: picked.append(jpeg) or "default")
   assert _run(["restore", png_named_jpg, "-o", tmp_path / "a.npy", "--checkpoint", model_dir]) == 0
-  assert "JPEG" not in capsys.readouterr().err
   assert _run(["restore", jpeg_named_png, "-o", tmp_path / "b.npy", "--checkpoint", model_dir]) == 0
-  assert "JPEG is lossy" in capsys.readouterr().err
+  assert picked == [False, True]  # auto picks the JPEG model for JPEG content only
+  assert "JPEG" not in capsys.readouterr().err  # no longer out of scope: no warning
 
 
 def test_whole_floats_out_of_range_are_not_called_high_precision(tmp_path, model_dir, capsys):
@@ -681,7 +683,7 @@ def test_corrupt_model_json_is_one_line(tmp_path, gray_png, model_dir, capsys):
 
 def test_ctrl_c_exits_130_and_leaves_nothing(tmp_path, gray_png, model_dir, monkeypatch, capsys):
   src, _ = gray_png
-  def interrupted(_):
+  def interrupted(*_):
     assert _hidden(tmp_path)  # the outputs' temporaries are reserved by now
     raise KeyboardInterrupt
   monkeypatch.setattr(cli, "load_checkpoint", interrupted)
@@ -692,7 +694,7 @@ def test_ctrl_c_exits_130_and_leaves_nothing(tmp_path, gray_png, model_dir, monk
 
 def test_sigterm_cleans_up_and_exits_143(tmp_path, gray_png, model_dir, monkeypatch, capsys):
   src, _ = gray_png
-  def terminated(_):
+  def terminated(*_):
     os.kill(os.getpid(), signal.SIGTERM)
     time.sleep(5)
     pytest.fail("SIGTERM did not interrupt")
@@ -782,7 +784,7 @@ def test_batch_outputs_that_collide_or_clobber_are_refused_before_any_work(tmp_p
   a_png = _write_png(folder / "a.png", _relief((12, 12)))
   a_tif = folder / "a.tif"
   tifffile.imwrite(a_tif, _relief((12, 12), seed=1))
-  monkeypatch.setattr(cli, "load_checkpoint", lambda _: pytest.fail("inference ran"))
+  monkeypatch.setattr(cli, "load_checkpoint", lambda *_: pytest.fail("inference ran"))
   assert _run(["restore", a_png, a_tif, "-o", f"{tmp_path / 'out'}/", "--format", "exr"]) == 1
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and "name the same file" in err[0] and "a.png" in err[0] and "a.tif" in err[0]

@@ -55,6 +55,8 @@ def test_make_test_image_quantizes_and_crops():
   assert centred.mask.all()  # centred on the mask's centroid (50, 40)
   np.testing.assert_array_equal(centred.truth, truth[42:58, 32:48])
   assert evaluation.make_test_image("c", truth, mask, crop=16, anchor="top-left") is None
+  # a flat relief (a render whose mesh gave no usable normals): nothing to measure
+  assert evaluation.make_test_image("d", np.zeros((64, 64), np.float32), mask) is None
 
 
 def test_load_folder_reads_every_height_format_alike(tmp_path):
@@ -93,6 +95,28 @@ def test_identity_method_gives_the_8bit_psnr(npy_folder):
     assert 58.0 < row["psnr_db"] < 60.0
   summary = evaluation.summarize(result)
   assert summary[0]["psnr_db"] == pytest.approx(np.mean([r["psnr_db"] for r in result.rows]))
+
+
+def test_a_cached_method_runs_once_per_image_and_reports_its_first_seconds(tmp_path, npy_folder):
+  images = evaluation.load_folder(npy_folder)
+  calls = []
+
+  def smooth(gray, mask):
+    calls.append(gray.shape)
+    return gray + 0.25
+
+  method = evaluation.Method("plus", smooth, info={"params": {"add": 0.25}},
+                             cache_dir=str(tmp_path / "cache"))
+  first = evaluation.evaluate(images, [method], num_closeups=1)
+  again = evaluation.evaluate(images, [method], num_closeups=1)
+  assert len(calls) == len(images)  # the second evaluation read every ĥ back
+  plus = lambda e: [r for r in e.rows if r["method"] == "plus"]  # pylint: disable=unnecessary-lambda-assignment
+  assert plus(again) == plus(first)  # seconds included
+  other = evaluation.Method("plus", smooth, info={"params": {"add": 0.5}},
+                            cache_dir=str(tmp_path / "cache"))
+  evaluation.evaluate(images, [other], num_closeups=0)
+  assert len(calls) == 2 * len(images)  # other params: another cache entry
+  assert not [p for p in (tmp_path / "cache").iterdir() if p.name.startswith(".")]
 
 
 def test_untrained_checkpoint_restores_the_input(tmp_path, npy_folder):

@@ -237,15 +237,35 @@ def test_interpret_image_policy_and_messages():
     io.interpret_image("n", np.array([[np.nan, 1.0]], np.float32))
 
 
-def test_jpeg_warning_by_decoded_format(tmp_path):
+def test_jpeg_is_marked_by_decoded_format(tmp_path):
   gray = np.random.default_rng(0).integers(0, 256, (16, 16), np.uint8)
   Image.fromarray(gray).save(tmp_path / "png.jpg", format="PNG")
   Image.fromarray(gray).save(tmp_path / "jpeg.png", format="JPEG")
   notes = []
-  io.read_gray_input(tmp_path / "png.jpg", warn=notes.append)
-  assert notes == []
-  io.read_gray_input(tmp_path / "jpeg.png", warn=notes.append)
-  assert any("JPEG is lossy" in n for n in notes)
+  (png,) = io.read_gray_input(tmp_path / "png.jpg", warn=notes.append)
+  (jpeg,) = io.read_gray_input(tmp_path / "jpeg.png", warn=notes.append)
+  assert notes == [] and not png.jpeg and jpeg.jpeg and jpeg.bits == 8
+  with pytest.raises(io.InputError, match="--bits 10 does not apply to a JPEG"):
+    io.read_gray_input(tmp_path / "jpeg.png", bits=10)
+  assert io.read_gray_input(tmp_path / "jpeg.png", bits=8)[0].jpeg
+
+
+def _patched_jpeg(tmp_path, name, precision=None, mode="L"):
+  """A JPEG whose frame header says `precision` bits (Pillow writes 8 only)."""
+  Image.new(mode, (8, 8)).save(tmp_path / name, format="JPEG")
+  data = bytearray((tmp_path / name).read_bytes())
+  if precision is not None:
+    sof = data.index(b"\xff\xc0")
+    data[sof + 4] = precision
+  (tmp_path / name).write_bytes(bytes(data))
+  return tmp_path / name
+
+
+def test_12bit_and_cmyk_jpeg_are_refused_by_name(tmp_path):
+  with pytest.raises(io.InputError, match="12-bit JPEG is not supported"):
+    io.read_gray_input(_patched_jpeg(tmp_path, "deep.jpg", precision=12))
+  with pytest.raises(io.InputError, match="CMYK JPEG"):
+    io.read_gray_input(_patched_jpeg(tmp_path, "cmyk.jpg", mode="CMYK"))
 
 
 def test_pixel_limit_without_touching_pillows(tmp_path, monkeypatch, recwarn):

@@ -19,21 +19,23 @@ def micro_release_config(dataset_dir):
   config.release.baselines = ("gaussian", "box")
   config.release.tune_crop = 32
   config.release.tune_max_images = 2
-  config.release.test_crop = 32
-  config.release.test_max_images = 2
-  config.release.ood_crop = 32
-  config.release.ood_max_images = 2
+  config.release.test_sets = (("", "", 2), ("meshes", "", 0))  # a one-part dataset: no 'meshes'
+  config.release.heightmaps_tuning = ""
+  config.release.ensemble = True
+  config.init_from = "default"  # the shipped model has width 32: made to fit below
   return config
 
 
 @pytest.fixture(scope="module")
 def micro_release(tmp_path_factory):
   root = tmp_path_factory.mktemp("release")
-  dataset = tiny_dataset.make_dataset(root / "dataset")
+  dataset = tiny_dataset.make_dataset(root / "dataset", splits=("train",) * 4 + ("val",) * 2
+                                      + ("test",) * 2)
   heightmaps = root / "heightmaps"
   heightmaps.mkdir()
   io.write_height(heightmaps / "a.npy", tiny_dataset.relief(40, 3)[0] * 3.0 + 10.0)
   config = micro_release_config(dataset)
+  config.width, config.depth = 32, 8  # fine-tuned from the shipped weights
   export_dir = root / "weights" / "default"
   results = release.run_release(config, root / "work", export_dir, heightmaps)
   return results, root, config
@@ -45,13 +47,19 @@ def test_release_exports_the_model_and_its_reports(micro_release):
   assert results["export"] == export_dir
   assert results["training"]["step"] == 2
   params, model_config, metadata = checkpoint.load_model(export_dir)
-  assert (model_config.width, model_config.depth) == (8, 2)
+  assert (model_config.width, model_config.depth) == (32, 8)
   assert metadata["loss"] == "normal" and metadata["height_weight"] == config.height_weight
-  for name in release.EXPORTED_FILES:
+  for name in release.EXPORTED_FILES + ("results.json",):
     assert (export_dir / name).is_file(), name
-  for key in release.EVAL_DIRS:
-    methods = [r["method"] for r in io.read_csv(export_dir / key / "summary.csv")]
-    assert methods == ["8bit", "gaussian", "box", "gdcnet"], key
+  exported = io.read_json(export_dir / "results.json")
+  assert exported["step"] == 2 and sorted(exported["test"]) == ["heightmaps", "test"]
+  for key in ("test", "heightmaps"):  # 'meshes' is not in this dataset: skipped
+    methods = [r["method"] for r in io.read_csv(export_dir / "test" / key / "summary.csv")]
+    assert methods == ["8bit", "gaussian", "box", "gdcnet", "gdcnet_ensemble", "init"], key
+    assert exported["test"][key]["images"] == (2 if key == "test" else 1)
+  # the test split, never val: the report names the test images
+  rows = io.read_csv(export_dir / "test" / "test" / "per_image.csv")
+  assert {r["image"] for r in rows} == {"s00006_v00", "s00007_v00"}
   assert (root / "work" / release.EXPORTED_MARKER).read_text() == f"{export_dir}\n"
   assert not [p for p in export_dir.parent.iterdir() if p.name.startswith(".")]  # no staging left
 
@@ -61,11 +69,9 @@ def test_a_rerun_skips_training_and_replaces_the_export(micro_release):
   export_dir = root / "weights" / "default"
   (export_dir / "stale.txt").write_text("old")
   again = release.run_release(config, root / "work", export_dir, None, skip_train=True)
-  assert again["training"] is None and list(again["reports"]) == ["eval_val"]
+  assert again["training"] is None and list(again["reports"]) == ["test"]
   assert not (export_dir / "stale.txt").exists()
-  # eval_heightmaps of the first run is still in the workdir, and exported again
-  assert (export_dir / "eval_heightmaps" / "summary.csv").is_file()
-  first = io.read_csv(root / "work" / "eval_val" / "summary.csv")
+  first = io.read_csv(root / "work" / "test" / "test" / "summary.csv")
   assert np.isfinite(float(first[-1]["psnr_db"]))
 
 

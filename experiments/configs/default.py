@@ -28,6 +28,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.generate_resolution = 256     # their side in pixels
   config.generate_test_scenes = 0      # extra held-out scenes (split 'test')
   config.generate_mesh_dir = ""        # '' : procedural shapes only; a folder: + its meshes
+  config.generate_mesh_extra = ()      # ((side, scenes, test_scenes), ...): more mesh parts at other sides
   config.generate_workers = 1          # data_gen processes
   config.generate_height_maps = 0      # + procedural height maps (terrain, textures; 0: none)
   config.generate_height_resolution = 256
@@ -41,6 +42,10 @@ def get_config() -> ml_collections.ConfigDict:
   config.height_scale_min = 0.5        # h' = clip(s·h + o, 0, 255), s ~ U[min, max]
   config.height_scale_max = 1.0
   config.height_offset_max = 0.5       # o ~ U[−max, max] gray levels, before quantization
+  config.jpeg_quality_min = 0          # JPEG'd patches, quality ~ U{min..max} (gdc_jax.jpeg)
+  config.jpeg_quality_max = 0          # 0: off (rounding only, the paper's setup)
+  config.bits_min = 0                  # patches at b ~ U{min..max} bits, in units of the step
+  config.bits_max = 0                  # 0: 8-bit only (gdc_jax.data.make_patch)
   config.image_cache = 0               # decoded images kept in memory (0: all)
   config.data_threads = 4              # grain loader threads per process
   config.data_prefetch = 64            # patches buffered ahead
@@ -52,6 +57,8 @@ def get_config() -> ml_collections.ConfigDict:
   config.width = 64
   config.depth = 16
   config.bounded = True                # Φ = 0.5·tanh(·); False for the ablation losses
+  # config.residual_bound (c of Φ = c·tanh(·), gray levels) is 0.5 when absent
+  # (models.RESIDUAL_BOUND; absent, so runs from before it resume): set by configs/jpeg.py.
   config.input_offset = 127.5
   config.input_scale = 1.0 / 32.0
 

@@ -28,39 +28,50 @@ from experiments.configs import default
 def get_config():
   config = default.get_config()
   config.dataset_dir = ""  # experiments.release makes <workdir>/data (data_gen/ensure.py)
-  config.generate_scenes = 60
+  config.generate_scenes = 100
   config.generate_views = 2
   config.generate_resolution = 256
-  config.generate_test_scenes = 5
+  config.generate_test_scenes = 8
   config.generate_mesh_dir = "../shared/data/meshes"  # from the repository root; skipped if absent
+  config.generate_mesh_extra = ((512, 24, 6), (1024, 4, 4))  # (side, scenes, test scenes)
+  config.generate_height_maps = 96
+  config.generate_height_resolution = 256
+  config.generate_workers = 2
   config.width = 32
   config.depth = 8
   config.patch = 64
   config.batch = 8
   config.loss = "normal"
   config.height_weight = 0.05
-  config.lr = 1e-3
+  config.lr = 1e-4
   config.warmup_steps = 100
   config.schedule = "cosine"
-  config.steps = 4000
+  config.steps = 3000
   config.eval_every = 250
   config.eval_crop = 128
-  config.eval_max_images = 16
+  config.eval_max_images = 0          # all val images (every part), 128² centre crops
   config.eval_batch = 8
   config.early_stopping_metric = "psnr_db"
   config.patience = 8
   config.log_every = 20
   config.data_threads = 2
+  # Slopes up to 3× steeper than the renders (lowered per patch to stay in 0..255):
+  # fine detail on steep relief, where the 8-bit input is already good, must be
+  # left alone (the previous weights, trained at 0.5–1×, hurt it: issue 13 notes).
+  config.height_scale_max = 3.0
 
-  # Evaluation of the best model (experiments.release.evaluate_model).
+  # Evaluation of the best model on the test split (gdc_jax.release.evaluate_model).
   config.release = ml_collections.ConfigDict()
-  config.release.baselines = ("gaussian", "bilateral", "tv", "nlm", "wavelet", "guided", "bm3d",
-                              "box", "box_thin_plate")
+  config.release.baselines = ("gaussian", "nlm", "bm3d", "box")
   config.release.tune_metric = "psnr"
   config.release.tune_crop = 128       # val crops centred on the relief that tune the baselines
   config.release.tune_max_images = 8
-  config.release.test_crop = 256       # in-domain: val crops centred on the relief
-  config.release.test_max_images = 24
-  config.release.ood_crop = 256        # out-of-domain: top-left crops of the height-map folder
-  config.release.ood_max_images = 0    # 0: all
+  # (test part, part whose val split tunes the baselines, most images; 0: all): held-out
+  # meshes at three sides, procedural shapes, procedural height maps; whole test images.
+  # BM3D takes minutes per 1024² image on this CPU: 4 of them (2 scenes × 2 views).
+  config.release.test_sets = (("meshes", "meshes", 0), ("meshes_512", "meshes", 0),
+                              ("procedural", "procedural", 0), ("heights", "heights", 0),
+                              ("meshes_1024", "meshes", 4))
+  config.release.heightmaps_tuning = "heights"  # tunes the baselines for the real maps (all, whole)
+  config.release.ensemble = True       # also measure the 8-fold self-ensemble
   return config

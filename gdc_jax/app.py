@@ -1,0 +1,508 @@
+"""`gdc app`: a local web page to restore height maps without a terminal.
+
+    gdc app [--host 127.0.0.1] [--port 7860] [--max-upload-mb 64] [--max-pixels N]
+
+Drop a picture (8/16-bit PNG, TIFF, JPEG, GIF, BMP); the page says what it
+found (size, bit depth, JPEG or not), restores it with gdc_jax.restore and
+shows the lit 8-bit input beside the lit restored surface (a before/after
+slider, lit by gdc_jax.shading.shade), a zoomed crop where the terraces
+show most, and downloads: float EXR and TIFF (fractions 0..1 of full scale,
+recorded, as `gdc restore` writes them), 16-bit PNG, and a simplified STL
+relief (gdc_jax.relief).
+
+Built with Gradio, an optional extra (`pip install 'gdc_jax[app]'`):
+nothing imports gradio but the functions here that build or serve the page,
+so `import gdc_jax.app` and the core install stay without it.
+
+What the server promises:
+  * it binds 127.0.0.1 unless a host is given; no share link, no analytics;
+  * uploads above max_upload_mb are refused (HTTP 413, by Gradio);
+  * a bad file (truncated, RGB, above max_pixels, not an image) gets a
+    one-line message on the page and the server keeps running;
+  * files are served only from the app's own temporary folder (Gradio's
+    cache, pointed there): uploads and results live in it, each result set
+    in a folder of its own that goes when the next result of the session
+    arrives, all of it when the server stops.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import re
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+import gdc_jax
+from gdc_jax import errors
+from gdc_jax import io
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 7860
+DEFAULT_MAX_UPLOAD_MB = 64
+DEFAULT_MAX_PIXELS = 4096 * 4096  # a page restores on the server's CPU: well below io's limit
+MAX_MODEL_BITS = 8  # deeper data is written through, as `gdc restore` does (cli.MAX_MODEL_BITS)
+DEFAULT_MAX_ERROR_LEVELS = 0.1  # STL simplification, gray levels (x z-scale), as `gdc restore`
+CROP_SIDE = 96  # pixels of the zoomed crop, before enlarging
+CROP_DISPLAY = 384  # about this many screen pixels per crop side (nearest-neighbour enlargement)
+WRITING = "Writing the files…"  # status while on_files runs
+BITS_CHOICES = ("auto",) + tuple(str(b) for b in range(1, 17))
+ELEM = dict(upload="upload", info="info", status="status", slider="before-after",
+            crop="crop", exr="download-exr", png="download-png", tif="download-tif",
+            stl="download-stl")  # elem_id of the page's parts (tests find them by these)
+
+
+# ----------------------------------------------------------------------------
+# The work of one upload: plain functions of arrays and files, no gradio
+
+
+class Upload(NamedTuple):
+  """An uploaded picture read by the input policy (io.read_gray_input), first frame only."""
+
+  name: str  # the file name as uploaded, for messages
+  gray: io.GrayInput  # levels, mask, bits, jpeg, ... (see io.GrayInput)
+  format: str  # as decoded: 'PNG', 'JPEG', ...
+  warnings: tuple[str, ...]
+
+
+def model_choices() -> list[str]:
+  """The page's model menu: "auto" (restore picks by the input), then the shipped models."""
+  return ["auto"] + list(gdc_jax.SHIPPED_MODELS)
+
+
+def read_upload(path: str | os.PathLike, *, bits: int | None = None,
+                max_pixels: int = DEFAULT_MAX_PIXELS) -> Upload:
+  """Reads an uploaded file as levels to restore (io.read_gray_input), messages naming its name.
+
+  bits: the effective bits of the data; None: detected.
+
+  Raises:
+    io.FormatError (io.InputError): not an image, truncated, color, too large,
+      an animation (the page takes one picture), bits that do not fit, ...;
+      str() names the file by its uploaded name, not the server's path.
+  """
+  path = Path(path)
+  notes: list[str] = []
+  try:
+    header = io.image_header(path)
+    if header.frames > 1:
+      raise io.InputError(f"{path}: has {header.frames} frames; the page takes one picture "
+                          "(restore animations with `gdc restore`)")
+    gray = io.read_gray_input(path, max_pixels=max_pixels, bits=bits, warn=notes.append)[0]
+  except io.FormatError as e:
+    raise type(e)(_named(str(e), path)) from e
+  return Upload(path.name, gray, header.format, tuple(_named(n, path) for n in notes))
+
+
+def _named(message: str, path: Path) -> str:
+  """A message with the server's path of an upload replaced by the file's own name."""
+  return " ".join(message.replace(str(path), path.name).split())
+
+
+def describe(upload: Upload) -> str:
+  """Markdown: what was detected in the upload (size, bit depth, JPEG, mask, warnings)."""
+  gray = upload.gray
+  rows, cols = gray.levels.shape
+  depth = f"{gray.bits}-bit" if gray.bits else "floating-point"
+  parts = [f"**{upload.name}**: {cols}×{rows} px, {upload.format}, {depth}",
+           "JPEG" if gray.jpeg else "not JPEG"]
+  if upload.gray.mask is not None:
+    parts.append(f"alpha mask ({int(upload.gray.mask.sum())} valid pixels)")
+  through = written_through(upload)
+  notes = upload.warnings + ((f"written through unchanged ({through})",) if through else ())
+  lines = [", ".join(parts)] + [f"- note: {n}" for n in notes]
+  return "\n".join(lines)
+
+
+def written_through(upload: Upload) -> str | None:
+  """Why the upload's heights are written through unrestored, or None (restored).
+
+  Data above 8-bit precision that io does not quantize (passthrough), and
+  data deeper than MAX_MODEL_BITS (the shipped models make it worse), as
+  `gdc restore` does.
+  """
+  if upload.gray.passthrough:
+    return "above 8-bit precision"
+  if upload.gray.bits > MAX_MODEL_BITS:
+    return (f"{upload.gray.bits}-bit data: the shipped models are trained on 8-bit steps and "
+            "would make it worse")
+  return None
+
+
+def restore_upload(upload: Upload, *, model: str = "auto", ensemble: bool = False,
+                   progress: bool = False) -> np.ndarray:
+  """float32 [H, W] restored heights in full-scale gray levels (what io.write_height takes).
+
+  gdc_jax.restore of the upload's levels (its bits; the JPEG model for a
+  JPEG under "auto"), or the levels themselves when written_through.
+  """
+  gray = upload.gray
+  if written_through(upload):
+    return gray.to_gray(gray.levels)
+  return gray.to_gray(gdc_jax.restore(gray.levels, model=model, bits=gray.bits, jpeg=gray.jpeg,
+                                      mask=gray.mask, ensemble=ensemble, progress=progress))
+
+
+def lit(height_gray, mask=None, *, exaggeration: float = 1.0, azimuth_deg: float | None = None,
+        elevation_deg: float | None = None) -> np.ndarray:
+  """uint8 [H, W] lit rendering of heights (gdc_jax.shading.shade, display gamma)."""
+  from gdc_jax import shading  # pylint: disable=g-import-not-at-top  (imports jax)
+
+  light = {}
+  if azimuth_deg is not None:
+    light["azimuth_deg"] = azimuth_deg
+  if elevation_deg is not None:
+    light["elevation_deg"] = elevation_deg
+  return shading.to_uint8(shading.shade(np.asarray(height_gray, np.float32), mask=mask,
+                                        z_scale=exaggeration, **light))
+
+
+def terrace_window(before: np.ndarray, after: np.ndarray, side: int) -> tuple[int, int, int]:
+  """(row, col, s): the s×s window (s = min(side, H, W)) where the renderings differ most.
+
+  argmax over windows of Σ |before − after|, by an integral image; the lit
+  8-bit input differs from the lit restoration where its terraces show.
+  """
+  diff = np.abs(before.astype(np.float64) - after.astype(np.float64))
+  s = min(side, *diff.shape)
+  table = np.pad(diff.cumsum(0).cumsum(1), ((1, 0), (1, 0)))
+  sums = table[s:, s:] - table[:-s, s:] - table[s:, :-s] + table[:-s, :-s]
+  row, col = np.unravel_index(int(np.argmax(sums)), sums.shape)
+  return int(row), int(col), s
+
+
+def zoomed_crop(before: np.ndarray, after: np.ndarray, side: int = CROP_SIDE,
+                display: int = CROP_DISPLAY) -> np.ndarray:
+  """uint8 [k·s, 2·k·s + gap]: the terrace window of both renderings, enlarged k× (nearest)."""
+  from gdc_jax import shading  # pylint: disable=g-import-not-at-top
+
+  row, col, s = terrace_window(before, after, side)
+  k = max(1, display // s)
+  crops = [np.repeat(np.repeat(im[row:row + s, col:col + s], k, 0), k, 1) for im in (before, after)]
+  return shading.side_by_side(*crops)
+
+
+def safe_stem(name: str) -> str:
+  """A file stem made of [A-Za-z0-9_.-] only (outputs are named after the upload)."""
+  return re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(name).stem).strip("._") or "height"
+
+
+def write_heights(folder: Path, stem: str, restored: np.ndarray) -> dict[str, Path]:
+  """The height downloads in `folder`: {'exr', 'png', 'tif'} → path (io.write_height, atomic)."""
+  paths = {"exr": folder / f"{stem}_restored.exr", "png": folder / f"{stem}_restored_16bit.png",
+           "tif": folder / f"{stem}_restored.tif"}
+  for path in paths.values():  # a 16-bit PNG is gray·257 whatever the units
+    io.write_height(path, restored, units="fraction")
+  return paths
+
+
+def write_stl(path: Path, restored: np.ndarray, *, z_scale: float = 1.0, base: float = 10.0,
+              max_error: float | None = None) -> Path:
+  """A closed, simplified relief solid of the heights (gdc_jax.relief) as STL.
+
+  max_error: mesh z units (gray levels × z_scale); None: DEFAULT_MAX_ERROR_LEVELS × z_scale.
+  """
+  from gdc_jax import relief  # pylint: disable=g-import-not-at-top
+
+  if max_error is None:
+    max_error = DEFAULT_MAX_ERROR_LEVELS * z_scale
+  lowest = float(np.min(restored))
+  if base + z_scale * lowest <= 0:
+    raise ValueError(f"base {base:g} leaves no solid under the lowest point "
+                     f"(z = {base + z_scale * lowest:g}); raise the base")
+  vertices, faces = relief.relief_solid(restored, z_scale=z_scale, base=base,
+                                        max_error=max_error)
+  io.write_mesh(path, vertices, faces)
+  return path
+
+
+def error_message(error: BaseException) -> str:
+  """One line for a known error (errors.one_line); ValueError counts (restore's refusals)."""
+  return errors.one_line(error, "gdc app")
+
+
+def _is_known(error: BaseException) -> bool:
+  return isinstance(error, errors.known_errors() + (ValueError,))
+
+
+# ----------------------------------------------------------------------------
+# The page (gradio)
+
+
+def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
+              max_upload_mb: float = DEFAULT_MAX_UPLOAD_MB):
+  """The Gradio Blocks of the page; results are written under `root` (the app's own folder).
+
+  Events: an upload shows what was detected and restores (the Restore
+  button reruns with new settings), then the files are written; the light and
+  exaggeration re-light without restoring; the mesh settings remake the STL.
+  """
+  import gradio as gr  # pylint: disable=g-import-not-at-top  (the app extra)
+  from gdc_jax import shading  # pylint: disable=g-import-not-at-top
+
+  root = Path(root)
+  formats = ", ".join(e.lstrip(".").upper() for e in io.INPUT_EXTENSIONS)
+
+  def on_restore(path, model, bits, ensemble, azimuth, elevation, exaggeration, state,
+                 progress=gr.Progress(track_tqdm=True)):
+    """Reads, restores and lights an upload; the files follow in on_files."""
+    _discard(state, root)
+    no_result = (None,) * 7  # slider, crop, 4 downloads, state
+    if not path:
+      return ("", "Drop a height map above.") + no_result
+    start, info = time.perf_counter(), ""
+    try:
+      progress(0.0, desc="reading")
+      upload = read_upload(path, bits=None if bits == "auto" else int(bits),
+                           max_pixels=max_pixels)
+      info = describe(upload)
+      progress(0.1, desc="restoring")
+      restored = restore_upload(upload, model=model, ensemble=ensemble, progress=True)
+      progress(0.9, desc="lighting")
+      before, after = _lit_pair(upload, restored, azimuth, elevation, exaggeration)
+    except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
+      if not _is_known(e):
+        raise
+      return (info, f"**Error:** {error_message(e)}") + no_result
+    done = "Written through" if written_through(upload) else "Restored"
+    status = f"{done} in {time.perf_counter() - start:.1f} s. {WRITING}"
+    state = dict(upload=upload, restored=restored,
+                 folder=tempfile.mkdtemp(prefix="result-", dir=root))
+    return (info, status, (before, after), zoomed_crop(before, after)) + (None,) * 4 + (state,)
+
+  def on_light(state, azimuth, elevation, exaggeration):
+    """Re-lights the last result (no restore)."""
+    if not state:
+      return None, None
+    before, after = _lit_pair(state["upload"], state["restored"], azimuth, elevation,
+                              exaggeration)
+    return (before, after), zoomed_crop(before, after)
+
+  def on_files(state, z_scale, base, max_error, status):
+    """The downloads of a restored upload: EXR, 16-bit PNG, TIFF, then the STL."""
+    if not state:
+      return None, None, None, None, status
+    try:
+      files = write_heights(Path(state["folder"]), safe_stem(state["upload"].name),
+                            state["restored"])
+    except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
+      if not _is_known(e):
+        raise
+      return None, None, None, None, f"{status.split(WRITING)[0]}**Error:** {error_message(e)}"
+    stl, status = on_mesh(state, z_scale, base, max_error, status)
+    return str(files["exr"]), str(files["png"]), str(files["tif"]), stl, status
+
+  def on_mesh(state, z_scale, base, max_error, status):
+    """The STL download of a restored upload, per the mesh settings."""
+    if not state:
+      return None, status
+    status = status.split(WRITING)[0].split(" **STL:**")[0].removesuffix(" Files ready.").rstrip()
+    path = Path(state["folder"]) / f"{safe_stem(state['upload'].name)}_relief.stl"
+    try:
+      write_stl(path, state["restored"], z_scale=z_scale, base=base,
+                max_error=None if max_error is None or max_error < 0 else max_error)
+    except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
+      if not _is_known(e):
+        raise
+      return None, f"{status} **STL:** {error_message(e)}"
+    return str(path), f"{status} Files ready."
+
+  with gr.Blocks(title="gdc: decontour height maps", analytics_enabled=False,
+                 delete_cache=(3600, 3600)) as demo:
+    gr.Markdown(f"## gdc — restore 8-bit height maps\nDrop a height map ({formats}, at most "
+                f"{max_upload_mb:g} MB and {max_pixels / 1e6:.1f} megapixels): it is restored at "
+                "once and shown lit, before and after.")
+    state = gr.State(None)
+    with gr.Row():
+      with gr.Column(scale=1, min_width=300):
+        upload = gr.File(label="Height map", file_types=list(io.INPUT_EXTENSIONS),
+                         type="filepath", elem_id=ELEM["upload"])
+        info = gr.Markdown(elem_id=ELEM["info"])
+        status = gr.Markdown(elem_id=ELEM["status"])
+        with gr.Accordion("Restore", open=True):
+          choices = model_choices()
+          model = gr.Dropdown(choices, value=choices[0], label="Model")
+          bits = gr.Dropdown(list(BITS_CHOICES), value="auto", label="Bits of the input")
+          ensemble = gr.Checkbox(False, label="Self-ensemble (8 flips/rotations, ~8× slower)")
+          run = gr.Button("Restore", variant="primary")
+        with gr.Accordion("Preview light", open=False):
+          azimuth = gr.Slider(0, 360, value=shading.DEFAULT_AZIMUTH_DEG, step=5,
+                              label="Light azimuth (degrees, counter-clockwise from +x)")
+          elevation = gr.Slider(1, 90, value=shading.DEFAULT_ELEVATION_DEG, step=1,
+                                label="Light elevation (degrees)")
+          exaggeration = gr.Slider(0.1, 10, value=1.0, step=0.1, label="Height exaggeration")
+        with gr.Accordion("STL mesh", open=False):
+          z_scale = gr.Number(1.0, minimum=0.001, label="z-scale (mesh units per gray level)")
+          base = gr.Number(10.0, minimum=0, label="Base thickness (mesh units)")
+          max_error = gr.Number(None, minimum=0, label="Max error (mesh z units; empty: "
+                                f"{DEFAULT_MAX_ERROR_LEVELS:g} × z-scale, 0: full grid)")
+      with gr.Column(scale=2, min_width=300):
+        slider = gr.ImageSlider(label="Lit: 8-bit input | restored", type="numpy",
+                                format="png", elem_id=ELEM["slider"], interactive=False)
+        crop = gr.Image(label="Zoom where the terraces show: input | restored", type="numpy",
+                        format="png", elem_id=ELEM["crop"], interactive=False)
+        with gr.Row():
+          exr = gr.DownloadButton("EXR (float)", elem_id=ELEM["exr"])
+          png = gr.DownloadButton("PNG (16-bit)", elem_id=ELEM["png"])
+          tif = gr.DownloadButton("TIFF (float)", elem_id=ELEM["tif"])
+          stl = gr.DownloadButton("STL (relief)", elem_id=ELEM["stl"])
+
+    restore_inputs = [upload, model, bits, ensemble, azimuth, elevation, exaggeration, state]
+    restore_outputs = [info, status, slider, crop, exr, png, tif, stl, state]
+    mesh_inputs = [state, z_scale, base, max_error, status]
+    for trigger in (upload.upload, run.click):
+      trigger(on_restore, restore_inputs, restore_outputs).then(
+          on_files, mesh_inputs, [exr, png, tif, stl, status])
+    upload.clear(lambda previous: _discard(previous, root), [state], [state])
+    for control in (azimuth, elevation, exaggeration):
+      control.release(on_light, [state, azimuth, elevation, exaggeration], [slider, crop])
+    for control in (z_scale, base, max_error):
+      control.submit(on_mesh, mesh_inputs, [stl, status])
+  return demo
+
+
+def _lit_pair(upload: Upload, restored, azimuth, elevation, exaggeration):
+  """uint8 renderings (lit input, lit restoration), the same light."""
+  light = dict(azimuth_deg=azimuth, elevation_deg=elevation, exaggeration=exaggeration)
+  gray = upload.gray
+  return (lit(gray.to_gray(gray.levels), gray.mask, **light), lit(restored, gray.mask, **light))
+
+
+def _discard(state: Any, root: Path) -> None:
+  """Removes the result folder of a session's previous result (only ever under root); None."""
+  if state and Path(state["folder"]).parent == root:
+    shutil.rmtree(state["folder"], ignore_errors=True)
+
+
+# ----------------------------------------------------------------------------
+# Serving
+
+
+GRADIO_CACHE_ENV = "GRADIO_TEMP_DIR"  # where Gradio writes uploads and serves files from
+
+
+class Server(NamedTuple):
+  """A started page: its URL, the Blocks, and the app's temporary folder."""
+
+  url: str
+  demo: Any
+  root: Path
+  folder: tempfile.TemporaryDirectory
+  previous_cache: str | None  # GRADIO_TEMP_DIR before start
+
+  def close(self) -> None:
+    """Stops the server, removes the app's folder (uploads and results), restores the env."""
+    with contextlib.suppress(Exception):
+      self.demo.close()
+    self.folder.cleanup()
+    _set_cache(self.previous_cache)
+
+
+def start(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
+          max_upload_mb: float = DEFAULT_MAX_UPLOAD_MB, max_pixels: int = DEFAULT_MAX_PIXELS,
+          warm_up: bool = True) -> Server:
+  """Starts the page on host:port in a background thread and returns at once.
+
+  The app's folder (a new temporary folder) is Gradio's cache
+  (GRADIO_TEMP_DIR, set for this process), so uploads and results are
+  written, and files served, only there. warm_up: load the model and
+  compile the network and the shading for a small image first.
+  """
+  folder = tempfile.TemporaryDirectory(prefix="gdc-app-")
+  root = Path(folder.name).resolve()
+  previous = os.environ.get(GRADIO_CACHE_ENV)
+  _set_cache(str(root))
+  os.environ["GRADIO_ANALYTICS_ENABLED"] = "False"
+  try:
+    if warm_up:
+      _warm_up()
+    demo = build_app(root, max_pixels=max_pixels, max_upload_mb=max_upload_mb)
+    demo.queue(default_concurrency_limit=1)  # one restore at a time: it takes every core
+    demo.launch(server_name=host, server_port=port, share=False, prevent_thread_lock=True,
+                quiet=True, max_file_size=f"{max_upload_mb:g}mb", ssr_mode=False,
+                show_error=False, footer_links=[], mcp_server=False, enable_monitoring=False)
+  except BaseException:
+    folder.cleanup()
+    _set_cache(previous)
+    raise
+  return Server(f"http://{'[' + host + ']' if ':' in host else host}:{port}/", demo, root, folder,
+                previous)
+
+
+def _set_cache(folder: str | None) -> None:
+  if folder is None:
+    os.environ.pop(GRADIO_CACHE_ENV, None)
+  else:
+    os.environ[GRADIO_CACHE_ENV] = folder
+
+
+def _warm_up() -> None:
+  """Loads the default model and compiles restore and shade once (a 64² ramp)."""
+  ramp = np.tile(np.arange(64, dtype=np.uint8), (64, 1))
+  lit(gdc_jax.restore(ramp))
+
+
+def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, **kwargs) -> None:
+  """Runs the page until Ctrl-C or SIGTERM (raised on, after cleaning up), printing its URL.
+
+  See start for kwargs.
+  """
+  server = start(host, port, **kwargs)
+  print(f"gdc app: serving on {server.url} (Ctrl-C to stop)", flush=True)
+  try:
+    with errors.sigterm_raises():
+      while server.demo.is_running:
+        time.sleep(0.2)
+  finally:
+    server.close()
+
+
+# ----------------------------------------------------------------------------
+# `gdc app` (cli.py adds the subcommand with add_arguments and runs main)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+  """The flags of `gdc app`."""
+  parser.add_argument("--host", default=DEFAULT_HOST,
+                      help="address to bind (default %(default)s: this machine only; "
+                           "0.0.0.0 shows the page to the network)")
+  parser.add_argument("--port", type=int, default=DEFAULT_PORT,
+                      help="port of the page (default %(default)s)")
+  parser.add_argument("--max-upload-mb", type=float, default=DEFAULT_MAX_UPLOAD_MB,
+                      help="refuse larger uploads, MB (default %(default)s)")
+  parser.add_argument("--max-pixels", type=int, default=DEFAULT_MAX_PIXELS,
+                      help="refuse larger images, pixels (default %(default)s)")
+  parser.add_argument("--no-warm-up", dest="warm_up", action="store_false",
+                      help="start serving before the model is loaded and compiled")
+
+
+def main(args: argparse.Namespace) -> int:
+  """Runs `gdc app` with parsed args (add_arguments) until Ctrl-C (KeyboardInterrupt: exit 130
+  under errors.handle, as every `gdc` command); 0 if the server stops by itself."""
+  try:
+    import gradio  # noqa: F401  pylint: disable=g-import-not-at-top,unused-import
+  except ImportError as e:
+    raise io.FormatError("gdc app: the web page needs the app extra: "
+                         "pip install 'gdc_jax[app]'") from e
+  if not 0 < args.port < 65536:
+    raise io.FormatError(f"gdc app: --port {args.port} is not a port (1..65535)")
+  if not args.max_upload_mb > 0 or not args.max_pixels > 0:
+    raise io.FormatError("gdc app: --max-upload-mb and --max-pixels must be > 0")
+  serve(args.host, args.port, max_upload_mb=args.max_upload_mb, max_pixels=args.max_pixels,
+        warm_up=args.warm_up)
+  return 0
+
+
+if __name__ == "__main__":  # python -m gdc_jax.app [flags]: `gdc app` without the gdc command
+  _parser = argparse.ArgumentParser(prog="gdc app", description="A local web page to restore "
+                                    "height maps (gdc_jax.app).")
+  add_arguments(_parser)
+  _args = _parser.parse_args()
+  sys.exit(errors.handle(lambda: main(_args), "gdc app"))

@@ -1,0 +1,305 @@
+"""gdc_jax.app: the local web page, in a real (headless) Chromium, and its pieces.
+
+The browser tests need the app extra (gradio), selenium and Debian's
+chromium + chromium-driver (.ci/run installs them); they are skipped, with
+the reason, where one is missing. One server and one browser serve the
+whole module (a few seconds to start). GDC_APP_SCREENSHOT=PATH also copies
+the 1280×800 screenshot there (the README's docs/app.png).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gdc_jax
+from gdc_jax import app
+from gdc_jax import io
+
+CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
+CHROMIUM_FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage")
+WAIT_S = 60.0  # the first restore compiles the network
+pytestmark = pytest.mark.filterwarnings("ignore::Warning:gradio.queueing")  # gradio's pandas use
+
+
+def relief(size: int = 64) -> np.ndarray:
+  """uint8 [size, size]: a low dome on a wavy ramp, a few dozen levels high (wide terraces)."""
+  y, x = np.mgrid[0:size, 0:size] / (size - 1.0)
+  height = (90.0 + 24.0 * np.exp(-((x - 0.6) ** 2 + (y - 0.4) ** 2) / 0.05) + 12.0 * x
+            + 4.0 * np.sin(9.0 * y + 3.0 * x))
+  return np.round(height).astype(np.uint8)
+
+
+def free_port() -> int:
+  with socket.socket() as s:
+    s.bind(("127.0.0.1", 0))
+    return s.getsockname()[1]
+
+
+# ----------------------------------------------------------------------------
+# Pieces without a server
+
+
+def test_importing_gdc_jax_and_the_app_module_imports_no_gradio():
+  code = "import sys, gdc_jax, gdc_jax.app, gdc_jax.cli; sys.exit('gradio' in sys.modules)"
+  assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_bad_uploads_are_named_by_their_file_name(tmp_path):
+  good = tmp_path / "good.png"
+  io.write_png(good, relief(32))
+  truncated = tmp_path / "cut.png"
+  truncated.write_bytes(good.read_bytes()[:200])
+  rgb = tmp_path / "color.png"
+  image = np.zeros((32, 32, 3), np.uint8)
+  image[..., 0] = 200
+  io.write_png(rgb, image)
+  text = tmp_path / "notes.png"
+  text.write_text("not an image")
+  cases = {truncated: "cut.png", rgb: "color image", text: "not a readable image"}
+  for path, expected in cases.items():
+    with pytest.raises(io.FormatError, match=expected) as caught:
+      app.read_upload(path)
+    assert str(tmp_path) not in str(caught.value)
+  with pytest.raises(io.InputError, match="good.png: image of 32x32 = 1024 pixels exceeds"):
+    app.read_upload(good, max_pixels=1000)
+
+
+def test_read_upload_describes_what_it_found(tmp_path):
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+
+  path = tmp_path / "dome.png"
+  io.write_png(path, relief(48))
+  upload = app.read_upload(path)
+  assert (upload.gray.bits, upload.gray.jpeg, upload.format) == (8, False, "PNG")
+  assert "**dome.png**: 48×48 px, PNG, 8-bit, not JPEG" in app.describe(upload)
+  ten_bit = tmp_path / "ten.png"
+  levels = relief(48).astype(np.int64) * 4 + np.arange(48) % 4  # 10-bit levels
+  io.write_png(ten_bit, (levels * 64).astype(np.uint16))  # in a 16-bit file
+  upload = app.read_upload(ten_bit)
+  assert "48×48 px, PNG, 10-bit, not JPEG" in app.describe(upload)
+  assert "written through unchanged (10-bit data" in app.describe(upload)
+  np.testing.assert_allclose(app.restore_upload(upload), levels * 64 / 257, atol=1e-4, rtol=0)
+  photo = tmp_path / "scan.jpg"
+  Image.fromarray(relief(48)).save(photo, quality=90)
+  upload = app.read_upload(photo)
+  assert "48×48 px, JPEG, 8-bit, JPEG" in app.describe(upload)
+  restored = app.restore_upload(upload)
+  assert restored.shape == (48, 48) and restored.dtype == np.float32
+
+
+def test_zoomed_crop_finds_the_window_that_differs():
+  before = np.zeros((64, 80), np.uint8)
+  after = before.copy()
+  after[40:50, 10:20] = 200
+  row, col, side = app.terrace_window(before, after, 16)
+  assert side == 16 and row <= 40 and row + side >= 50 and col <= 10 and col + side >= 20
+  crop = app.zoomed_crop(before, after, side=16, display=64)
+  assert crop.shape == (64, 2 * 64 + 8)
+
+
+def test_downloads_read_back_as_the_restored_heights(tmp_path):
+  restored = relief(32).astype(np.float32) + np.linspace(-0.4, 0.4, 32, dtype=np.float32)
+  files = app.write_heights(tmp_path, app.safe_stem("my map (1).png"), restored)
+  assert sorted(p.name for p in tmp_path.iterdir()) == [
+      "my_map_1_restored.exr", "my_map_1_restored.tif", "my_map_1_restored_16bit.png"]
+  for kind, path in files.items():
+    np.testing.assert_allclose(io.read_height(path), restored,
+                               atol=0.5 / 257 if kind == "png" else 1e-5, rtol=0)
+  mesh = io.read_mesh(app.write_stl(tmp_path / "relief.stl", restored, z_scale=0.5, base=2.0))
+  mesh.merge_vertices()  # STL stores each triangle's corners apart
+  assert mesh.is_watertight and np.isclose(mesh.bounds[1, 2], 2.0 + 0.5 * restored.max())
+  with pytest.raises(ValueError, match="base 0 leaves no solid"):
+    app.write_stl(tmp_path / "flat.stl", restored - 200.0, base=0.0)
+
+
+def test_page_handlers_relight_and_remesh_without_restoring(tmp_path):
+  pytest.importorskip("gradio")
+  path = tmp_path / "dome.png"
+  io.write_png(path, relief(32))
+  demo = app.build_app(tmp_path)
+  fns = {f.fn.__name__: f.fn for f in demo.fns.values()}
+  info, status, pair, crop, *downloads, state = fns["on_restore"](
+      str(path), "auto", "auto", False, 135.0, 25.0, 1.0, None, progress=lambda *a, **k: None)
+  assert "32×32 px" in info and status.endswith(app.WRITING) and downloads == [None] * 4
+  exr, png, tif, stl, status = fns["on_files"](state, 1.0, 10.0, None, status)
+  assert status.endswith(" s. Files ready.") and "  " not in status and all(Path(p).is_file() for p in (exr, png, tif, stl))
+  assert Path(state["folder"]).parent == tmp_path
+  relit, _ = fns["on_light"](state, 45.0, 60.0, 3.0)
+  assert np.array_equal(relit[1], app.lit(state["restored"], azimuth_deg=45.0, elevation_deg=60.0,
+                                          exaggeration=3.0))
+  stl, status = fns["on_mesh"](state, 1.0, -500.0, None, status)
+  assert stl is None and " s. **STL:** base -500 leaves no solid under the lowest" in status
+  _, error, *rest = fns["on_restore"](str(tmp_path / "missing.png"), "auto", "auto", False,
+                                      135.0, 25.0, 1.0, state, progress=lambda *a, **k: None)
+  assert error.startswith("**Error:**") and rest == [None] * 7
+  assert not Path(state["folder"]).exists()  # the previous result goes with the next upload
+
+
+def test_command_line_defaults_bind_loopback():
+  import argparse  # pylint: disable=g-import-not-at-top
+
+  parser = argparse.ArgumentParser()
+  app.add_arguments(parser)
+  args = parser.parse_args([])
+  assert (args.host, args.port) == ("127.0.0.1", app.DEFAULT_PORT)
+  assert parser.parse_args(["--host", "0.0.0.0"]).host == "0.0.0.0"
+  with pytest.raises(io.FormatError, match="--port 0 is not a port"):
+    app.main(parser.parse_args(["--port", "0"]))
+
+
+# ----------------------------------------------------------------------------
+# The served page
+
+
+@pytest.fixture(scope="module")
+def server():
+  pytest.importorskip("gradio")
+  started = app.start("127.0.0.1", free_port(), max_upload_mb=1, warm_up=False)
+  yield started
+  started.close()
+  assert not started.root.exists()
+
+
+@pytest.fixture(scope="module")
+def browser(server, tmp_path_factory):
+  webdriver = pytest.importorskip("selenium.webdriver")
+  if not (CHROMIUM and CHROMEDRIVER):
+    pytest.skip("needs Debian's chromium and chromium-driver (apt-get install chromium "
+                "chromium-driver; .ci/run does)")
+  options = webdriver.ChromeOptions()
+  options.binary_location = CHROMIUM
+  for flag in CHROMIUM_FLAGS + ("--window-size=1280,800",
+                                f"--user-data-dir={tmp_path_factory.mktemp('chromium')}"):
+    options.add_argument(flag)
+  driver = webdriver.Chrome(service=webdriver.ChromeService(executable_path=CHROMEDRIVER),
+                            options=options)
+  driver.downloads = tmp_path_factory.mktemp("downloads")
+  driver.execute_cdp_cmd("Browser.setDownloadBehavior",
+                         {"behavior": "allow", "downloadPath": str(driver.downloads)})
+  yield driver
+  driver.quit()
+
+
+def _wait(predicate, what: str, timeout_s: float = WAIT_S):
+  deadline = time.monotonic() + timeout_s
+  while time.monotonic() < deadline:
+    value = predicate()
+    if value:
+      return value
+    time.sleep(0.1)
+  raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def _text(driver, elem_id: str) -> str:
+  from selenium.webdriver.common.by import By  # pylint: disable=g-import-not-at-top
+
+  return driver.find_element(By.ID, elem_id).text
+
+
+def _upload(driver, server, path: Path) -> None:
+  from selenium.webdriver.common.by import By  # pylint: disable=g-import-not-at-top
+
+  driver.get(server.url)
+  field = _wait(lambda: driver.find_elements(By.CSS_SELECTOR, f"#{app.ELEM['upload']} "
+                                             "input[type=file]"), "the upload field")
+  field[0].send_keys(str(path))
+
+
+def test_page_restores_an_upload_and_downloads_the_exact_exr(server, browser, tmp_path):
+  from selenium.webdriver.common.by import By  # pylint: disable=g-import-not-at-top
+
+  gray = relief(128)
+  path = tmp_path / "dome.png"
+  io.write_png(path, gray)
+  _upload(browser, server, path)
+  _wait(lambda: "Files ready" in _text(browser, app.ELEM["status"]), "the restored result")
+  assert "128×128 px, PNG, 8-bit, not JPEG" in _text(browser, app.ELEM["info"])
+  assert browser.find_elements(By.CSS_SELECTOR, f"#{app.ELEM['slider']} img")
+
+  browser.find_element(By.CSS_SELECTOR, f"#{app.ELEM['exr']} button, "
+                       f"button#{app.ELEM['exr']}").click()
+  exr = _wait(lambda: [p for p in browser.downloads.glob("*.exr")], "the EXR download", 20.0)[0]
+  np.testing.assert_allclose(io.read_height(exr), gdc_jax.restore(gray), atol=1e-5, rtol=0)
+
+  shots = {}
+  for width, height in ((1280, 800), (400, 800)):  # a laptop, a phone
+    browser.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", {
+        "width": width, "height": height, "deviceScaleFactor": 1, "mobile": width < 600})
+    browser.execute_script("window.scrollTo(0, 0)")
+    time.sleep(0.5)
+    assert browser.execute_script("return document.documentElement.scrollWidth") <= width
+    shots[width] = tmp_path / f"app_{width}px.png"
+    assert browser.save_screenshot(str(shots[width]))
+    assert shots[width].stat().st_size > 10_000
+  browser.execute_cdp_cmd("Emulation.clearDeviceMetricsOverride", {})
+  target = os.environ.get("GDC_APP_SCREENSHOT")
+  if target:
+    shutil.copyfile(shots[1280], target)
+
+
+def test_truncated_png_gives_a_message_and_the_server_goes_on(server, browser, tmp_path):
+  good = tmp_path / "whole.png"
+  io.write_png(good, relief(64))
+  cut = tmp_path / "cut.png"
+  cut.write_bytes(good.read_bytes()[:300])
+  _upload(browser, server, cut)
+  message = _wait(lambda: "Error" in _text(browser, app.ELEM["status"])
+                  and _text(browser, app.ELEM["status"]), "the error message")
+  assert "cut.png" in message and server.root.as_posix() not in message
+  with urllib.request.urlopen(server.url, timeout=10) as response:
+    assert response.status == 200
+  _upload(browser, server, good)
+  _wait(lambda: "Restored" in _text(browser, app.ELEM["status"]), "a restore after the error")
+
+
+def test_server_binds_loopback_only(server):
+  assert server.demo.server_name == "127.0.0.1"
+  port = server.demo.server_port
+  others = {info[4][0] for info in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET)}
+  others -= {"127.0.0.1"}
+  others = {a for a in others if not a.startswith("127.")}
+  for address in others:
+    with socket.socket() as s:
+      s.settimeout(2)
+      assert s.connect_ex((address, port)) != 0, f"answers on {address}:{port}"
+
+
+def test_uploads_above_the_size_limit_are_refused(server):
+  boundary = "gdcboundary"
+  body = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"files\"; "
+          f"filename=\"big.png\"\r\nContent-Type: image/png\r\n\r\n").encode()
+  body += b"\0" * (1_200_000) + f"\r\n--{boundary}--\r\n".encode()
+  request = urllib.request.Request(f"{server.url}gradio_api/upload", data=body, method="POST",
+                                   headers={"Content-Type":
+                                            f"multipart/form-data; boundary={boundary}"})
+  with pytest.raises(urllib.error.HTTPError) as refused:
+    urllib.request.urlopen(request, timeout=20)
+  assert refused.value.code == 413
+  assert not list(server.root.rglob("big.png"))
+
+
+@pytest.mark.parametrize("path", ["/etc/passwd", str(Path(__file__).resolve())])
+def test_files_are_served_only_from_the_app_folder(server, path):
+  with pytest.raises(urllib.error.HTTPError) as refused:
+    urllib.request.urlopen(f"{server.url}gradio_api/file={path}", timeout=10)
+  assert refused.value.code in (403, 404)
+
+
+def test_gdc_app_is_a_subcommand_of_the_cli():
+  from gdc_jax import cli  # pylint: disable=g-import-not-at-top
+
+  args = cli.build_parser().parse_args(["app", "--port", "7999"])
+  assert args.func is app.main and args.port == 7999 and args.host == "127.0.0.1"

@@ -1,0 +1,177 @@
+"""Any bit depth (issue 14): detection, b-bit quantization, window offsets, 16-bit in and out."""
+
+import jax
+import numpy as np
+import pytest
+from PIL import Image
+
+import gdc_jax
+from gdc_jax import checkpoint
+from gdc_jax import cli
+from gdc_jax import inference
+from gdc_jax import io
+from gdc_jax import metrics
+from gdc_jax import models
+from gdc_jax import quantize
+
+TINY = models.ModelConfig(width=8, depth=2)
+
+
+def _surface(shape=(48, 48), seed=0):
+  """A smooth relief in 8-bit-scale gray levels (float, 0..255)."""
+  y, x = np.mgrid[:shape[0], :shape[1]] / max(shape)
+  h = 0.5 + 0.3 * np.sin(3.0 * x + seed) * np.cos(2.0 * y) + 0.15 * x
+  return (255.0 * np.clip(h, 0, 1)).astype(np.float64)
+
+
+def _shifted(levels, bits):
+  return (np.asarray(levels, np.int64) << (16 - bits)).astype(np.uint16)
+
+
+def _scaled(levels, bits):
+  return np.round(np.asarray(levels) * 65535 / (2**bits - 1)).astype(np.uint16)
+
+
+@pytest.mark.parametrize("bits", [2, 6, 8, 10, 12, 16])
+def test_detect_bits_from_the_levels_used(bits):
+  rng = np.random.default_rng(bits)
+  full = rng.integers(0, 2**bits, (32, 32))
+  assert io.detect_bits(_shifted(full, bits)) == bits  # b bits in the high bits
+  assert io.detect_bits(_scaled(full, bits)) == bits  # b bits stretched to 0..65535
+  # A map that uses few, consecutive levels in the middle of the range.
+  few = 2**(bits - 1) + rng.integers(0, min(4, 2**(bits - 1)), (32, 32))
+  few[0, :2] = 2**(bits - 1), 2**(bits - 1) + 1
+  assert io.detect_bits(_shifted(few, bits)) == bits
+  if bits < 16:
+    assert io.detect_bits(_scaled(few, bits)) == bits
+
+
+def test_detect_depth_gives_step_and_offset():
+  depth = io.detect_depth(_shifted([[3, 5], [7, 700]], 10) + 5)
+  assert depth == io.BitDepth(10, 16, 64.0, 5.0)
+  assert io.detect_depth(np.full((4, 4), 9, np.uint16)) == io.BitDepth(16, 16, 1.0, 0.0)  # flat
+  assert io.detect_bits(np.arange(256, dtype=np.uint8).reshape(16, 16)) == 8
+
+
+def test_quantize_bits_is_scale_invariant():
+  h = _surface()
+  np.testing.assert_array_equal(quantize.quantize_bits(h, 8), quantize.quantize(h))
+  for bits in (4, 10, 12):
+    g = quantize.quantize_bits(h, bits)
+    truth = quantize.to_bits_scale(h, bits)
+    assert g.max() <= 2**bits - 1 and np.abs(truth - g).max() <= 0.5
+    np.testing.assert_allclose(quantize.from_bits_scale(truth, bits), h)
+
+
+def test_window_offset_leaves_8bit_windows_alone():
+  assert inference.window_offset(np.array([[0.0, 255.0]])) == 0.0
+  assert inference.window_offset(np.array([[600.0, 700.0]])) == np.round(650.0 - 127.5)
+  assert inference.window_offset(np.array([[-7.0, 900.0]])) == np.round(446.5 - 127.5)
+
+
+def _perturbed(seed=0, scale=0.1):
+  """Tiny params with a non-zero output layer (init_params starts it at 0: Φ = 0)."""
+  params = models.init_params(models.make_model(TINY), jax.random.key(seed), patch=8)
+  rng = np.random.default_rng(seed)
+  return jax.tree_util.tree_map(lambda x: x + scale * rng.standard_normal(x.shape, np.float32),
+                                params)
+
+
+@pytest.fixture(scope="module")
+def tiny_params():
+  return _perturbed()
+
+
+def test_whole_level_shifts_of_deep_windows_shift_the_result(tiny_params):
+  """Outside [0, 255], the network sees each window minus its whole-level offset: so adding
+  256·m levels adds exactly 256·m to ĥ, for any window layout (the offsets move with it)."""
+  levels = quantize.quantize_bits(_surface((40, 40)), 10)
+  base = inference.restore(levels, tiny_params, TINY, bits=10, tile=24)
+  shifted = inference.restore(levels + 2048.0, tiny_params, TINY, bits=12, tile=24)
+  np.testing.assert_allclose(shifted - 2048.0, base, atol=1e-3)
+  assert np.abs(base - levels).max() > 0.05  # the network does something
+  assert np.all(np.round(base) == levels)  # the consistency clip holds at b bits
+
+
+def test_restore_api_takes_bits_and_16bit_container_values(tmp_path):
+  model = gdc_jax.Model(*_tiny_model(tmp_path), tmp_path)
+  levels = quantize.quantize_bits(_surface((32, 32)), 10).astype(np.uint16)
+  by_levels = gdc_jax.restore(levels, model=model, bits=10)
+  container = gdc_jax.restore(_shifted(levels, 10), model=model)  # step 64 detected
+  np.testing.assert_allclose(container / 64.0, by_levels, atol=1e-3)
+  with pytest.raises(ValueError, match="outside the 6-bit range"):
+    gdc_jax.restore(levels, model=model, bits=6)
+  with pytest.raises(ValueError, match="does not apply"):
+    gdc_jax.restore(levels.astype(np.uint8), model=model, bits=6, jpeg=True)
+
+
+def _tiny_model(tmp_path):
+  path = tmp_path / "tiny"
+  if not path.exists():
+    checkpoint.save_model(path, _perturbed(1), TINY)
+  params, config, metadata = checkpoint.load_model(path)
+  return params, config, metadata
+
+
+def test_16bit_png_output_round_trips_at_full_precision(tmp_path):
+  heights = np.random.default_rng(0).uniform(0, 255, (9, 11)).astype(np.float32)
+  io.write_height(tmp_path / "h.png", heights)
+  back = io.read_height(tmp_path / "h.png")
+  assert np.abs(back - heights).max() <= 0.5 / io.LEVELS_PER_16BIT + 1e-5
+  assert io.read_raster(tmp_path / "h.png").dtype == np.uint16
+
+
+def test_6bit_relief_in_a_16bit_png_restores_better_than_its_input(tmp_path, capsys):
+  """The shipped model through the CLI: detected 6-bit data, restored, written as 16-bit PNG."""
+  surface = _surface((48, 48))
+  levels = quantize.quantize_bits(surface, 6)
+  src = tmp_path / "six.png"
+  Image.fromarray(_shifted(levels, 6)).save(src)
+  assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
+  assert "holds 6-bit data (all values multiples of 1024)" in capsys.readouterr().err
+  raw = io.read_raster(tmp_path / "out.png")
+  assert raw.dtype == np.uint16
+  restored = raw / 1024.0  # back in 6-bit levels; 16-bit output keeps 10 more bits
+  truth = quantize.to_bits_scale(surface, 6)
+  assert np.all(np.abs(restored - levels) <= 0.5 + 1 / 1024)
+  assert metrics.psnr(restored, truth, peak=63) > metrics.psnr(levels, truth, peak=63) + 1.0
+
+
+def test_10bit_relief_in_a_16bit_png(tmp_path, capsys):
+  """10-bit data: restored better than its input by the bit-depth model where it is shipped;
+  with the 8-bit model only, written through at full precision (it would lose dB)."""
+  surface = _surface((48, 48))
+  levels = quantize.quantize_bits(surface, 10)
+  src = tmp_path / "ten.png"
+  Image.fromarray(_shifted(levels, 10)).save(src)
+  assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
+  err = capsys.readouterr().err
+  restored = io.read_raster(tmp_path / "out.png") / 64.0
+  truth = quantize.to_bits_scale(surface, 10)
+  if "bitdepth" in gdc_jax.SHIPPED_MODELS:
+    assert metrics.psnr(restored, truth, peak=1023) > metrics.psnr(levels, truth, peak=1023)
+  else:
+    assert "writing it through at full precision" in err
+    np.testing.assert_array_equal(restored, levels)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--bits", "17"], "--bits 17: the effective bits of an image lie in 1..16"),
+    (["--bits", "0"], "--bits 0: the effective bits"),
+    (["--bits", "9"], "--bits 9 is outside 1..8, the depth of this 8-bit image"),
+])
+def test_bad_bits_is_one_line_and_writes_nothing(tmp_path, capsys, argv, message):
+  src = tmp_path / "g.png"
+  Image.fromarray(np.full((8, 8), 100, np.uint8)).save(src)
+  assert cli.main(["restore", str(src), "-o", str(tmp_path / "o.png")] + argv) == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert len(err) == 1 and message in err[0]
+  assert not (tmp_path / "o.png").exists()
+
+
+def test_jpeg_with_bits_other_than_8_is_an_error(tmp_path, capsys):
+  src = tmp_path / "g.jpg"
+  Image.fromarray(np.full((8, 8), 100, np.uint8)).save(src, format="JPEG")
+  assert cli.main(["restore", str(src), "-o", str(tmp_path / "o.png"), "--bits", "6"]) == 1
+  assert "does not apply to a JPEG" in capsys.readouterr().err
+  assert not (tmp_path / "o.png").exists()
