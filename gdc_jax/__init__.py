@@ -27,13 +27,20 @@ import os
 from pathlib import Path
 from typing import Any, NamedTuple
 
-__all__ = ["Model", "SHIPPED_MODELS", "load_model", "restore", "shipped_model_dir"]
+__all__ = ["MAX_MODEL_BITS", "Model", "SHIPPED_MODELS", "load_model", "model_dir", "restore",
+           "shipped_model_dir"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 # Names of the weights shipped in gdc_jax/weights/<name>/: "default" (8-bit rounding) and
 # "jpeg" (decoded 8-bit JPEG, experiments/configs/jpeg.py; its README has how and how well).
 SHIPPED_MODELS = ("default", "jpeg")
+# Deepest data the shipped models restore: at 10 and 12 bits the 8-bit model loses 2.5 and
+# 5.4 dB against its input (README, "Bit depth and JPEG"), so `gdc restore` and the page
+# write deeper data through.
+MAX_MODEL_BITS = 8
+# Default relief-mesh simplification bound of `gdc restore --mesh` and the page, gray levels (× z-scale).
+DEFAULT_MESH_MAX_ERROR_LEVELS = 0.1
 
 
 class Model(NamedTuple):
@@ -52,7 +59,8 @@ def shipped_model_dir(name: str) -> Path:
   return WEIGHTS_DIR / name
 
 
-def _model_dir(name_or_path: str | os.PathLike) -> Path:
+def model_dir(name_or_path: str | os.PathLike) -> Path:
+  """The folder of shipped weights by name, or an existing model directory / workdir by path."""
   if isinstance(name_or_path, str) and name_or_path in SHIPPED_MODELS:
     return shipped_model_dir(name_or_path)
   path = Path(name_or_path)
@@ -79,7 +87,7 @@ def load_model(name_or_path: str | os.PathLike = "default") -> Model:
     ValueError / FileNotFoundError: an unknown name or a missing path.
     gdc_jax.checkpoint.CheckpointError: not a model directory, or unreadable.
   """
-  return _load_cached(str(_model_dir(name_or_path)))
+  return _load_cached(str(model_dir(name_or_path)))
 
 
 def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None = None,

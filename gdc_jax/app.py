@@ -48,8 +48,6 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 7860
 DEFAULT_MAX_UPLOAD_MB = 64
 DEFAULT_MAX_PIXELS = 4096 * 4096  # a page restores on the server's CPU: well below io's limit
-MAX_MODEL_BITS = 8  # deeper data is written through, as `gdc restore` does (cli.MAX_MODEL_BITS)
-DEFAULT_MAX_ERROR_LEVELS = 0.1  # STL simplification, gray levels (x z-scale), as `gdc restore`
 CROP_SIDE = 96  # pixels of the zoomed crop, before enlarging
 CROP_DISPLAY = 384  # about this many screen pixels per crop side (nearest-neighbour enlargement)
 WRITING = "Writing the files…"  # status while on_files runs
@@ -125,12 +123,12 @@ def written_through(upload: Upload) -> str | None:
   """Why the upload's heights are written through unrestored, or None (restored).
 
   Data above 8-bit precision that io does not quantize (passthrough), and
-  data deeper than MAX_MODEL_BITS (the shipped models make it worse), as
+  data deeper than gdc_jax.MAX_MODEL_BITS (the shipped models make it worse), as
   `gdc restore` does.
   """
   if upload.gray.passthrough:
     return "above 8-bit precision"
-  if upload.gray.bits > MAX_MODEL_BITS:
+  if upload.gray.bits > gdc_jax.MAX_MODEL_BITS:
     return (f"{upload.gray.bits}-bit data: the shipped models are trained on 8-bit steps and "
             "would make it worse")
   return None
@@ -207,12 +205,12 @@ def write_stl(path: Path, restored: np.ndarray, *, z_scale: float = 1.0, base: f
               max_error: float | None = None) -> Path:
   """A closed, simplified relief solid of the heights (gdc_jax.relief) as STL.
 
-  max_error: mesh z units (gray levels × z_scale); None: DEFAULT_MAX_ERROR_LEVELS × z_scale.
+  max_error: mesh z units (gray levels × z_scale); None: gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS × z_scale.
   """
   from gdc_jax import relief  # pylint: disable=g-import-not-at-top
 
   if max_error is None:
-    max_error = DEFAULT_MAX_ERROR_LEVELS * z_scale
+    max_error = gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS * z_scale
   lowest = float(np.min(restored))
   if base + z_scale * lowest <= 0:
     raise ValueError(f"base {base:g} leaves no solid under the lowest point "
@@ -342,7 +340,7 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
           z_scale = gr.Number(1.0, minimum=0.001, label="z-scale (mesh units per gray level)")
           base = gr.Number(10.0, minimum=0, label="Base thickness (mesh units)")
           max_error = gr.Number(None, minimum=0, label="Max error (mesh z units; empty: "
-                                f"{DEFAULT_MAX_ERROR_LEVELS:g} × z-scale, 0: full grid)")
+                                f"{gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS:g} × z-scale, 0: full grid)")
       with gr.Column(scale=2, min_width=300):
         slider = gr.ImageSlider(label="Lit: 8-bit input | restored", type="numpy",
                                 format="png", elem_id=ELEM["slider"], interactive=False)

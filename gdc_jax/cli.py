@@ -37,7 +37,7 @@ read at its effective bit depth b, detected from the levels it uses
 (io.detect_depth) or given by --bits N: b <= 8 is restored in b-bit levels
 and written back in the file's full scale (16-bit PNG at full precision);
 b of 9..15 is written through at full precision with a warning (the shipped
-model makes such data worse, MAX_MODEL_BITS) unless --checkpoint names
+model makes such data worse, gdc_jax.MAX_MODEL_BITS) unless --checkpoint names
 another model; data using all 16 bits, or float data with more than 256
 levels, is written through unchanged unless --force (then it is rounded to 8
 bits and restored). JPEG files are restored by the JPEG model (--model
@@ -85,13 +85,9 @@ from gdc_jax import io
 
 PROG = "gdc"
 DEFAULT_MODEL = "default"  # a name of gdc_jax.SHIPPED_MODELS, or a model directory (tests)
-# Deepest data the shipped models restore: at 10 and 12 bits the 8-bit model loses 2.5 and
-# 5.4 dB against its input (README, "Bit depth and JPEG"), so deeper data is written through.
-MAX_MODEL_BITS = 8
 MODEL_CHOICES = ("auto", "default", "jpeg")
 OUTPUT_FORMATS = ("png", "exr", "tif", "npy")  # of folder outputs: a batch, frames
 MESH_FORMATS = tuple(ext[1:] for ext in io.MESH_EXTENSIONS)
-DEFAULT_MAX_ERROR_LEVELS = 0.1  # mesh simplification bound, gray levels (x --z-scale)
 TRAIN_HINT = ("train one with `python -m experiments.train --config experiments/configs/tiny.py "
               "--workdir runs/tiny` and pass --checkpoint runs/tiny")
 MAX_SUBDIVIDE = 8  # x4 faces per step: 65536 x the base mesh at most
@@ -250,8 +246,8 @@ def _check_relief_base(source, lowest: float, args) -> None:
 
 
 def max_error(args) -> float:
-  """--max-error in mesh z units; by default DEFAULT_MAX_ERROR_LEVELS gray levels × --z-scale."""
-  return DEFAULT_MAX_ERROR_LEVELS * args.z_scale if args.max_error is None else args.max_error
+  """--max-error in mesh z units; by default gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS × --z-scale."""
+  return gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS * args.z_scale if args.max_error is None else args.max_error
 
 
 def write_relief(path, height, args, *, name=None) -> None:
@@ -417,7 +413,7 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
                    f"minimum {inference.MIN_SIDE}x{inference.MIN_SIDE}")
   first = gray_inputs[0]
   passthrough = first.passthrough
-  if not passthrough and first.bits > MAX_MODEL_BITS and args.checkpoint is None:
+  if not passthrough and first.bits > gdc_jax.MAX_MODEL_BITS and args.checkpoint is None:
     warn(f"{source}: {first.bits}-bit data: the shipped models are trained on steps of 8-bit "
          "data and make deeper data worse (README, 'Bit depth and JPEG'); writing it "
          "through at full precision (--checkpoint DIR restores it with another model)")
@@ -676,7 +672,7 @@ def _add_mesh_options(parser) -> None:
   group.add_argument("--max-error", type=_number(0), default=None,
                      help="largest vertical deviation of the mesh from the heights at any pixel, "
                           "in mesh z units (gray levels x --z-scale), >= 0; 0 keeps the full "
-                          f"grid (default {DEFAULT_MAX_ERROR_LEVELS:g} x --z-scale)")
+                          f"grid (default {gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS:g} x --z-scale)")
   group.add_argument("--surface-only", action="store_true",
                      help="only the top surface, not a closed solid")
 

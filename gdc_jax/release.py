@@ -37,6 +37,7 @@ from typing import Any
 
 import ml_collections
 
+import gdc_jax
 from gdc_jax import checkpoint
 from gdc_jax import data
 from gdc_jax import evaluation
@@ -52,10 +53,11 @@ EXPORTED_FILES = ("config.json", "metrics.jsonl")
 EXPORTED_MARKER = "EXPORTED"
 
 
-def _parts_with(dataset_dir: Path, split: str) -> set[str]:
-  """The parts of a combined dataset with samples in `split` ('' for a one-part dataset)."""
+def _parts_with(dataset_dir: Path, splits: tuple[str, ...]) -> list[set[str]]:
+  """Per split, the parts of a combined dataset with samples in it ('' for a one-part dataset)."""
   manifest = data.load_manifest(dataset_dir, check_files=False)
-  return {s.id.split("/", 1)[0] if "/" in s.id else "" for s in manifest.split(split)}
+  return [{s.id.split("/", 1)[0] if "/" in s.id else "" for s in manifest.split(split)}
+          for split in splits]
 
 
 def _baselines_tuned_on(config, dataset_dir: Path, part: str, workdir: Path,
@@ -73,21 +75,13 @@ def _baselines_tuned_on(config, dataset_dir: Path, part: str, workdir: Path,
   return cache[part]
 
 
-def _init_model_dir(init_from: str) -> Path:
-  """The model folder config.init_from names: shipped weights by name, else a path."""
-  import gdc_jax  # pylint: disable=g-import-not-at-top  (the package's model lookup)
-
-  return gdc_jax.shipped_model_dir(init_from) if init_from in gdc_jax.SHIPPED_MODELS \
-      else Path(init_from)
-
-
 def _models(config, model_dir: Path) -> list[evaluation.Method]:
   """The trained model, its self-ensemble (config.release.ensemble) and its init model."""
   methods = [evaluation.checkpoint_method("gdcnet", model_dir)]
   if config.release.ensemble:
     methods.append(evaluation.checkpoint_method("gdcnet_ensemble", model_dir, ensemble=True))
   if config.init_from:
-    methods.append(evaluation.checkpoint_method("init", _init_model_dir(config.init_from)))
+    methods.append(evaluation.checkpoint_method("init", gdc_jax.model_dir(config.init_from)))
   return methods
 
 
@@ -99,7 +93,7 @@ def evaluate_model(config: ml_collections.ConfigDict, model_dir: Path | None, da
   their results are kept in <workdir>/baseline_cache for the real run.
   """
   rel = config.release
-  tested, tunable = _parts_with(dataset_dir, "test"), _parts_with(dataset_dir, "val")
+  tested, tunable = _parts_with(dataset_dir, ("test", "val"))
   tuned, models = {}, _models(config, model_dir) if model_dir is not None else []
   sets = []
   for part, tuning, max_images in rel.test_sets:
