@@ -12,6 +12,11 @@
       --checkpoint normal=runs/tiny --baselines tv,nlm,bm3d,box \
       --tune_dataset runs/tiny/dataset --out_dir runs/eval_heightmaps
 
+  # The same under another test condition (gdc_jax.evaluation.degrade): 10-bit
+  # inputs, or JPEG at quality 75; the baselines are tuned on val inputs of that condition:
+  python -m experiments.evaluate ... --bits 10
+  python -m experiments.evaluate ... --jpeg_quality 75 --checkpoint jpeg=gdc_jax/weights/jpeg
+
 Writes to --out_dir: summary.md/.csv (averages), per_image.md/.csv,
 psnr_histogram.png (the paper's Fig. 7), closeups/*.png (lit renderings) and
 tuned_params.json (the baselines' tuned parameters, reused by later runs on
@@ -29,11 +34,14 @@ from absl import app
 from absl import flags
 from absl import logging
 
+from gdc_jax import baselines
 from gdc_jax import errors
 from gdc_jax import evaluation
 
 _DATASET = flags.DEFINE_string("dataset_dir", None, "A data_gen dataset to test on (with --split).")
 _SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test"], "Split of --dataset_dir.")
+_PART = flags.DEFINE_string("part", None, "Only this part of a combined --dataset_dir (e.g. "
+                            "meshes, meshes_1024), for the test and the tuning images alike.")
 _FOLDER = flags.DEFINE_string("folder", None, "A folder of float height maps to test on instead.")
 _CHECKPOINTS = flags.DEFINE_multi_string(
     "checkpoint", [], "name=path of a model directory or training workdir (repeatable).")
@@ -55,6 +63,11 @@ _ANCHOR = flags.DEFINE_enum("crop_anchor", None, list(evaluation.CROP_ANCHORS),
                             "Crop position (default: top-left for --folder, "
                             "centre of the relief for --dataset_dir).")
 _MAX_IMAGES = flags.DEFINE_integer("max_images", 0, "Use at most this many test images (0: all).")
+_BITS = flags.DEFINE_integer("bits", 8, "Test condition: quantize the surfaces to this many bits "
+                             "(1..16; gdc_jax.evaluation.degrade), tuning images too.")
+_JPEG_QUALITY = flags.DEFINE_integer("jpeg_quality", 0, "Test condition: JPEG the 8-bit inputs "
+                                     "at this quality (1..100; 0: none), tuning images too, "
+                                     "over the wider grids of gdc_jax.baselines.JPEG_GRIDS.")
 _CLOSEUPS = flags.DEFINE_integer("closeups", 4, "Images with lit close-up renderings.")
 _CLOSEUP_PX = flags.DEFINE_integer("closeup_px", 96, "Side of the close-ups in pixels.")
 _TILE = flags.DEFINE_integer("tile", 0, "Inference tile side (0: gdc_jax.inference default).")
@@ -92,8 +105,11 @@ def main(argv):
                                     _MAX_IMAGES.value or None)
   else:
     images = evaluation.load_split(_DATASET.value, _SPLIT.value, crop, _ANCHOR.value or "center",
-                                   _MAX_IMAGES.value or None)
-  logging.info("%d test images", len(images))
+                                   _MAX_IMAGES.value or None, part=_PART.value)
+  condition = {"bits": _BITS.value, "jpeg_quality": _JPEG_QUALITY.value}
+  images = [evaluation.degrade(im, **condition) for im in images]
+  label = evaluation.condition_label(**condition)
+  logging.info("%d test images (%s)", len(images), label)
 
   out_dir = Path(_OUT.value)
   out_dir.mkdir(parents=True, exist_ok=True)
@@ -104,17 +120,20 @@ def main(argv):
       raise app.UsageError("tuning the baselines needs --tune_dataset (a dataset with a val "
                            "split), or --notune for their defaults")
     val_images = evaluation.load_split(tune_dataset, "val", _TUNE_CROP.value or None, "center",
-                                       _TUNE_MAX.value or None)
-    source = f"{Path(tune_dataset).absolute()}:val"
+                                       _TUNE_MAX.value or None, part=_PART.value)
+    val_images = [evaluation.degrade(im, **condition) for im in val_images]
+    source = f"{Path(tune_dataset).absolute()}:{_PART.value or ''}:val:{label}"
   methods = evaluation.baseline_methods(
       _BASELINES.value, tune=_TUNE.value, val_images=val_images, metric=_TUNE_METRIC.value,
-      cache_path=out_dir / evaluation.TUNED_PARAMS_JSON, source=source)
+      cache_path=out_dir / evaluation.TUNED_PARAMS_JSON, source=source,
+      grids=baselines.JPEG_GRIDS if _JPEG_QUALITY.value else None)
   for spec in _CHECKPOINTS.value:
     name, path = evaluation.parse_named_path(spec)
     methods.append(evaluation.checkpoint_method(name, path, tile=_TILE.value or None))
 
-  title = f"{_FOLDER.value or f'{_DATASET.value} ({_SPLIT.value})'}" + (
-      f", {crop}² crops" if crop else "")
+  part = f" part {_PART.value}" if _PART.value else ""
+  title = f"{_FOLDER.value or f'{_DATASET.value} ({_SPLIT.value}{part})'}" + (
+      f", {crop}² crops" if crop else "") + f", {label} inputs"
   report = evaluation.run(images, methods, out_dir, num_closeups=_CLOSEUPS.value,
                           closeup_px=_CLOSEUP_PX.value, title=title, progress=True)
   print(evaluation.summary_markdown(report["summary"]))

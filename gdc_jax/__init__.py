@@ -8,7 +8,8 @@ The one-call API:
     restored = gdc_jax.restore(decoded, jpeg=True)          # a decoded JPEG: the JPEG model
 
 ``restore`` uses the weights shipped with the package (``model="auto"``:
-"jpeg" for a JPEG input, else "default");
+"jpeg" for a JPEG input, "bitdepth" for levels of more than 8 bits, else
+"default");
 ``load_model(name_or_path)`` loads shipped weights by name or any model
 directory (or training workdir) by path, once per process. Heights are in
 levels in and out (0..255 for 8-bit, 0..2^b − 1 for b bits: the problem is
@@ -27,18 +28,19 @@ import os
 from pathlib import Path
 from typing import Any, NamedTuple
 
-__all__ = ["MAX_MODEL_BITS", "Model", "SHIPPED_MODELS", "load_model", "model_dir", "restore",
-           "shipped_model_dir"]
+__all__ = ["MAX_MODEL_BITS", "Model", "SHIPPED_MODELS", "auto_model", "load_model", "model_dir",
+           "restore", "shipped_model_dir"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
-# Names of the weights shipped in gdc_jax/weights/<name>/: "default" (8-bit rounding) and
-# "jpeg" (decoded 8-bit JPEG, experiments/configs/jpeg.py; its README has how and how well).
-SHIPPED_MODELS = ("default", "jpeg")
-# Deepest data the shipped models restore: at 10 and 12 bits the 8-bit model loses 2.5 and
-# 5.4 dB against its input (README, "Bit depth and JPEG"), so `gdc restore` and the page
-# write deeper data through.
-MAX_MODEL_BITS = 8
+# Names of the weights shipped in gdc_jax/weights/<name>/: "default" (8-bit rounding),
+# "jpeg" (decoded 8-bit JPEG, experiments/configs/jpeg.py) and "bitdepth" (rounding at 9
+# and 10 bits, experiments/configs/bits.py); each README has how and how well.
+SHIPPED_MODELS = ("default", "jpeg", "bitdepth")
+# Deepest data the shipped models restore: "bitdepth" gains at 10 bits but is below 12-bit
+# input (gdc_jax/weights/bitdepth/README.md; the 8-bit model loses 2.5 / 5.4 dB against 10 /
+# 12-bit input), so `gdc restore` and the page write 11..15-bit data through.
+MAX_MODEL_BITS = 10
 # Default relief-mesh simplification bound of `gdc restore --mesh` and the page, gray levels (× z-scale).
 DEFAULT_MESH_MAX_ERROR_LEVELS = 0.1
 
@@ -49,6 +51,13 @@ class Model(NamedTuple):
   config: Any  # gdc_jax.models.ModelConfig
   metadata: dict
   path: Path
+
+
+def auto_model(bits: int = 8, jpeg: bool = False) -> str:
+  """The shipped model that model="auto" picks: "jpeg" for a JPEG, "bitdepth" above 8 bits, else "default"."""
+  if jpeg:
+    return "jpeg"
+  return "bitdepth" if int(bits) > 8 else "default"
 
 
 def shipped_model_dir(name: str) -> Path:
@@ -101,7 +110,8 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
       detected, e.g. 10-bit data as multiples of 64: io.detect_depth), or
       float arrays of whole levels. A trailing channel axis ([H, W, 1]) is
       refused with a hint rather than read as N images.
-    model: "auto" ("jpeg" when `jpeg`, else "default"), a shipped model's
+    model: "auto" (:func:`auto_model`: "jpeg" when `jpeg`, "bitdepth" above 8
+      bits, else "default"), a shipped model's
       name, a model directory / training workdir, or a Model from load_model.
     bits: the bit depth b of gray's levels (a step of 1 in 0..2^b − 1); None:
       8 for uint8 and for floats up to 255, detected for uint16, the bits
@@ -160,7 +170,7 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
     loaded = model
   else:
     if model == "auto":
-      model = "jpeg" if jpeg and "jpeg" in SHIPPED_MODELS else "default"
+      model = auto_model(int(bits), jpeg)
     loaded = load_model(model)
   kwargs = {}
   if tile is not None:

@@ -8,9 +8,13 @@ For each loss of ``config.losses`` GDCNet is trained under the same config
                                     Φ unbounded ("free of rounding error constraints")
 
 (``config.bound_all = True`` bounds all four). Every trained model and the
-classical baselines of ``config.ablation.baselines`` (tuned on the
-validation split of the dataset, never on test images) are then evaluated
-with :mod:`gdc_jax.evaluation` on
+classical baselines are then evaluated with :mod:`gdc_jax.evaluation`,
+either (``config.ablation.release_test_sets``) on the release's test sets,
+one per part of a combined dataset with the baselines of
+``config.release.baselines`` tuned on the val split of that part
+(gdc_jax.release.evaluate_methods; reports in eval/<part>/), or with the
+baselines of ``config.ablation.baselines`` (tuned once on the validation
+split of the dataset, never on test images) on
 
   * the in-domain test set: the dataset's ``test`` split (held-out meshes),
     or ``val`` when the dataset has no test split, and
@@ -130,7 +134,7 @@ def plot_training_curves(path: str | Path, run_dirs: Mapping[str, Path],
       axes[1].plot(steps, [r["psnr_db"] for r in val_rec], marker=".", label=label)
       axes[2].plot(steps, [r["capped_mean_deg"] for r in val_rec], marker=".", label=label)
       input_psnr = val_rec[0]["psnr_db"] - val_rec[0]["psnr_gain_db"]
-  if input_psnr is not None:
+  if input_psnr is not None and np.isfinite(input_psnr):  # inf: a val image the input got exact
     axes[1].axhline(input_psnr, color="k", linestyle="--", linewidth=1, label="8-bit input")
   axes[0].set_yscale("log")
   for ax, title in zip(axes, ("train loss (each its own units)", "val PSNR (dB)",
@@ -278,27 +282,13 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
   training = train_losses(config, workdir, dataset_dir)
   labels = method_labels(config.losses, config.bound_all)
 
-  val_images = evaluation.load_split(dataset_dir, "val", int(ab.tune_crop) or None, "center",
-                                     int(ab.tune_max_images) or None)
-  baseline_methods = evaluation.baseline_methods(
-      list(ab.baselines), tune=True, val_images=val_images, metric=ab.tune_metric,
-      cache_path=workdir / evaluation.TUNED_PARAMS_JSON, source=f"{dataset_dir}:val")
-  tuned = io.read_json(workdir / evaluation.TUNED_PARAMS_JSON) if ab.baselines else {}
-  tuned = {m.name: tuned[m.name] for m in baseline_methods if m.name in tuned}
   model_methods = [evaluation.checkpoint_method(loss, res["best_model"], tile=int(ab.tile) or None)
                    for loss, res in training.items()]
-  methods = baseline_methods + model_methods
-
-  sets, csv_rows = [], []
-  for key, title, images in test_sets(config, dataset_dir):
-    out_dir = workdir / f"eval_{key}"
-    report = evaluation.run(images, methods, out_dir, num_closeups=int(ab.closeups),
-                            closeup_px=int(ab.closeup_px), labels=labels, title=title)
-    closeups = [str(p) for p in report["files"] if Path(p).parent.name == "closeups"]
-    sets.append({"key": key, "title": title, "dir": out_dir.name, "images": len(images),
-                 "summary": report["summary"], "closeups": closeups})
-    for row in report["summary"]:
-      csv_rows.append({"test_set": key, "label": labels.get(row["method"], row["method"]), **row})
+  if ab.get("release_test_sets", False):
+    sets, csv_rows, tuned = evaluate_release_sets(config, model_methods, dataset_dir, workdir, labels)
+  else:
+    sets, csv_rows, tuned = _evaluate_one_tuning(config, model_methods, dataset_dir, workdir,
+                                                 labels)
 
   plot_training_curves(workdir / "training_curves.png",
                        {loss: Path(res["workdir"]) for loss, res in training.items()}, labels)
@@ -319,6 +309,61 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
              "dataset_dir": str(dataset_dir)}
   io.write_json(workdir / "results.json", _jsonable(results))
   return results
+
+
+def _set_rows(key: str, summary, labels) -> list[dict[str, Any]]:
+  """ablation.csv rows of one test set."""
+  return [{"test_set": key, "label": labels.get(row["method"], row["method"]), **row}
+          for row in summary]
+
+
+def _closeups(report) -> list[str]:
+  """The lit close-up files of an evaluation report."""
+  return [str(p) for p in report["files"] if Path(p).parent.name == "closeups"]
+
+
+def _evaluate_one_tuning(config, model_methods, dataset_dir: Path, workdir: Path, labels):
+  """(sets, csv rows, tuned): baselines tuned once on val; the in-domain and out-of-domain sets."""
+  ab = config.ablation
+  val_images = evaluation.load_split(dataset_dir, "val", int(ab.tune_crop) or None, "center",
+                                     int(ab.tune_max_images) or None)
+  baseline_methods = evaluation.baseline_methods(
+      list(ab.baselines), tune=True, val_images=val_images, metric=ab.tune_metric,
+      cache_path=workdir / evaluation.TUNED_PARAMS_JSON, source=f"{dataset_dir}:val")
+  tuned = io.read_json(workdir / evaluation.TUNED_PARAMS_JSON) if ab.baselines else {}
+  tuned = {m.name: tuned[m.name] for m in baseline_methods if m.name in tuned}
+  methods = baseline_methods + model_methods
+  sets, csv_rows = [], []
+  for key, title, images in test_sets(config, dataset_dir):
+    out_dir = workdir / f"eval_{key}"
+    report = evaluation.run(images, methods, out_dir, num_closeups=int(ab.closeups),
+                            closeup_px=int(ab.closeup_px), labels=labels, title=title)
+    sets.append({"key": key, "title": title, "dir": out_dir.name, "images": len(images),
+                 "summary": report["summary"], "closeups": _closeups(report)})
+    csv_rows += _set_rows(key, report["summary"], labels)
+  return sets, csv_rows, tuned
+
+
+def evaluate_release_sets(config, model_methods, dataset_dir: Path, workdir: Path, labels):
+  """(sets, csv rows, tuned) on the release's test sets (config.release.test_sets, one per part).
+
+  Baselines are tuned on the val split of each set's part and their outputs
+  cached as the release does (gdc_jax.release.evaluate_methods:
+  <workdir>/tuned_<part>.json and baseline_cache/), so a release workdir's
+  tunings and outputs can be reused.
+  """
+  from gdc_jax import release  # pylint: disable=g-import-not-at-top
+
+  ood = resolve_ood_dir(config.ablation.ood_dir)
+  reports, results = release.evaluate_methods(config, model_methods, dataset_dir, workdir,
+                                              workdir / "eval", ood, labels)
+  sets, csv_rows = [], []
+  for key, report in reports.items():
+    sets.append({"key": key, "title": results[key]["title"], "dir": f"eval/{key}",
+                 "images": results[key]["images"], "summary": report["summary"],
+                 "closeups": _closeups(report)})
+    csv_rows += _set_rows(key, report["summary"], labels)
+  return sets, csv_rows, release.tuned_params(workdir)
 
 
 def _jsonable(value):

@@ -123,14 +123,14 @@ def written_through(upload: Upload) -> str | None:
   """Why the upload's heights are written through unrestored, or None (restored).
 
   Data above 8-bit precision that io does not quantize (passthrough), and
-  data deeper than gdc_jax.MAX_MODEL_BITS (the shipped models make it worse), as
+  data deeper than gdc_jax.MAX_MODEL_BITS (deeper than the shipped models are trained for), as
   `gdc restore` does.
   """
   if upload.gray.passthrough:
     return "above 8-bit precision"
   if upload.gray.bits > gdc_jax.MAX_MODEL_BITS:
-    return (f"{upload.gray.bits}-bit data: the shipped models are trained on 8-bit steps and "
-            "would make it worse")
+    return (f"{upload.gray.bits}-bit data: the shipped models are trained on steps of up to "
+            f"{gdc_jax.MAX_MODEL_BITS}-bit data")
   return None
 
 

@@ -497,6 +497,16 @@ class Baseline:
             for values in itertools.product(*(self.grid[k] for k in keys))]
 
 
+# Grids for JPEG'd 8-bit inputs (evaluation.tune_baselines(grids=...)): their errors are
+# gray levels, not a rounding residual (|h − JPEG| at q60: median 0.68, 99th percentile 7
+# levels, gdc_jax.jpeg), so the noise-level parameters reach well past the 8-bit grids'.
+JPEG_GRIDS: dict[str, dict[str, tuple[Any, ...]]] = {
+    "nlm": {"h_gray": (1.0, 2.0, 3.0, 5.0, 8.0), "patch_size": (5, 7)},
+    "bm3d": {"sigma_gray": (0.6, 1.0, 1.5, 2.5, 4.0)},
+    "gaussian": {"sigma_px": (0.5, 1.0, 1.5, 2.0, 3.0)},
+    "tv": {"weight_gray": (0.5, 1.0, 2.0, 4.0)},
+}
+
 BASELINES: dict[str, Baseline] = {
     b.name: b for b in (
         Baseline("8bit", identity, {}, {}, "the 8-bit input, ĥ = h_g"),

@@ -34,14 +34,14 @@ Input policy of `restore` (see :func:`gdc_jax.io.read_gray_input`): 8-bit
 gray is restored; RGB with three equal channels is read as gray (warning),
 other RGB is refused; an alpha channel is the validity mask. 16-bit data is
 read at its effective bit depth b, detected from the levels it uses
-(io.detect_depth) or given by --bits N: b <= 8 is restored in b-bit levels
-and written back in the file's full scale (16-bit PNG at full precision);
-b of 9..15 is written through at full precision with a warning (the shipped
-model makes such data worse, gdc_jax.MAX_MODEL_BITS) unless --checkpoint names
-another model; data using all 16 bits, or float data with more than 256
+(io.detect_depth) or given by --bits N: b <= 10 is restored in b-bit levels
+(--model auto: the bit-depth model above 8 bits) and written back in the
+file's full scale (16-bit PNG at full precision); b of 11..15 is written
+through at full precision with a warning (deeper than the shipped models are
+trained for, gdc_jax.MAX_MODEL_BITS) unless --checkpoint names another model; data using all 16 bits, or float data with more than 256
 levels, is written through unchanged unless --force (then it is rounded to 8
 bits and restored). JPEG files are restored by the JPEG model (--model
-auto; --model default|jpeg overrides); a 12-bit or CMYK JPEG, or --bits
+auto; --model default|jpeg|bitdepth overrides); a 12-bit or CMYK JPEG, or --bits
 other than 8 for a JPEG, is refused. --bits outside 1..the container's depth
 is an error before anything is written.
 
@@ -85,7 +85,7 @@ from gdc_jax import io
 
 PROG = "gdc"
 DEFAULT_MODEL = "default"  # a name of gdc_jax.SHIPPED_MODELS, or a model directory (tests)
-MODEL_CHOICES = ("auto", "default", "jpeg")
+MODEL_CHOICES = ("auto", "default", "jpeg", "bitdepth")
 OUTPUT_FORMATS = ("png", "exr", "tif", "npy")  # of folder outputs: a batch, frames
 MESH_FORMATS = tuple(ext[1:] for ext in io.MESH_EXTENSIONS)
 TRAIN_HINT = ("train one with `python -m experiments.train --config experiments/configs/tiny.py "
@@ -137,12 +137,11 @@ def read_finite_height(path: str | os.PathLike, units: str | None = None) -> np.
   return height
 
 
-def model_name(choice: str, jpeg: bool) -> str:
-  """The shipped model of --model for one input: 'auto' is 'jpeg' for a JPEG input, else DEFAULT_MODEL."""
+def model_name(choice: str, jpeg: bool, bits: int = 8) -> str:
+  """The shipped model of --model for one input: 'auto' is gdc_jax.auto_model (DEFAULT_MODEL if replaced)."""
   if choice != "auto":
     return choice
-  return "jpeg" if jpeg and "jpeg" in gdc_jax.SHIPPED_MODELS and DEFAULT_MODEL == "default" \
-      else DEFAULT_MODEL
+  return gdc_jax.auto_model(bits, jpeg) if DEFAULT_MODEL == "default" else DEFAULT_MODEL
 
 
 def load_checkpoint(path: str | None, name: str | None = None):
@@ -414,8 +413,8 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
   first = gray_inputs[0]
   passthrough = first.passthrough
   if not passthrough and first.bits > gdc_jax.MAX_MODEL_BITS and args.checkpoint is None:
-    warn(f"{source}: {first.bits}-bit data: the shipped models are trained on steps of 8-bit "
-         "data and make deeper data worse (README, 'Bit depth and JPEG'); writing it "
+    warn(f"{source}: {first.bits}-bit data: the shipped models are trained on steps of up to "
+         f"{gdc_jax.MAX_MODEL_BITS}-bit data (README, 'Bit depth and JPEG'); writing it "
          "through at full precision (--checkpoint DIR restores it with another model)")
     passthrough = True
   levels = np.stack([g.levels for g in gray_inputs])
@@ -428,7 +427,7 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
     """Every frame's heights in full-scale gray levels (what write_height takes)."""
     if passthrough:
       return first.to_gray(levels)
-    params, config = load_checkpoint(args.checkpoint, model_name(args.model, first.jpeg))
+    params, config = load_checkpoint(args.checkpoint, model_name(args.model, first.jpeg, first.bits))
     masks = [g.mask for g in gray_inputs]
     mask = None if all(m is None for m in masks) else np.stack(
         [np.ones(shape, bool) if m is None else m for m in masks])
@@ -733,8 +732,9 @@ def build_parser() -> argparse.ArgumentParser:
                  help="effective bits of the input's levels, 1..its container depth (default: "
                       "8 for 8-bit files, detected from the levels used for 16-bit ones)")
   p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
-                 help="shipped weights: 'jpeg' for JPEG inputs and 'default' otherwise (auto, "
-                      "the default), or one of them for every input; --checkpoint overrides")
+                 help="shipped weights: 'jpeg' for JPEG inputs, 'bitdepth' for 9..10-bit data and "
+                      "'default' otherwise (auto, the default), or one of them for every input; "
+                      "--checkpoint overrides")
   p.add_argument("--max-pixels", type=_number(1, integer=True), default=io.DEFAULT_MAX_PIXELS,
                  help="refuse larger images (decompression bombs; default %(default)s)")
   p.add_argument("--tile", type=_number(1, integer=True),

@@ -16,6 +16,12 @@ Optionally each is cropped to `crop` × `crop` (top-left, as the table of
 METHOD.md, or centred on the mask's centroid) after the mapping, so a crop
 keeps the slopes it has in the full map.
 
+A *test condition* (:func:`degrade`) replaces the 8-bit input by another one
+of the same surface: b-bit levels (truth and input in units of the b-bit
+step, the method told `bits=b`) or the decoded JPEG of the 8-bit levels at
+quality q. Every condition is measured in 8-bit gray levels (ĥ·255/(2^b − 1)
+against h_o), so its numbers compare with the 8-bit ones.
+
 A *method* maps (h_g, mask) to ĥ: a trained checkpoint
 (:func:`checkpoint_method`, tiled inference) or a classical baseline
 (:func:`baseline_method`) whose parameters are tuned on the VALIDATION split
@@ -83,7 +89,12 @@ MIN_VALID_PIXELS = 4
 
 @dataclasses.dataclass(frozen=True)
 class TestImage:
-  """Name, truth h_o and 8-bit h_g (float32 [H, W], gray levels), mask bool [H, W]."""
+  """Name, truth h_o and input h_g (float32 [H, W]), mask bool [H, W], and the test condition.
+
+  The condition (:func:`degrade`): `bits` b, with truth and input in units
+  of the b-bit step (levels 0..2^b − 1; 8: gray levels), and `jpeg_quality`
+  q (0: none), with the input the decoded JPEG of the 8-bit levels.
+  """
 
   __test__ = False  # not a pytest class
 
@@ -91,6 +102,53 @@ class TestImage:
   truth: np.ndarray
   gray: np.ndarray
   mask: np.ndarray
+  bits: int = 8
+  jpeg_quality: int = 0
+
+  def in_gray_levels(self, levels: np.ndarray) -> np.ndarray:
+    """Heights in the input's levels → 8-bit gray levels, ·255/(2^b − 1) (as is at 8 bits)."""
+    if self.bits == 8:
+      return levels
+    return np.asarray(quantize.from_bits_scale(np.asarray(levels, np.float64), self.bits),
+                      np.float32)
+
+
+def condition_label(bits: int = 8, jpeg_quality: int = 0) -> str:
+  """'8-bit', '10-bit', '8-bit JPEG q75': the test condition in words."""
+  return f"{bits}-bit" + (f" JPEG q{jpeg_quality}" if jpeg_quality else "")
+
+
+def degrade(image: TestImage, bits: int = 8, jpeg_quality: int = 0) -> TestImage:
+  """The same surface under another test condition: b-bit levels, or JPEG at quality q.
+
+    bits b:     truth_b = h_o·(2^b − 1)/255, h_g = clip(round(truth_b), 0, 2^b − 1)
+                (gdc_jax.quantize.quantize_bits: units of the b-bit step)
+    JPEG q:     h_g = D(E_q(round(h_o))) (gdc_jax.jpeg.degrade; 8 bits only)
+
+  `image` must be an 8-bit image without JPEG (as the loaders make them).
+  Metrics are then taken in 8-bit gray levels (:func:`evaluate`), so PSNRs
+  and normal errors of every condition compare on the same surface.
+  """
+  if image.bits != 8 or image.jpeg_quality:
+    raise ValueError(f"{image.name}: already degraded to "
+                     f"{condition_label(image.bits, image.jpeg_quality)}; degrade an 8-bit image")
+  bits, jpeg_quality = int(bits), int(jpeg_quality)
+  if not 1 <= bits <= 16:
+    raise ValueError(f"bits = {bits}: use 1..16")
+  if jpeg_quality:
+    if bits != 8:
+      raise ValueError(f"bits = {bits} with jpeg_quality = {jpeg_quality}: JPEG is 8-bit")
+    if not 1 <= jpeg_quality <= 100:
+      raise ValueError(f"jpeg_quality = {jpeg_quality}: use 1..100 (0: no JPEG)")
+    from gdc_jax import jpeg  # pylint: disable=g-import-not-at-top  (Pillow)
+    return dataclasses.replace(image, gray=jpeg.degrade(image.truth, jpeg_quality),
+                               jpeg_quality=jpeg_quality)
+  if bits == 8:
+    return image
+  truth = np.asarray(quantize.to_bits_scale(image.truth.astype(np.float64), bits))
+  gray = np.asarray(quantize.quantize(truth, bits))
+  return dataclasses.replace(image, truth=truth.astype(np.float32),
+                             gray=gray.astype(np.float32), bits=bits)
 
 
 def normalize_height(height) -> tuple[np.ndarray, np.ndarray]:
@@ -248,12 +306,15 @@ def split_exists(dataset_dir: str | os.PathLike, split: str) -> bool:
 # Methods
 
 
-RestoreFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+RestoreFn = Callable[..., np.ndarray]  # (h_g, mask[, bits=b]) -> ĥ
 
 
 @dataclasses.dataclass(frozen=True)
 class Method:
   """A restoration method: restore(h_g [H, W], mask [H, W] bool) -> ĥ float32 [H, W].
+
+  Deeper test images (:func:`degrade`, bits b ≠ 8) call restore(h_g, mask,
+  bits=b) with h_g in b-bit levels, and ĥ is expected in the same levels.
 
   jitted: the method compiles per input shape, so :func:`evaluate` runs it
   once on the first image before timing. info: what it is (params, path),
@@ -293,8 +354,9 @@ def checkpoint_method(name: str, path: str | os.PathLike, tile: int | None = Non
   if batch_size:
     kwargs["batch_size"] = int(batch_size)
 
-  def restore(gray, mask):
-    return np.asarray(inference.restore(gray, params, config, mask=mask, **kwargs), np.float32)
+  def restore(gray, mask, bits=8):
+    return np.asarray(inference.restore(gray, params, config, mask=mask, bits=bits, **kwargs),
+                      np.float32)
 
   info = {"checkpoint": str(path), "width": config.width, "depth": config.depth,
           "architecture": config.architecture, "bounded": config.bounded, "ensemble": ensemble,
@@ -307,7 +369,7 @@ def baseline_method(name: str, params: Mapping[str, Any] | None = None) -> Metho
   baseline = baselines.get_baseline(name)
   params = dict(params or {})
 
-  def restore(gray, mask):
+  def restore(gray, mask, bits=8):  # pylint: disable=unused-argument  (levels of any step)
     return baselines.run_baseline(name, gray, mask, **params)
 
   jitted = baseline.fn in (baselines.box_smoother, baselines.box_tv)
@@ -321,8 +383,9 @@ def _tuning_source(images: Sequence[TestImage], source: str) -> dict[str, Any]:
 
 
 def tune_baselines(names: Sequence[str], val_images: Sequence[TestImage], metric: str = "psnr",
-                   cache_path: str | os.PathLike | None = None,
-                   source: str = "") -> dict[str, dict[str, Any]]:
+                   cache_path: str | os.PathLike | None = None, source: str = "",
+                   grids: Mapping[str, Mapping[str, Sequence[Any]]] | None = None
+                   ) -> dict[str, dict[str, Any]]:
   """Tuned parameters per baseline, by :func:`gdc_jax.baselines.tune` on VALIDATION images.
 
   Args:
@@ -333,6 +396,8 @@ def tune_baselines(names: Sequence[str], val_images: Sequence[TestImage], metric
       metric and validation images (names, shapes, source) are the same, and
       new tunings are written back.
     source: a description of the validation set (dataset dir and split).
+    grids: per baseline, a grid to search instead of its registry grid (e.g.
+      baselines.JPEG_GRIDS for JPEG'd inputs, whose errors exceed a level).
 
   Returns:
     name -> {"params": dict, "metric": str, "val_score": float, "tuned_on": dict,
@@ -341,11 +406,14 @@ def tune_baselines(names: Sequence[str], val_images: Sequence[TestImage], metric
   cache = {}
   if cache_path is not None and Path(cache_path).is_file():
     cache = io.read_json(cache_path)
-  tuned_on = _tuning_source(val_images, source)
   pairs = [(im.gray, im.truth, im.mask) for im in val_images]
+  grids = dict(grids or {})
   out = {}
   for name in names:
     baseline = baselines.get_baseline(name)
+    grid = grids.get(name)
+    tuned_on = dict(_tuning_source(val_images, source),
+                    **({"grid": {k: list(v) for k, v in grid.items()}} if grid else {}))
     entry = cache.get(name)
     if entry and entry.get("metric") == metric and entry.get("tuned_on") == tuned_on:
       out[name] = entry
@@ -357,7 +425,7 @@ def tune_baselines(names: Sequence[str], val_images: Sequence[TestImage], metric
     if not pairs:
       raise ValueError(f"baseline {name!r} needs validation images to be tuned")
     start = time.perf_counter()
-    best, table = baselines.tune(name, pairs, metric)
+    best, table = baselines.tune(name, pairs, metric, grid=grid)
     score = next(row["score"] for row in table if row["params"] == best)
     logging.info("tuned %s on %d val images in %.1f s: %s (%s %.4g)", name, len(pairs),
                  time.perf_counter() - start, best, metric, score)
@@ -435,11 +503,12 @@ def _restore_timed(method: Method, image: TestImage, warm: set) -> tuple[np.ndar
   if path is not None and path.is_file():
     with np.load(path) as cached:
       return cached["restored"].astype(np.float32), float(cached["seconds"])
+  kwargs = {"bits": image.bits} if image.bits != 8 else {}  # 8 bits: any (gray, mask) method
   if method.jitted and (method.name, image.gray.shape) not in warm:
-    method.restore(image.gray, image.mask)  # compile outside the clock
+    method.restore(image.gray, image.mask, **kwargs)  # compile outside the clock
     warm.add((method.name, image.gray.shape))
   start = time.perf_counter()
-  restored = np.asarray(method.restore(image.gray, image.mask), np.float32)
+  restored = np.asarray(method.restore(image.gray, image.mask, **kwargs), np.float32)
   seconds = time.perf_counter() - start
   if path is not None:
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -470,19 +539,23 @@ def evaluate(images: Sequence[TestImage], methods: Sequence[Method], num_closeup
     from tqdm import tqdm  # pylint: disable=g-import-not-at-top
     iterator = tqdm(iterator, desc="evaluate", unit="image")
   for index, image in iterator:
-    window = closeup_window(image, closeup_px) if index < num_closeups else None
+    # Restored in the input's levels; measured (and shown) in 8-bit gray levels (degrade).
+    measured = dataclasses.replace(image, truth=image.in_gray_levels(image.truth),
+                                   gray=image.in_gray_levels(image.gray), bits=8)
+    window = closeup_window(measured, closeup_px) if index < num_closeups else None
     if window is not None:
       top, left, side = window
       cut = lambda a: np.asarray(a)[top:top + side, left:left + side]
-      closeups[image.name] = {"origin": (top, left), "truth": cut(image.truth),
+      closeups[image.name] = {"origin": (top, left), "truth": cut(measured.truth),
                               "mask": cut(image.mask), "methods": {}}
     for method in methods:
       restored, seconds = _restore_timed(method, image, warm)
       if restored.shape != image.truth.shape:
         raise ValueError(f"method {method.name!r} returned shape {restored.shape} for "
                          f"{image.name} of shape {image.truth.shape}")
+      restored = image.in_gray_levels(restored)
       row = {"image": image.name, "method": method.name}
-      row.update(metrics.evaluate_pair(restored, image.truth, image.mask))
+      row.update(metrics.evaluate_pair(restored, measured.truth, image.mask))
       row["seconds"] = seconds
       rows.append(row)
       if window is not None:
@@ -711,8 +784,12 @@ def run(images: Sequence[TestImage], methods: Sequence[Method], out_dir: str | o
 def baseline_methods(names: Sequence[str], *, tune: bool = True,
                      val_images: Sequence[TestImage] = (), metric: str = "psnr",
                      cache_path: str | os.PathLike | None = None,
-                     source: str = "") -> list[Method]:
+                     source: str = "",
+                     grids: Mapping[str, Mapping[str, Sequence[Any]]] | None = None
+                     ) -> list[Method]:
   """Baseline methods with parameters tuned on validation images (or registry defaults).
+
+  grids: per baseline, a grid to search instead of its own (tune_baselines).
 
   Baselines that cannot run here (BM3D without its package) are skipped with
   a warning.
@@ -724,6 +801,6 @@ def baseline_methods(names: Sequence[str], *, tune: bool = True,
     else:
       logging.warning("baseline %s is not available here; skipped", name)
   if tune:
-    tuned = tune_baselines(runnable, val_images, metric, cache_path, source)
+    tuned = tune_baselines(runnable, val_images, metric, cache_path, source, grids)
     return [baseline_method(n, tuned[n]["params"]) for n in runnable]
   return [baseline_method(n, baselines.get_baseline(n).defaults) for n in runnable]

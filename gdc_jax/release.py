@@ -92,9 +92,28 @@ def evaluate_model(config: ml_collections.ConfigDict, model_dir: Path | None, da
   model_dir None measures the baselines alone (e.g. while the model trains):
   their results are kept in <workdir>/baseline_cache for the real run.
   """
+  models = _models(config, model_dir) if model_dir is not None else []
+  out_dir = workdir / (TEST_DIR if model_dir is not None else "test_baselines_only")
+  reports, results = evaluate_methods(config, models, dataset_dir, workdir, out_dir,
+                                      heightmaps_dir)
+  if model_dir is not None:
+    io.write_json(workdir / TEST_RESULTS_JSON, results)
+  return reports
+
+
+def evaluate_methods(config: ml_collections.ConfigDict, models: list[evaluation.Method],
+                     dataset_dir: Path, workdir: Path, out_dir: Path,
+                     heightmaps_dir: Path | None = None,
+                     labels: dict[str, str] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
+  """`models` and the tuned baselines on every test set of config.release (module doc, step 2).
+
+  Baselines are tuned per part (<workdir>/tuned_<part>.json) and their
+  outputs cached (<workdir>/baseline_cache); reports go to <out_dir>/<key>.
+  Returns (key → report, key → {"title", "images", "tuned_on", "summary"}).
+  """
   rel = config.release
   tested, tunable = _parts_with(dataset_dir, ("test", "val"))
-  tuned, models = {}, _models(config, model_dir) if model_dir is not None else []
+  tuned = {}
   sets = []
   for part, tuning, max_images in rel.test_sets:
     if part not in tested or tuning not in tunable:
@@ -112,16 +131,23 @@ def evaluate_model(config: ml_collections.ConfigDict, model_dir: Path | None, da
   for key, title, tuning, images in sets:
     methods = _baselines_tuned_on(config, dataset_dir, tuning, workdir, tuned) + models
     title = f"{title} ({len(images)} images; baselines tuned on the val split of {tuning or 'the dataset'})"
-    out_dir = workdir / (TEST_DIR if model_dir is not None else "test_baselines_only") / key
-    report = evaluation.run(images, methods, out_dir, title=title,
-                            progress=bool(config.progress_bar))
-    logging.info("%s\n%s", title, evaluation.summary_markdown(report["summary"]))
+    report = evaluation.run(images, methods, out_dir / key, title=title, labels=labels,
+                            progress=bool(config.get("progress_bar", False)))
+    logging.info("%s\n%s", title, evaluation.summary_markdown(report["summary"], labels))
     reports[key] = report
     results[key] = {"title": title, "images": len(images), "tuned_on": f"{tuning}:val",
                     "summary": report["summary"]}
-  if model_dir is not None:
-    io.write_json(workdir / TEST_RESULTS_JSON, results)
-  return reports
+  return reports, results
+
+
+def tuned_params(workdir: Path) -> dict[str, dict[str, Any]]:
+  """'<baseline> (<part>)' → tuning entry, from the tuned_<part>.json files of a workdir."""
+  out = {}
+  for path in sorted(Path(workdir).glob("tuned_*.json")):
+    part = path.stem[len("tuned_"):]
+    for name, entry in io.read_json(path).items():
+      out[f"{name} ({part})"] = entry
+  return out
 
 
 def export(train_dir: Path, workdir: Path, target: str | Path) -> Path:

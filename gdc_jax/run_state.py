@@ -114,11 +114,18 @@ class RunCheckpoints:
 
   def __init__(self, directory: str | Path, keep_latest: int = 1):
     directory = Path(directory).absolute()
-    options = lambda keep: ocp.CheckpointManagerOptions(max_to_keep=keep, create=True,
-                                                        cleanup_tmp_directories=True)
+    # Each manager's barriers get their own key prefix: with several processes, 'best' and
+    # 'latest' save the same step at once, and without a prefix both managers' barriers
+    # have the same names. Suspected cause of one failure of tests/test_distributed.py (in
+    # 1 of about 5 runs): the primary process finalized a save before the other process
+    # had written its array metadata.
+    options = lambda keep, which: ocp.CheckpointManagerOptions(
+        max_to_keep=keep, create=True, cleanup_tmp_directories=True,
+        multiprocessing_options=ocp.options.MultiprocessingOptions(
+            barrier_sync_key_prefix=f"gdc_{which}"))
     self.managers = {LATEST: ocp.CheckpointManager(directory / LATEST,
-                                                   options=options(int(keep_latest))),
-                     BEST: ocp.CheckpointManager(directory / BEST, options=options(1))}
+                                                   options=options(int(keep_latest), LATEST)),
+                     BEST: ocp.CheckpointManager(directory / BEST, options=options(1, BEST))}
 
   @property
   def directory(self) -> Path:

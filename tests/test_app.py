@@ -90,8 +90,15 @@ def test_read_upload_describes_what_it_found(tmp_path):
   io.write_png(ten_bit, (levels * 64).astype(np.uint16))  # in a 16-bit file
   upload = app.read_upload(ten_bit)
   assert "48×48 px, PNG, 10-bit, not JPEG" in app.describe(upload)
-  assert "written through unchanged (10-bit data" in app.describe(upload)
-  np.testing.assert_allclose(app.restore_upload(upload), levels * 64 / 257, atol=1e-4, rtol=0)
+  assert "written through" not in app.describe(upload)  # the bit-depth model restores it
+  restored = app.restore_upload(upload) * 257 / 64  # back in 10-bit levels
+  assert np.abs(restored - levels).max() <= 0.5 + 1e-3
+  twelve_bit = tmp_path / "twelve.png"
+  levels = relief(48).astype(np.int64) * 16 + np.arange(48) % 16  # 12-bit levels
+  io.write_png(twelve_bit, (levels * 16).astype(np.uint16))
+  upload = app.read_upload(twelve_bit)
+  assert "written through unchanged (12-bit data" in app.describe(upload)
+  np.testing.assert_allclose(app.restore_upload(upload), levels * 16 / 257, atol=1e-4, rtol=0)
   photo = tmp_path / "scan.jpg"
   Image.fromarray(relief(48)).save(photo, quality=90)
   upload = app.read_upload(photo)

@@ -137,22 +137,36 @@ def test_6bit_relief_in_a_16bit_png_restores_better_than_its_input(tmp_path, cap
   assert metrics.psnr(restored, truth, peak=63) > metrics.psnr(levels, truth, peak=63) + 1.0
 
 
-def test_10bit_relief_in_a_16bit_png(tmp_path, capsys):
-  """10-bit data: restored better than its input by the bit-depth model where it is shipped;
-  with the 8-bit model only, written through at full precision (it would lose dB)."""
+def test_10bit_relief_in_a_16bit_png_restores_better_than_its_input(tmp_path, capsys):
+  """10-bit data: detected, restored by the bit-depth model (--model auto), written as 16-bit PNG."""
   surface = _surface((48, 48))
   levels = quantize.quantize_bits(surface, 10)
   src = tmp_path / "ten.png"
   Image.fromarray(_shifted(levels, 10)).save(src)
   assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
-  err = capsys.readouterr().err
+  assert "writing it through" not in capsys.readouterr().err
   restored = io.read_raster(tmp_path / "out.png") / 64.0
   truth = quantize.to_bits_scale(surface, 10)
-  if "bitdepth" in gdc_jax.SHIPPED_MODELS:
-    assert metrics.psnr(restored, truth, peak=1023) > metrics.psnr(levels, truth, peak=1023)
-  else:
-    assert "writing it through at full precision" in err
-    np.testing.assert_array_equal(restored, levels)
+  assert np.all(np.abs(restored - levels) <= 0.5 + 1 / 64)  # consistency, at 16-bit output precision
+  assert metrics.psnr(restored, truth, peak=1023) > metrics.psnr(levels, truth, peak=1023) + 1.0
+
+
+def test_12bit_data_is_written_through_at_full_precision(tmp_path, capsys):
+  """Deeper than gdc_jax.MAX_MODEL_BITS: no shipped model gains there, so nothing is changed."""
+  levels = quantize.quantize_bits(_surface((48, 48)), 12)
+  src = tmp_path / "twelve.png"
+  Image.fromarray(_shifted(levels, 12)).save(src)
+  assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
+  assert "12-bit data" in capsys.readouterr().err
+  np.testing.assert_array_equal(io.read_raster(tmp_path / "out.png") / 16.0, levels)
+
+
+def test_auto_picks_the_model_of_the_input():
+  assert gdc_jax.auto_model(8) == "default" and gdc_jax.auto_model(6) == "default"
+  assert gdc_jax.auto_model(10) == "bitdepth" and gdc_jax.auto_model(8, jpeg=True) == "jpeg"
+  assert set(gdc_jax.SHIPPED_MODELS) == {"default", "jpeg", "bitdepth"}
+  for name in gdc_jax.SHIPPED_MODELS:  # every shipped model is installed
+    assert gdc_jax.load_model(name).config.width == 32
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -630,7 +630,7 @@ def test_jpeg_model_goes_by_content_not_name(tmp_path, gray_png, model_dir, caps
   jpeg_named_png = tmp_path / "b.png"
   Image.fromarray(gray).save(jpeg_named_png, format="JPEG")
   picked = []
-  monkeypatch.setattr(cli, "model_name", lambda choice, jpeg: picked.append(jpeg) or "default")
+  monkeypatch.setattr(cli, "model_name", lambda choice, jpeg, bits=8: picked.append(jpeg) or "default")
   assert _run(["restore", png_named_jpg, "-o", tmp_path / "a.npy", "--checkpoint", model_dir]) == 0
   assert _run(["restore", jpeg_named_png, "-o", tmp_path / "b.npy", "--checkpoint", model_dir]) == 0
   assert picked == [False, True]  # auto picks the JPEG model for JPEG content only

@@ -119,6 +119,39 @@ def test_a_cached_method_runs_once_per_image_and_reports_its_first_seconds(tmp_p
   assert not [p for p in (tmp_path / "cache").iterdir() if p.name.startswith(".")]
 
 
+def test_a_deeper_condition_is_restored_in_its_levels_and_measured_in_gray_levels(npy_folder):
+  images = [evaluation.degrade(im, bits=10) for im in evaluation.load_folder(npy_folder)]
+  seen = []
+
+  def plane_fit(gray, mask, bits=8):  # a method told the depth: here it only records it
+    seen.append((bits, float(gray.max())))
+    return gray
+
+  result = evaluation.evaluate(images, [evaluation.Method("id10", plane_fit)], num_closeups=1)
+  assert {b for b, _ in seen} == {10} and max(top for _, top in seen) > 255  # 0..1023 levels
+  for row in result.rows:  # 10-bit rounding: MSE (255/1023)²/12 gray levels², 12.04 dB above 8 bits
+    assert 70.0 < row["psnr_db"] < 72.0
+  eight = evaluation.evaluate(evaluation.load_folder(npy_folder), [], num_closeups=0)
+  assert np.mean([r["capped_mean_deg"] for r in result.rows if r["method"] == "8bit"]) < \
+      np.mean([r["capped_mean_deg"] for r in eight.rows])  # the same surface, finer steps
+  with pytest.raises(ValueError, match="already degraded"):
+    evaluation.degrade(images[0], bits=12)
+
+
+def test_a_jpeg_condition_decodes_the_8bit_levels_and_refuses_other_depths(npy_folder):
+  image = evaluation.load_folder(npy_folder)[0]
+  jpeg75 = evaluation.degrade(image, jpeg_quality=75)
+  assert jpeg75.jpeg_quality == 75 and jpeg75.bits == 8
+  assert np.array_equal(jpeg75.truth, image.truth) and not np.array_equal(jpeg75.gray, image.gray)
+  assert np.array_equal(jpeg75.gray, np.round(jpeg75.gray))  # decoded 8-bit levels
+  assert metrics.psnr(jpeg75.gray, image.truth) < metrics.psnr(image.gray, image.truth)
+  assert evaluation.condition_label(8, 75) == "8-bit JPEG q75"
+  with pytest.raises(ValueError, match="JPEG is 8-bit"):
+    evaluation.degrade(image, bits=10, jpeg_quality=75)
+  with pytest.raises(ValueError, match="jpeg_quality = 101"):
+    evaluation.degrade(image, jpeg_quality=101)
+
+
 def test_untrained_checkpoint_restores_the_input(tmp_path, npy_folder):
   config = models.ModelConfig(width=4, depth=1, bounded=True)
   params = models.init_params(models.make_model(config), jax.random.key(0), patch=8)
@@ -149,6 +182,17 @@ def test_tune_baselines_caches_and_reuses(tmp_path, npy_folder, monkeypatch):
   again = evaluation.tune_baselines(["gaussian"], val, "psnr", cache, source="v")
   assert again["gaussian"] == tuned["gaussian"]
   assert set(io.read_json(cache)) == {"gaussian", "box"}
+
+
+def test_a_jpeg_grid_is_searched_and_keys_its_own_cache_entry(tmp_path, npy_folder):
+  val = [evaluation.degrade(im, jpeg_quality=60) for im in evaluation.load_folder(npy_folder)]
+  cache = tmp_path / "tuned.json"
+  grid = {"gaussian": {"sigma_px": (2.5, 3.0)}}
+  wide = evaluation.tune_baselines(["gaussian"], val, "psnr", cache, source="v", grids=grid)
+  assert wide["gaussian"]["params"]["sigma_px"] in (2.5, 3.0) and wide["gaussian"]["grid_size"] == 2
+  plain = evaluation.tune_baselines(["gaussian"], val, "psnr", cache, source="v")
+  assert plain["gaussian"]["grid_size"] == len(baselines.BASELINES["gaussian"].grid["sigma_px"])
+  assert set(baselines.JPEG_GRIDS) <= set(baselines.BASELINES)
 
 
 def test_report_writes_tables_and_figures(tmp_path, npy_folder):
@@ -188,8 +232,9 @@ def test_evaluate_main_on_a_folder(tmp_path, npy_folder):
   proc = subprocess.run(
       [sys.executable, "-m", "experiments.evaluate", f"--folder={npy_folder}", "--crop=24",
        "--baselines=gaussian", "--notune", f"--out_dir={out}", "--closeups=1",
-       "--closeup_px=16"], cwd=REPO, capture_output=True, text=True, timeout=120)
+       "--closeup_px=16", "--bits=10"], cwd=REPO, capture_output=True, text=True, timeout=120)
   assert proc.returncode == 0, proc.stderr[-2000:]
   assert "| gaussian |" in proc.stdout
+  assert "10-bit inputs" in (out / "summary.md").read_text()
   assert (out / "summary.csv").is_file() and (out / "psnr_histogram.png").is_file()
   assert not (out / evaluation.TUNED_PARAMS_JSON).exists()

@@ -80,3 +80,24 @@ def test_an_empty_dataset_dir_is_a_clear_error(tmp_path):
   with pytest.raises(data.DatasetError, match="config.dataset_dir is empty"):
     release.run_release(config, tmp_path / "work", tmp_path / "export")
   assert not (tmp_path / "export").exists()
+
+
+def test_the_ablation_scores_on_the_release_sets_reusing_its_tunings_and_cache(micro_release):
+  from gdc_jax import ablation, evaluation  # pylint: disable=g-import-not-at-top
+  import ml_collections  # pylint: disable=g-import-not-at-top
+
+  _, root, config = micro_release
+  work = root / "work"
+  cached = sorted(p.name for p in (work / release.BASELINE_CACHE_DIR).iterdir())
+  config = ml_collections.ConfigDict(config.to_dict())
+  config.ablation = ml_collections.ConfigDict({"ood_dir": "", "release_test_sets": True})
+  model = evaluation.checkpoint_method("normal", root / "weights" / "default")
+  sets, rows, tuned = ablation.evaluate_release_sets(
+      config, [model], data.require_dataset_dir(config, "test"), work, {"normal": "N"})
+  assert [s["key"] for s in sets] == ["test"] and sets[0]["dir"] == "eval/test"
+  assert {r["method"] for r in rows} == {"8bit", "gaussian", "box", "normal"}
+  assert {r["label"] for r in rows if r["method"] == "normal"} == {"N"}
+  assert sorted(tuned) == ["box (all)", "gaussian (all)"]
+  # the release's baseline outputs were read back, none recomputed
+  assert sorted(p.name for p in (work / release.BASELINE_CACHE_DIR).iterdir()) == cached
+  assert (work / "eval" / "test" / "summary.csv").is_file()

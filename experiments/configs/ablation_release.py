@@ -1,4 +1,4 @@
-"""The loss ablation at the release recipe's data and architecture: about 2 hours of a 2-core CPU.
+"""The loss ablation at the release recipe's data and architecture: about 1 hour of a 2-core CPU.
 
 Usage (reuse the release data if it was made: --config.dataset_dir=runs/release/data):
   python -m experiments.ablate_losses --config experiments/configs/ablation_release.py \
@@ -10,9 +10,9 @@ training meshes at 256², 512², 1024², procedural shapes and procedural
 height maps; data_gen/ensure.py from the generate_* fields of
 experiments/configs/release.py), FROM SCRATCH: fine-tuning every loss from
 the release weights would favour the loss those weights were trained with
-(normal). Each run gets the same budget, 1800 steps (about 30 minutes at
-~1 s per step on an idle 2-core CPU), lr 1e-3 with a short warm-up and a
-cosine decay; the height and Laplacian/gradient losses are unbounded and the
+(normal). Each run gets the same budget, 800 steps (about 15 minutes at
+~1 s per step on an idle 2-core CPU; about 1 h for the four), lr 1e-3
+with a short warm-up and a cosine decay; the height and Laplacian/gradient losses are unbounded and the
 normal loss bounded, as in the paper (bound_all flips that). Validation picks
 each run's step; the tables are on the TEST split (held-out meshes) and on
 the full real height maps, against baselines tuned on val.
@@ -31,12 +31,15 @@ def get_config() -> ml_collections.ConfigDict:
   config.height_weight = 0.05          # the release's offset pin (0: the paper's pure losses)
   config.lr = 1e-3
   config.warmup_steps = 50
-  config.steps = 1800
-  config.eval_every = 300
+  config.steps = 800
+  config.eval_every = 200
   config.patience = 4
   config.progress_bar = True
 
   config.ablation = ml_collections.ConfigDict()
+  # The release's test sets, one per part, baselines tuned per part (config.release); run with
+  # --workdir beside a release workdir's tuned_*.json and baseline_cache/ to reuse them.
+  config.ablation.release_test_sets = True
   config.ablation.baselines = ("nlm", "bm3d", "box")
   config.ablation.tune_metric = "psnr"
   config.ablation.tune_crop = 128

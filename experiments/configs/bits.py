@@ -8,7 +8,15 @@ b ~ U{8..12} bits (gdc_jax.data.make_patch, config.bits_*), shifted by the
 window offset that restore uses, so the network sees at training what it
 sees at restore time.
 
-  nice -n 5 python -m experiments.train --config experiments/configs/bits.py --workdir runs/bits
+  python -m experiments.train --config experiments/configs/bits.py --workdir runs/bits \
+      --config.dataset_dir=runs/release/data
+
+on the release data (experiments/configs/release.py; `python -m
+experiments.release` makes it in <workdir>/data). Validation during
+training is on 8-bit rounded inputs (gdc_jax.data.eval_set): it shows that
+8-bit restoration is kept, not how deeper data fares, so the run goes all
+its steps (patience 1000) and the last step is exported
+(gdc_jax/weights/bitdepth/README.md has how and the test numbers).
 """
 
 import ml_collections
@@ -24,7 +32,8 @@ def get_config() -> ml_collections.ConfigDict:
   config.jpeg_quality_max = 0
   config.bits_min = 8
   config.bits_max = 12
+  config.dataset_dir = ""  # the release data: --config.dataset_dir=runs/release/data
   config.init_from = "default"
-  config.steps = 600
-  config.eval_every = 200
+  config.steps = 1500
+  config.eval_every = 250
   return config

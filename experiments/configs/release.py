@@ -68,10 +68,11 @@ def get_config():
   config.release.tune_max_images = 8
   # (test part, part whose val split tunes the baselines, most images; 0: all): held-out
   # meshes at three sides, procedural shapes, procedural height maps; whole test images.
+  # Each side tunes on its own val renders (BM3D's σ tuned at 256² gave 15° at 1024²).
   # BM3D takes minutes per 1024² image on this CPU: 4 of them (2 scenes × 2 views).
-  config.release.test_sets = (("meshes", "meshes", 0), ("meshes_512", "meshes", 0),
+  config.release.test_sets = (("meshes", "meshes", 0), ("meshes_512", "meshes_512", 0),
                               ("procedural", "procedural", 0), ("heights", "heights", 0),
-                              ("meshes_1024", "meshes", 4))
+                              ("meshes_1024", "meshes_1024", 4))
   config.release.heightmaps_tuning = "heights"  # tunes the baselines for the real maps (all, whole)
   config.release.ensemble = True       # also measure the 8-fold self-ensemble
   return config
