@@ -134,9 +134,12 @@ def main(argv):
   part = f" part {_PART.value}" if _PART.value else ""
   title = f"{_FOLDER.value or f'{_DATASET.value} ({_SPLIT.value}{part})'}" + (
       f", {crop}² crops" if crop else "") + f", {label} inputs"
+  # The input row under a condition is that condition's input, not the 8-bit one.
+  labels = {} if label == evaluation.condition_label() else {
+      evaluation.INPUT_METHOD: f"{label} input"}
   report = evaluation.run(images, methods, out_dir, num_closeups=_CLOSEUPS.value,
-                          closeup_px=_CLOSEUP_PX.value, title=title, progress=True)
-  print(evaluation.summary_markdown(report["summary"]))
+                          closeup_px=_CLOSEUP_PX.value, title=title, labels=labels, progress=True)
+  print(evaluation.summary_markdown(report["summary"], labels))
   logging.info("wrote %d files to %s", len(report["files"]), out_dir)
 
 

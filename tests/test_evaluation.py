@@ -236,5 +236,6 @@ def test_evaluate_main_on_a_folder(tmp_path, npy_folder):
   assert proc.returncode == 0, proc.stderr[-2000:]
   assert "| gaussian |" in proc.stdout
   assert "10-bit inputs" in (out / "summary.md").read_text()
+  assert "| 10-bit input |" in proc.stdout  # the input row names its condition
   assert (out / "summary.csv").is_file() and (out / "psnr_histogram.png").is_file()
   assert not (out / evaluation.TUNED_PARAMS_JSON).exists()
