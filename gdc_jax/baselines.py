@@ -502,7 +502,7 @@ class Baseline:
 # levels, gdc_jax.jpeg), so the noise-level parameters reach well past the 8-bit grids'.
 JPEG_GRIDS: dict[str, dict[str, tuple[Any, ...]]] = {
     "nlm": {"h_gray": (1.0, 2.0, 3.0, 5.0, 8.0), "patch_size": (5, 7)},
-    "bm3d": {"sigma_gray": (0.6, 1.0, 1.5, 2.5, 4.0)},
+    "bm3d": {"sigma_gray": (0.6, 1.0, 1.5, 2.5, 4.0, 6.0, 8.0)},
     "gaussian": {"sigma_px": (0.5, 1.0, 1.5, 2.0, 3.0)},
     "tv": {"weight_gray": (0.5, 1.0, 2.0, 4.0)},
 }
