@@ -468,8 +468,6 @@ def cmd_restore(args) -> int:
   """gdc restore IN... -o OUT: restores 8-bit images (or each frame of an animation) to float heights."""
   if args.bits is not None and not 1 <= args.bits <= 16:
     raise CliError(f"--bits {args.bits}: the effective bits of an image lie in 1..16")
-  if args.model == "jpeg" and "jpeg" not in gdc_jax.SHIPPED_MODELS and args.checkpoint is None:
-    raise CliError("--model jpeg: no JPEG weights are installed in gdc_jax/weights/jpeg")
   if len(args.inputs) == 1 and not _is_glob(args.inputs[0]) and not Path(args.inputs[0]).is_dir():
     source = io.check_input_path(args.inputs[0])
     job, new_folder = _single_job(source, args)

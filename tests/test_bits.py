@@ -121,44 +121,44 @@ def test_16bit_png_output_round_trips_at_full_precision(tmp_path):
   assert io.read_raster(tmp_path / "h.png").dtype == np.uint16
 
 
+def _restore_via_cli(tmp_path, capsys, bits):
+  """b-bit levels of _surface in the high bits of a 16-bit PNG through `gdc restore`.
+
+  Returns (levels, raw 16-bit output, stderr, truth in b-bit levels).
+  """
+  surface = _surface((48, 48))
+  levels = quantize.quantize_bits(surface, bits)
+  src = tmp_path / f"in{bits}.png"
+  Image.fromarray(_shifted(levels, bits)).save(src)
+  assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
+  return (levels, io.read_raster(tmp_path / "out.png"), capsys.readouterr().err,
+          quantize.to_bits_scale(surface, bits))
+
+
 def test_6bit_relief_in_a_16bit_png_restores_better_than_its_input(tmp_path, capsys):
   """The shipped model through the CLI: detected 6-bit data, restored, written as 16-bit PNG."""
-  surface = _surface((48, 48))
-  levels = quantize.quantize_bits(surface, 6)
-  src = tmp_path / "six.png"
-  Image.fromarray(_shifted(levels, 6)).save(src)
-  assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
-  assert "holds 6-bit data (all values multiples of 1024)" in capsys.readouterr().err
-  raw = io.read_raster(tmp_path / "out.png")
+  levels, raw, err, truth = _restore_via_cli(tmp_path, capsys, 6)
+  assert "holds 6-bit data (all values multiples of 1024)" in err
   assert raw.dtype == np.uint16
   restored = raw / 1024.0  # back in 6-bit levels; 16-bit output keeps 10 more bits
-  truth = quantize.to_bits_scale(surface, 6)
   assert np.all(np.abs(restored - levels) <= 0.5 + 1 / 1024)
   assert metrics.psnr(restored, truth, peak=63) > metrics.psnr(levels, truth, peak=63) + 1.0
 
 
 def test_10bit_relief_in_a_16bit_png_restores_better_than_its_input(tmp_path, capsys):
   """10-bit data: detected, restored by the bit-depth model (--model auto), written as 16-bit PNG."""
-  surface = _surface((48, 48))
-  levels = quantize.quantize_bits(surface, 10)
-  src = tmp_path / "ten.png"
-  Image.fromarray(_shifted(levels, 10)).save(src)
-  assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
-  assert "writing it through" not in capsys.readouterr().err
-  restored = io.read_raster(tmp_path / "out.png") / 64.0
-  truth = quantize.to_bits_scale(surface, 10)
+  levels, raw, err, truth = _restore_via_cli(tmp_path, capsys, 10)
+  assert "writing it through" not in err
+  restored = raw / 64.0
   assert np.all(np.abs(restored - levels) <= 0.5 + 1 / 64)  # consistency, at 16-bit output precision
   assert metrics.psnr(restored, truth, peak=1023) > metrics.psnr(levels, truth, peak=1023) + 1.0
 
 
 def test_12bit_data_is_written_through_at_full_precision(tmp_path, capsys):
   """Deeper than gdc_jax.MAX_MODEL_BITS: no shipped model gains there, so nothing is changed."""
-  levels = quantize.quantize_bits(_surface((48, 48)), 12)
-  src = tmp_path / "twelve.png"
-  Image.fromarray(_shifted(levels, 12)).save(src)
-  assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
-  assert "12-bit data" in capsys.readouterr().err
-  np.testing.assert_array_equal(io.read_raster(tmp_path / "out.png") / 16.0, levels)
+  levels, raw, err, _ = _restore_via_cli(tmp_path, capsys, 12)
+  assert "12-bit data" in err
+  np.testing.assert_array_equal(raw / 16.0, levels)
 
 
 def test_auto_picks_the_model_of_the_input():

@@ -61,7 +61,6 @@ def test_auto_model_is_jpeg_for_jpeg_inputs():
   assert cli.model_name("auto", True) == want
 
 
-@pytest.mark.skipif("jpeg" not in gdc_jax.SHIPPED_MODELS, reason="no JPEG weights shipped")
 def test_jpeg_model_beats_the_decoded_jpeg_on_a_fresh_relief():
   truth = _relief((64, 64), seed=1)
   for quality in (75, 90):
