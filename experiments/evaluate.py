@@ -70,6 +70,11 @@ _JPEG_QUALITY = flags.DEFINE_integer("jpeg_quality", 0, "Test condition: JPEG th
                                      "over the wider grids of gdc_jax.baselines.JPEG_GRIDS.")
 _CLOSEUPS = flags.DEFINE_integer("closeups", 4, "Images with lit close-up renderings.")
 _CLOSEUP_PX = flags.DEFINE_integer("closeup_px", 96, "Side of the close-ups in pixels.")
+_REFINE = flags.DEFINE_boolean("refine", False, "Also score each checkpoint with the cell "
+                               "refinement of its refine.json (row '<name>+refine').")
+_PROJECT = flags.DEFINE_boolean("jpeg_projection", True, "Under --jpeg_quality, project the "
+                                "checkpoints' outputs onto the JPEG's quantization cells "
+                                "(gdc_jax.jpeg.project_coefficients), as `gdc restore` does.")
 _TILE = flags.DEFINE_integer("tile", 0, "Inference tile side (0: gdc_jax.inference default).")
 _OUT = flags.DEFINE_string("out_dir", None, "Output folder.")
 flags.mark_flags_as_required(["out_dir"])
@@ -129,7 +134,10 @@ def main(argv):
       grids=baselines.JPEG_GRIDS if _JPEG_QUALITY.value else None)
   for spec in _CHECKPOINTS.value:
     name, path = evaluation.parse_named_path(spec)
-    methods.append(evaluation.checkpoint_method(name, path, tile=_TILE.value or None))
+    kwargs = {"tile": _TILE.value or None, "jpeg_projection": _PROJECT.value}
+    methods.append(evaluation.checkpoint_method(name, path, **kwargs))
+    if _REFINE.value:
+      methods.append(evaluation.checkpoint_method(f"{name}+refine", path, refine=True, **kwargs))
 
   part = f" part {_PART.value}" if _PART.value else ""
   title = f"{_FOLDER.value or f'{_DATASET.value} ({_SPLIT.value}{part})'}" + (

@@ -8,8 +8,8 @@ The one-call API:
     restored = gdc_jax.restore(decoded, jpeg=True)          # a decoded JPEG: the JPEG model
 
 ``restore`` uses the weights shipped with the package (``model="auto"``:
-"jpeg" for a JPEG input, "bitdepth" for levels of more than 8 bits, else
-"default");
+"jpeg" for a JPEG input, "default" for 8-bit levels, "bitdepth" for any
+other depth);
 ``load_model(name_or_path)`` loads shipped weights by name or any model
 directory (or training workdir) by path, once per process. Heights are in
 levels in and out (0..255 for 8-bit, 0..2^b − 1 for b bits: the problem is
@@ -28,19 +28,21 @@ import os
 from pathlib import Path
 from typing import Any, NamedTuple
 
-__all__ = ["MAX_MODEL_BITS", "Model", "SHIPPED_MODELS", "auto_model", "load_model", "model_dir",
-           "restore", "shipped_model_dir"]
+__all__ = ["MAX_MODEL_BITS", "Model", "REFINE_JSON", "SHIPPED_MODELS", "auto_model", "load_model",
+           "model_dir", "refine_weight", "restore", "shipped_model_dir"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
 # Names of the weights shipped in gdc_jax/weights/<name>/: "default" (8-bit rounding),
-# "jpeg" (decoded 8-bit JPEG, experiments/configs/jpeg.py) and "bitdepth" (rounding at 9
-# and 10 bits, experiments/configs/bits.py); each README has how and how well.
+# "jpeg" (decoded 8-bit JPEG, experiments/configs/jpeg_projected.py) and "bitdepth" (rounding
+# at 1..7 and 9..10 bits, experiments/configs/bits.py); each README has how and how well.
 SHIPPED_MODELS = ("default", "jpeg", "bitdepth")
 # Deepest data the shipped models restore: "bitdepth" gains at 10 bits but is below 12-bit
-# input (gdc_jax/weights/bitdepth/README.md; the 8-bit model loses 2.5 / 5.4 dB against 10 /
-# 12-bit input), so `gdc restore` and the page write 11..15-bit data through.
+# input on the real maps (gdc_jax/weights/bitdepth/README.md; the 8-bit model loses 2.5 /
+# 5.4 dB against 10 / 12-bit input), so `gdc restore` and the page write 11..15-bit data through.
 MAX_MODEL_BITS = 10
+# A model folder's per-bit-depth cell refinement weights λ (experiments.tune_refine, on val).
+REFINE_JSON = "refine.json"
 # Default relief-mesh simplification bound of `gdc restore --mesh` and the page, gray levels (× z-scale).
 DEFAULT_MESH_MAX_ERROR_LEVELS = 0.1
 
@@ -54,10 +56,29 @@ class Model(NamedTuple):
 
 
 def auto_model(bits: int = 8, jpeg: bool = False) -> str:
-  """The shipped model that model="auto" picks: "jpeg" for a JPEG, "bitdepth" above 8 bits, else "default"."""
+  """The shipped model that model="auto" picks: "jpeg" for a JPEG, "default" at 8 bits, else "bitdepth"."""
   if jpeg:
     return "jpeg"
-  return "bitdepth" if int(bits) > 8 else "default"
+  return "default" if int(bits) == 8 else "bitdepth"
+
+
+def refine_weight(model_path: str | os.PathLike, bits: int = 8) -> float:
+  """λ of the cell refinement for `bits`-bit input with the model in `model_path` (0: none).
+
+  From <model_path>/refine.json (REFINE_JSON, written by experiments.tune_refine
+  on val images): {"weights": {"4": λ, ...}}; a model without one, or a depth
+  it has no entry for, is not refined.
+  """
+  import json  # pylint: disable=g-import-not-at-top
+
+  path = Path(model_path) / REFINE_JSON
+  if not path.is_file():
+    return 0.0
+  try:
+    weights = json.loads(path.read_text())["weights"]
+    return float(weights.get(str(int(bits)), 0.0))
+  except (ValueError, KeyError, TypeError) as err:
+    raise ValueError(f"{path}: not a refinement table ({err})") from None
 
 
 def shipped_model_dir(name: str) -> Path:
@@ -101,7 +122,8 @@ def load_model(name_or_path: str | os.PathLike = "default") -> Model:
 
 def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None = None,
             mask=None, ensemble: bool = False, tile: int | None = None,
-            batch_size: int | None = None, progress: bool = False, jpeg: bool = False):
+            batch_size: int | None = None, progress: bool = False, jpeg: bool = False,
+            refine: str | float = "auto", jpeg_table=None):
   """ĥ = h_g + Φ(h_g): restores quantized (or JPEG'd) height maps with a trained model.
 
   Args:
@@ -110,8 +132,8 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
       detected, e.g. 10-bit data as multiples of 64: io.detect_depth), or
       float arrays of whole levels. A trailing channel axis ([H, W, 1]) is
       refused with a hint rather than read as N images.
-    model: "auto" (:func:`auto_model`: "jpeg" when `jpeg`, "bitdepth" above 8
-      bits, else "default"), a shipped model's
+    model: "auto" (:func:`auto_model`: "jpeg" when `jpeg`, "default" at 8
+      bits, else "bitdepth"), a shipped model's
       name, a model directory / training workdir, or a Model from load_model.
     bits: the bit depth b of gray's levels (a step of 1 in 0..2^b − 1); None:
       8 for uint8 and for floats up to 255, detected for uint16, the bits
@@ -122,6 +144,13 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
     tile, batch_size: tiling of the network (gdc_jax.inference defaults).
     progress: a progress bar over the windows of large images.
     jpeg: gray is a decoded JPEG (8-bit); picks the JPEG model for "auto".
+    refine: the cell refinement after the network (gdc_jax.inference,
+      "Refinement"): "auto" is the model's weight for `bits`
+      (:func:`refine_weight`, on val), "off" or 0 none, a number λ > 0 that weight.
+    jpeg_table: the JPEG's luma quantization table [8, 8]
+      (gdc_jax.jpeg.read_luma_table(path), or jpeg.quantization_table(q) for
+      Pillow's quality q): ĥ is projected onto the maps that encode to the
+      same coefficients (gdc_jax.inference, "JPEG"). None: no projection.
 
   Returns:
     float32 ĥ, the shape of gray, in gray's levels (container values for a
@@ -150,6 +179,8 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
     raise ValueError(f"bits must be in 1..16, got {bits}")
   if jpeg and bits not in (None, 8):
     raise ValueError(f"a JPEG is 8-bit; bits={bits} does not apply to it")
+  if jpeg_table is not None and not jpeg:
+    raise ValueError("jpeg_table is for a decoded JPEG: pass jpeg=True")
   depth = None
   if bits is None and gray.dtype == np.uint16:
     depth = io.detect_depth(gray, 16)
@@ -177,8 +208,15 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
     kwargs["tile"] = tile
   if batch_size is not None:
     kwargs["batch_size"] = batch_size
+  if refine == "auto":
+    refine = refine_weight(loaded.path, int(bits))
+  elif refine == "off":
+    refine = 0.0
+  elif isinstance(refine, str):
+    raise ValueError(f"refine must be 'auto', 'off' or a weight >= 0, got {refine!r}")
   restored = inference.restore(gray, loaded.params, loaded.config, mask=mask, progress=progress,
-                               ensemble=ensemble, bits=int(bits), **kwargs)
+                               ensemble=ensemble, bits=int(bits), refine_weight=float(refine),
+                               jpeg_table=jpeg_table, **kwargs)
   if depth is not None:  # back in the container's values
     restored = (restored.astype(np.float64) * depth.step + depth.offset).astype(np.float32)
   return restored

@@ -145,7 +145,8 @@ def restore_upload(upload: Upload, *, model: str = "auto", ensemble: bool = Fals
   if written_through(upload):
     return gray.to_gray(gray.levels)
   return gray.to_gray(gdc_jax.restore(gray.levels, model=model, bits=gray.bits, jpeg=gray.jpeg,
-                                      mask=gray.mask, ensemble=ensemble, progress=progress))
+                                      jpeg_table=gray.jpeg_table, mask=gray.mask,
+                                      ensemble=ensemble, progress=progress))
 
 
 def lit(height_gray, mask=None, *, exaggeration: float = 1.0, azimuth_deg: float | None = None,

@@ -403,27 +403,30 @@ def _box_operators(base: np.ndarray, valid: np.ndarray, energy: str) -> dict:
 
 
 @functools.partial(jax.jit, static_argnames=("energy", "iterations", "tv_eps_gray"))
-def _box_solve(lower, upper, ops, *, energy: str, iterations: int, tv_eps_gray: float):
+def _box_solve(lower, upper, ops, *, energy: str, iterations: int, tv_eps_gray: float,
+               start=None, data_weight=0.0):
   """Projected FISTA with adaptive restart on r ∈ [lower, upper] (float32 [H, W]).
 
-  y_k → r_{k+1} = clip(y_k − ∇E(y_k)/L, lower, upper);
+  Minimizes F(r) = E(h_g + r) + (λ/2)‖r − r₀‖² with r₀ = `start` (0: the
+  input) and λ = `data_weight` (0: the smoother alone), from r = r₀:
+  y_k → r_{k+1} = clip(y_k − ∇F(y_k)/(L + λ), lower, upper);
   t_{k+1} = (1 + sqrt(1 + 4 t_k²))/2, y_{k+1} = r_{k+1} + (t_k − 1)/t_{k+1} · (r_{k+1} − r_k),
   momentum reset (t = 1, y = r) whenever ⟨y_k − r_{k+1}, r_{k+1} − r_k⟩ > 0
-  (O'Donoghue & Candès 2015). Starts from r = 0, the 8-bit input.
+  (O'Donoghue & Candès 2015).
   """
   grad, lipschitz = _energy_grad(energy, tv_eps_gray)
-  step = 1.0 / lipschitz
+  r0 = jnp.zeros_like(lower) if start is None else jnp.clip(start, lower, upper)
+  step = 1.0 / (lipschitz + data_weight)
 
   def body(_, state):
     r, y, t = state
-    r_new = jnp.clip(y - step * grad(y, ops), lower, upper)
+    r_new = jnp.clip(y - step * (grad(y, ops) + data_weight * (y - r0)), lower, upper)
     restart = jnp.vdot(y - r_new, r_new - r) > 0.0
     t_new = jnp.where(restart, 1.0, 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * t * t)))
     momentum = jnp.where(restart, 0.0, (t - 1.0) / t_new)
     y_new = r_new + momentum * (r_new - r)
     return r_new, y_new, t_new
 
-  r0 = jnp.zeros_like(lower)
   r, _, _ = jax.lax.fori_loop(0, iterations, body, (r0, r0, jnp.float32(1.0)))
   return r
 
@@ -458,6 +461,39 @@ def box_smoother(gray, mask=None, energy: str = "dirichlet", iterations: int = 3
                         iterations=int(iterations), tv_eps_gray=float(tv_eps_gray))
   out = base + np.asarray(residual, np.float64)
   return _finish(out, gray, mask)
+
+
+def box_refine(restored, gray, mask=None, weight: float = 0.1, energy: str = "thin_plate",
+               iterations: int = 500, half_width_gray: float = CELL_HALF_WIDTH_GRAY) -> np.ndarray:
+  """A restored surface ĥ₀ smoothed inside the quantization cell, kept near itself.
+
+    ĥ = argmin E(h) + (λ/2)‖h − ĥ₀‖²  subject to  h_g − w ≤ h ≤ h_g + w,
+  E one of :data:`BOX_ENERGIES` (default 'thin_plate', zero on planes),
+  λ = `weight` (per squared gray level; λ → ∞ keeps ĥ₀, λ = 0 is
+  :func:`box_smoother` started from ĥ₀). Solved as box_smoother is, from
+  ĥ₀ clipped into the cell, so round(ĥ) = h_g still holds. Used after the
+  network at low bit depths (gdc_jax.refine_weight): a 4-bit terrace on a
+  256² relief is 16 times wider than an 8-bit one, wider than the network's
+  receptive field, and the smoother bends the flats that the network leaves.
+  """
+  gray, mask = check_inputs(gray, mask)
+  restored = np.asarray(restored, np.float64)
+  if restored.shape != gray.shape:
+    raise ValueError(f"restored has shape {restored.shape}, gray {gray.shape}")
+  if energy not in BOX_ENERGIES:
+    raise ValueError(f"unknown box energy {energy!r}; use one of {BOX_ENERGIES}")
+  if not float(weight) >= 0.0:
+    raise ValueError(f"weight must be >= 0, got {weight}")
+  if int(iterations) < 0:
+    raise ValueError(f"iterations must be >= 0, got {iterations}")
+  valid = np.ones(gray.shape, bool) if mask is None else mask
+  base = np.where(valid, gray, 0.0)
+  bound = jnp.asarray(np.where(valid, float(half_width_gray), 0.0), jnp.float32)
+  start = jnp.asarray(np.where(valid, restored - base, 0.0), jnp.float32)
+  residual = _box_solve(-bound, bound, _box_operators(base, valid, energy), energy=energy,
+                        iterations=int(iterations), tv_eps_gray=0.5, start=start,
+                        data_weight=jnp.float32(weight))
+  return _finish(base + np.asarray(residual, np.float64), gray, mask)
 
 
 def box_tv(gray, mask=None, iterations: int = 500, tv_eps_gray: float = 0.5,

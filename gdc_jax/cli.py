@@ -35,13 +35,15 @@ gray is restored; RGB with three equal channels is read as gray (warning),
 other RGB is refused; an alpha channel is the validity mask. 16-bit data is
 read at its effective bit depth b, detected from the levels it uses
 (io.detect_depth) or given by --bits N: b <= 10 is restored in b-bit levels
-(--model auto: the bit-depth model above 8 bits) and written back in the
+(--model auto: the bit-depth model at any depth but 8, then for 2..5 bits
+the cell refinement of its refine.json, --refine) and written back in the
 file's full scale (16-bit PNG at full precision); b of 11..15 is written
 through at full precision with a warning (deeper than the shipped models are
 trained for, gdc_jax.MAX_MODEL_BITS) unless --checkpoint names another model; data using all 16 bits, or float data with more than 256
 levels, is written through unchanged unless --force (then it is rounded to 8
 bits and restored). JPEG files are restored by the JPEG model (--model
-auto; --model default|jpeg|bitdepth overrides); a 12-bit or CMYK JPEG, or --bits
+auto; --model default|jpeg|bitdepth overrides), then projected onto the DCT
+coefficient cells of the file's quantization table; a 12-bit or CMYK JPEG, or --bits
 other than 8 for a JPEG, is refused. --bits outside 1..the container's depth
 is an error before anything is written.
 
@@ -144,8 +146,8 @@ def model_name(choice: str, jpeg: bool, bits: int = 8) -> str:
   return gdc_jax.auto_model(bits, jpeg) if DEFAULT_MODEL == "default" else DEFAULT_MODEL
 
 
-def load_checkpoint(path: str | None, name: str | None = None):
-  """(params, ModelConfig) from --checkpoint, or of the shipped model `name` (DEFAULT_MODEL).
+def load_checkpoint(path: str | None, name: str | None = None) -> "gdc_jax.Model":
+  """The gdc_jax.Model of --checkpoint, or of the shipped model `name` (DEFAULT_MODEL).
 
   Loaded once per process (gdc_jax.load_model caches), however many inputs.
   """
@@ -163,7 +165,24 @@ def load_checkpoint(path: str | None, name: str | None = None):
     model = gdc_jax.load_model(path)
   except (FileNotFoundError, checkpoint.CheckpointError) as e:
     raise ModelError(" ".join(str(e).split())) from e
-  return model.params, model.config
+  return model
+
+
+def refine_weight(choice: str, model_path: Path, bits: int) -> float:
+  """λ of --refine: 'auto' is the model's table (gdc_jax.refine_weight), 'off' 0, else the number."""
+  if choice == "auto":
+    try:
+      return gdc_jax.refine_weight(model_path, bits)
+    except ValueError as e:
+      raise ModelError(str(e)) from e
+  return 0.0 if choice == "off" else float(choice)
+
+
+def _refine_choice(text: str) -> str:
+  """An argparse type for --refine: 'auto', 'off' or a weight λ >= 0."""
+  if text in ("auto", "off"):
+    return text
+  return str(_number(0)(text))
 
 
 # ----------------------------------------------------------------------------
@@ -427,15 +446,17 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
     """Every frame's heights in full-scale gray levels (what write_height takes)."""
     if passthrough:
       return first.to_gray(levels)
-    params, config = load_checkpoint(args.checkpoint, model_name(args.model, first.jpeg, first.bits))
+    model = load_checkpoint(args.checkpoint, model_name(args.model, first.jpeg, first.bits))
+    refine = refine_weight(args.refine, model.path, first.bits)
     masks = [g.mask for g in gray_inputs]
     mask = None if all(m is None for m in masks) else np.stack(
         [np.ones(shape, bool) if m is None else m for m in masks])
     try:
-      return first.to_gray(inference.restore(levels, params, config, tile=args.tile,
+      return first.to_gray(inference.restore(levels, model.params, model.config, tile=args.tile,
                                               batch_size=args.batch_size, progress=progress,
                                               mask=mask, ensemble=args.ensemble,
-                                              bits=first.bits))
+                                              bits=first.bits, refine_weight=refine,
+                                              jpeg_table=first.jpeg_table))
     except ValueError as e:
       raise CliError(f"{source}: {e}") from e
 
@@ -730,20 +751,24 @@ def build_parser() -> argparse.ArgumentParser:
                  help="effective bits of the input's levels, 1..its container depth (default: "
                       "8 for 8-bit files, detected from the levels used for 16-bit ones)")
   p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
-                 help="shipped weights: 'jpeg' for JPEG inputs, 'bitdepth' for 9..10-bit data and "
-                      "'default' otherwise (auto, the default), or one of them for every input; "
-                      "--checkpoint overrides")
+                 help="shipped weights: 'jpeg' for JPEG inputs, 'default' for 8-bit data and "
+                      "'bitdepth' for other depths (auto, the default), or one of them for every "
+                      "input; --checkpoint overrides")
   p.add_argument("--max-pixels", type=_number(1, integer=True), default=io.DEFAULT_MAX_PIXELS,
                  help="refuse larger images (decompression bombs; default %(default)s)")
-  p.add_argument("--tile", type=_number(1, integer=True),
-                 default=_LibraryDefault("inference", "DEFAULT_TILE"),
-                 help="network window side in pixels (default %(default)s)")
+  p.add_argument("--tile", type=_number(1, integer=True), default=None,
+                 help="network window side in pixels (default: 1024; 128 for data deeper "
+                      "than 8 bits, gdc_jax.inference.DEEP_TILE)")
   p.add_argument("--batch-size", type=_number(1, integer=True),
                  default=_LibraryDefault("inference", "DEFAULT_BATCH_SIZE"),
                  help="windows per network call, >= 1 (default %(default)s)")
   p.add_argument("--ensemble", action="store_true",
                  help="average over the 8 flips and rotations (self-ensemble: a few tenths of "
                  "a dB better, about 8x slower)")
+  p.add_argument("--refine", type=_refine_choice, default="auto", metavar="auto|off|WEIGHT",
+                 help="smooth the network's surface inside the quantization cell (thin-plate, "
+                      "weight WEIGHT to the network's); auto, the default: the model's refine.json "
+                      "weight for the input's bits (2..5-bit data with the shipped models)")
   p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
   _add_mesh_options(p)
   _add_shade_options(p)

@@ -252,6 +252,9 @@ class PatchOptions:
   # Bit depth (step 4b of the module doc): b ~ U{bits_min..bits_max}; 0: 8-bit only.
   bits_min: int = 0
   bits_max: int = 0
+  # With JPEG: give each patch its quantization table ('jpeg_table', [8, 8]), for the
+  # projection of gdc_jax.train.train_step (gdc_jax.jpeg.project_coefficients_jax).
+  jpeg_projection: bool = False
 
   @classmethod
   def from_config(cls, config) -> "PatchOptions":
@@ -267,7 +270,8 @@ def make_patch(source: ImageSource, options: PatchOptions, seed: int, index: int
 
   Returns:
     dict of float32 [P, P, 1]: 'gray' = clip(round(h'), 0, 255) (JPEG'd when
-    options say so), 'truth' = h', 'mask' ∈ {0, 1}.
+    options say so), 'truth' = h', 'mask' ∈ {0, 1}; with options.jpeg_projection
+    also 'jpeg_table' [8, 8], the JPEG's quantization table.
   """
   p = options.patch
   group = index // max(1, options.patches_per_image)
@@ -304,8 +308,11 @@ def make_patch(source: ImageSource, options: PatchOptions, seed: int, index: int
   if options.jpeg_quality_max:
     quality = int(rng.integers(options.jpeg_quality_min, options.jpeg_quality_max + 1))
     gray = jpeg.jpeg_roundtrip(gray.astype(np.uint8), quality).astype(np.float32)
-  return {"gray": gray[..., None], "truth": truth[..., None],
-          "mask": valid.astype(np.float32)[..., None]}
+  patch = {"gray": gray[..., None], "truth": truth[..., None],
+           "mask": valid.astype(np.float32)[..., None]}
+  if options.jpeg_quality_max and options.jpeg_projection:
+    patch["jpeg_table"] = jpeg.quantization_table(quality).astype(np.float32)
+  return patch
 
 
 def _bits_patch(truth: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray]:

@@ -59,6 +59,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from scipy import ndimage
 
+import gdc_jax
 from gdc_jax import baselines
 from gdc_jax import geometry
 from gdc_jax import io
@@ -339,10 +340,16 @@ def parse_named_path(spec: str) -> tuple[str, str]:
 
 
 def checkpoint_method(name: str, path: str | os.PathLike, tile: int | None = None,
-                      batch_size: int | None = None, ensemble: bool = False) -> Method:
+                      batch_size: int | None = None, ensemble: bool = False,
+                      refine: bool = False, jpeg_projection: bool = True) -> Method:
   """A trained GDCNet (model dir or training workdir) as a method: ĥ = h_g + Φ(h_g), tiled.
 
   ensemble: Φ averaged over the 8 flips and rotations (inference.restore).
+  refine: then the cell refinement at the weight of the model's table for
+  the image's bits (gdc_jax.refine_weight; none where it has no entry).
+  jpeg_projection: on a JPEG condition, project onto the quantization table
+  of its quality (gdc_jax.jpeg.quantization_table), as `gdc restore` does
+  with the file's table.
   """
   from gdc_jax import checkpoint  # pylint: disable=g-import-not-at-top
   from gdc_jax import inference  # pylint: disable=g-import-not-at-top
@@ -354,12 +361,19 @@ def checkpoint_method(name: str, path: str | os.PathLike, tile: int | None = Non
   if batch_size:
     kwargs["batch_size"] = int(batch_size)
 
-  def restore(gray, mask, bits=8):
-    return np.asarray(inference.restore(gray, params, config, mask=mask, bits=bits, **kwargs),
+  def restore(gray, mask, bits=8, jpeg_quality=0):
+    weight = gdc_jax.refine_weight(path, bits) if refine else 0.0
+    table = None
+    if jpeg_quality and jpeg_projection:
+      from gdc_jax import jpeg  # pylint: disable=g-import-not-at-top  (Pillow)
+      table = jpeg.quantization_table(jpeg_quality)
+    return np.asarray(inference.restore(gray, params, config, mask=mask, bits=bits,
+                                        refine_weight=weight, jpeg_table=table, **kwargs),
                       np.float32)
 
   info = {"checkpoint": str(path), "width": config.width, "depth": config.depth,
           "architecture": config.architecture, "bounded": config.bounded, "ensemble": ensemble,
+          "refine": refine, "jpeg_projection": jpeg_projection,
           **{k: v for k, v in metadata.items() if k == "loss"}}
   return Method(name=name, restore=restore, jitted=True, info=info)
 
@@ -369,8 +383,8 @@ def baseline_method(name: str, params: Mapping[str, Any] | None = None) -> Metho
   baseline = baselines.get_baseline(name)
   params = dict(params or {})
 
-  def restore(gray, mask, bits=8):  # pylint: disable=unused-argument  (levels of any step)
-    return baselines.run_baseline(name, gray, mask, **params)
+  def restore(gray, mask, bits=8, jpeg_quality=0):  # pylint: disable=unused-argument
+    return baselines.run_baseline(name, gray, mask, **params)  # levels of any step, any input
 
   jitted = baseline.fn in (baselines.box_smoother, baselines.box_tv)
   return Method(name=name, restore=restore, jitted=jitted, info={"params": params})
@@ -504,6 +518,8 @@ def _restore_timed(method: Method, image: TestImage, warm: set) -> tuple[np.ndar
     with np.load(path) as cached:
       return cached["restored"].astype(np.float32), float(cached["seconds"])
   kwargs = {"bits": image.bits} if image.bits != 8 else {}  # 8 bits: any (gray, mask) method
+  if image.jpeg_quality:
+    kwargs["jpeg_quality"] = image.jpeg_quality
   if method.jitted and (method.name, image.gray.shape) not in warm:
     method.restore(image.gray, image.mask, **kwargs)  # compile outside the clock
     warm.add((method.name, image.gray.shape))

@@ -77,6 +77,20 @@ shipped 8-bit weights (README, "Bit depth and JPEG"): a gain at 4 and 6
 bits, a loss at 10 and 12 bits (a surface in units of a finer step is
 steeper than the 8-bit training data).
 
+Refinement (low bit depths). A b-bit terrace on a 256² relief is 2^(8 − b)
+times as wide as an 8-bit one: at 4 bits wider than the network's receptive
+field, whose output stays flat inside it. `refine_weight` λ > 0 then smooths
+the network's ĥ₀ inside the cell (gdc_jax.baselines.box_refine):
+ĥ = argmin E_thin-plate(h) + (λ/2)‖h − ĥ₀‖² subject to |h − h_g| ≤ the clip
+below, so consistency holds. λ per depth is tuned on val images per model
+(experiments.tune_refine → <model>/refine.json, gdc_jax.refine_weight).
+
+JPEG. A decoded JPEG's consistency is not a cell around each pixel but a
+cell around each DCT coefficient of each 8×8 block (gdc_jax.jpeg). With the
+file's quantization table (`jpeg_table`), ĥ is projected onto it after the
+network: the JPEG model's Φ is bounded by its c = 8 levels, the projection
+then keeps only what re-encodes to the same file.
+
 Consistency. 0.5·tanh can reach exactly ±0.5 in float32, and h_g ± 0.5 is a
 rounding tie (half-to-even rounds 2.5 to 2 but 3.5 to 4). Clipping the
 residual (the ensemble's mean, too) to ±(0.5 − 1e-3) keeps round(ĥ) == h_g
@@ -110,6 +124,14 @@ from gdc_jax import quantize
 # per live layer.
 DEFAULT_TILE = 1024
 DEFAULT_BATCH_SIZE = 1
+# Window side for data deeper than 8 bits. A window is shifted by one whole number of
+# levels (window_offset), so the levels far from its centre lie outside the range the
+# network was trained on (64² patches): a 10-bit map spans up to 1023 levels. Smaller
+# windows keep them near it. Test split, 10-bit, the bit-depth model (runs of
+# `python -m experiments.evaluate --bits 10 --tile T`): the 8 full real maps 72.38 dB at
+# tile 1024, 72.76 at 128, 72.78 at 64; 16 reliefs 74.50 / 74.60 / 74.64. Tile 128
+# costs about 3× the time of 1024 (2·halo = 38 px of every 128), 64 about 12×.
+DEEP_TILE = 128
 # Extra overlap beyond the exact dependency radius (pixels). 0: the
 # radius is exact (module doc); each extra pixel costs 2 pixels of overlap
 # per window seam (3600×2500 at tile 1024: 1.118× its pixels at margin 0,
@@ -304,9 +326,15 @@ def dihedral_inverse(images: np.ndarray, k: int) -> np.ndarray:
   return images[..., ::-1] if k >= 4 else images
 
 
-def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
+def default_tile(bits: int = 8) -> int:
+  """The window side restore uses when none is given: DEFAULT_TILE, or DEEP_TILE above 8 bits."""
+  return DEFAULT_TILE if int(bits) <= 8 else DEEP_TILE
+
+
+def restore(gray, params, config, *, tile: int | None = None,
             batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, mask=None,
-            apply_fn=None, ensemble: bool = False, bits: int = 8) -> np.ndarray:
+            apply_fn=None, ensemble: bool = False, bits: int = 8,
+            refine_weight: float = 0.0, jpeg_table=None) -> np.ndarray:
   """ĥ = h_g + Φ(h_g) for one image or a batch, by tiled, batched inference.
 
   Args:
@@ -315,7 +343,7 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
     params: the network's params (the 'params' collection), passed to apply_fn.
     config: the architecture, a ModelConfig or a ConfigDict/mapping with its fields.
     tile: window side in pixels (> 2·halo); memory grows with
-      batch_size · tile² · width.
+      batch_size · tile² · width. None: default_tile(bits).
     batch_size: most windows per call of the network (see plan_windows).
     progress: show a tqdm bar when there is more than one batch.
     mask: optional validity, same shape as gray (bool); outside it the
@@ -328,6 +356,13 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
       "Self-ensemble"); 8× the network time.
     bits: the bit depth b of gray, whose levels are 0..2^b − 1 with a step
       of 1 (module doc, "Bit depth"); sets the float32 margin of the clip.
+    refine_weight: λ > 0 smooths ĥ inside the cell after the network
+      (module doc, "Refinement"; gdc_jax.baselines.box_refine); 0: none.
+      Rounding models only (residual bound 0.5).
+    jpeg_table: gray is a decoded JPEG with this luma quantization table
+      [8, 8]: ĥ is projected onto the maps that encode to the same DCT
+      coefficients (gdc_jax.jpeg.project_coefficients, module doc "JPEG");
+      None: no projection.
 
   Returns:
     float32 ĥ with the shape of gray. For a bounded model round(ĥ) == h_g
@@ -338,6 +373,7 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
       tile too small for the halo.
   """
   config = as_model_config(config)
+  tile = default_tile(bits) if tile is None else int(tile)
   gray = np.asarray(gray)
   if gray.ndim not in (2, 3):
     raise ValueError(f"expected gray of shape [H, W] or [N, H, W], got {gray.shape}")
@@ -361,6 +397,11 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
     if mask.shape != gray.shape:
       raise ValueError(f"mask shape {mask.shape} differs from gray shape {gray.shape}")
     mask = mask[None] if single else mask
+  if refine_weight and config.residual_bound != models.RESIDUAL_BOUND:
+    raise ValueError(f"refine_weight needs a rounding model (residual bound "
+                     f"{models.RESIDUAL_BOUND}), this one has {config.residual_bound}")
+  if not float(refine_weight) >= 0.0:
+    raise ValueError(f"refine_weight must be >= 0, got {refine_weight}")
   if apply_fn is None:
     apply_fn, params = _jitted_apply(config), jax.device_put(params)
 
@@ -374,6 +415,21 @@ def restore(gray, params, config, *, tile: int = DEFAULT_TILE,
   if mask is not None:
     residual = np.where(mask, residual, np.float32(0.0))
   restored = images + residual
+  if refine_weight:
+    from gdc_jax import baselines  # pylint: disable=g-import-not-at-top  (scipy, skimage)
+    clip = residual_clip(config, bits)
+    restored = np.stack([
+        baselines.box_refine(restored[i], images[i], None if mask is None else mask[i],
+                             weight=float(refine_weight), half_width_gray=clip)
+        for i in range(n)])
+  if jpeg_table is not None:
+    from gdc_jax import jpeg  # pylint: disable=g-import-not-at-top  (Pillow, scipy)
+    if bits != 8:
+      raise ValueError(f"a JPEG is 8-bit; bits={bits} does not apply to it")
+    restored = np.stack([jpeg.project_coefficients(restored[i], images[i], jpeg_table)
+                         for i in range(n)])
+    if mask is not None:
+      restored = np.where(mask, restored, images)
   return restored[0] if single else restored
 
 

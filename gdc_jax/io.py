@@ -895,6 +895,8 @@ class GrayInput(NamedTuple):
   bits: the effective bit depth b of `levels` (detect_bits, or --bits); 16
     for 16-bit data written through, 0 for float data written through.
   jpeg: the file is a JPEG (decoded 8-bit; the JPEG model restores it).
+  jpeg_table: its luma quantization table [8, 8] (gdc_jax.jpeg.read_luma_table;
+    restore projects onto it), None otherwise or for a multi-frame file.
   gray_per_level, gray_offset: heights in the file's full-scale gray levels
     (0..255 = 0..1 of full scale, what write_height takes) are
     levels · gray_per_level + gray_offset; 1 and 0 for 8-bit data.
@@ -907,6 +909,7 @@ class GrayInput(NamedTuple):
   jpeg: bool = False
   gray_per_level: float = 1.0
   gray_offset: float = 0.0
+  jpeg_table: np.ndarray | None = None
 
   def to_gray(self, heights) -> np.ndarray:
     """Restored heights in levels (float [.., H, W]) as full-scale gray levels, float32."""
@@ -1241,7 +1244,9 @@ def read_gray_input(path: str | os.PathLike, *, force: bool = False,
   gray_inputs = [interpret_image(str(path), f, force=force, bits=bits, warn=warn_once)
                  for f in frames]
   if is_jpeg:
-    gray_inputs = [g._replace(jpeg=True) for g in gray_inputs]
+    from gdc_jax import jpeg  # pylint: disable=g-import-not-at-top  (numpy, Pillow)
+    table = jpeg.read_luma_table(path) if len(gray_inputs) == 1 else None
+    gray_inputs = [g._replace(jpeg=True, jpeg_table=table) for g in gray_inputs]
   shapes = {g.levels.shape for g in gray_inputs}
   if len(shapes) != 1:
     raise InputError(f"{path}: frames differ in size: {sorted(shapes)}")

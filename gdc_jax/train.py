@@ -72,6 +72,7 @@ from gdc_jax import data
 from gdc_jax import early_stopping
 from gdc_jax import errors
 from gdc_jax import io
+from gdc_jax import jpeg
 from gdc_jax import losses
 from gdc_jax import metrics as metrics_lib
 from gdc_jax import models
@@ -306,7 +307,10 @@ def train_step(state: TrainState, batch: dict, *, model: nn.Module,
 
   Args:
     state: the current TrainState.
-    batch: 'gray', 'truth', 'mask' of [B, P, P, 1] float32.
+    batch: 'gray', 'truth', 'mask' of [B, P, P, 1] float32; with 'jpeg_table'
+      [B, 8, 8] (JPEG patches, config.jpeg_projection) the loss is of the
+      restored patch projected onto its JPEG's coefficient cells, as restore
+      does (gdc_jax.jpeg.project_coefficients_jax).
     model, optimizer, loss_fn, saturation_threshold: static pieces (bind them
       with functools.partial before jax.jit).
 
@@ -318,7 +322,10 @@ def train_step(state: TrainState, batch: dict, *, model: nn.Module,
 
   def objective(params):
     residual = model.apply({"params": params}, gray)
-    return loss_fn(residual, gray, truth, mask), residual
+    scored = residual
+    if "jpeg_table" in batch:
+      scored = jpeg.project_coefficients_jax(gray + residual, gray, batch["jpeg_table"]) - gray
+    return loss_fn(scored, gray, truth, mask), residual
 
   (loss, residual), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
   updates, opt_state = optimizer.update(grads, state.opt_state, state.params)

@@ -162,7 +162,7 @@ def test_12bit_data_is_written_through_at_full_precision(tmp_path, capsys):
 
 
 def test_auto_picks_the_model_of_the_input():
-  assert gdc_jax.auto_model(8) == "default" and gdc_jax.auto_model(6) == "default"
+  assert gdc_jax.auto_model(8) == "default" and gdc_jax.auto_model(6) == "bitdepth"
   assert gdc_jax.auto_model(10) == "bitdepth" and gdc_jax.auto_model(8, jpeg=True) == "jpeg"
   assert set(gdc_jax.SHIPPED_MODELS) == {"default", "jpeg", "bitdepth"}
   for name in gdc_jax.SHIPPED_MODELS:  # every shipped model is installed

@@ -1,4 +1,4 @@
-"""A bit-depth fine-tune of the shipped GDCNet: 8..12-bit inputs, in units of the step.
+"""The bit-depth fine-tune of the shipped GDCNet (gdc_jax/weights/bitdepth), in units of the step.
 
 The 8-bit default model, given 10- or 12-bit levels (window offsets of
 gdc_jax.inference, "Bit depth"), loses 2.5 / 5.4 dB against its input: a
@@ -8,8 +8,13 @@ b ~ U{8..12} bits (gdc_jax.data.make_patch, config.bits_*), shifted by the
 window offset that restore uses, so the network sees at training what it
 sees at restore time.
 
+  # stage 1: 8..12 bits from the default (the bitdepth weights of commit 9f3183d)
   python -m experiments.train --config experiments/configs/bits.py --workdir runs/bits \
       --config.dataset_dir=runs/release/data
+  # stage 2, the shipped weights: 4..12 bits from stage 1's last step (exported)
+  python -m experiments.train --config experiments/configs/bits.py --workdir runs/bits3 \
+      --config.dataset_dir=runs/release/data --config.init_from=<stage 1> \
+      --config.bits_min=4 --config.steps=2400 --config.eval_every=400
 
 on the release data (experiments/configs/release.py; `python -m
 experiments.release` makes it in <workdir>/data). Validation during

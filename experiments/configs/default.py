@@ -44,6 +44,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.height_offset_max = 0.5       # o ~ U[−max, max] gray levels, before quantization
   config.jpeg_quality_min = 0          # JPEG'd patches, quality ~ U{min..max} (gdc_jax.jpeg)
   config.jpeg_quality_max = 0          # 0: off (rounding only, the paper's setup)
+  config.jpeg_projection = False       # JPEG: loss after the coefficient projection (train_step)
   config.bits_min = 0                  # patches at b ~ U{min..max} bits, in units of the step
   config.bits_max = 0                  # 0: 8-bit only (gdc_jax.data.make_patch)
   config.image_cache = 0               # decoded images kept in memory (0: all)
