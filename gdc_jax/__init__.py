@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 __all__ = ["MAX_MODEL_BITS", "Model", "REFINE_JSON", "SHIPPED_MODELS", "auto_model", "load_model",
-           "model_dir", "refine_weight", "restore", "shipped_model_dir"]
+           "model_dir", "refine_weight", "resolve_refine", "restore", "shipped_model_dir"]
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 
@@ -79,6 +79,21 @@ def refine_weight(model_path: str | os.PathLike, bits: int = 8) -> float:
     return float(weights.get(str(int(bits)), 0.0))
   except (ValueError, KeyError, TypeError) as err:
     raise ValueError(f"{path}: not a refinement table ({err})") from None
+
+
+def resolve_refine(choice: str | float, model_path: str | os.PathLike, bits: int = 8) -> float:
+  """λ of a refine choice: "auto" is :func:`refine_weight`, "off" 0, else the number λ >= 0."""
+  if choice == "auto":
+    return refine_weight(model_path, bits)
+  if choice == "off":
+    return 0.0
+  try:
+    weight = float(choice)
+  except (TypeError, ValueError):
+    weight = float("nan")
+  if not weight >= 0.0:
+    raise ValueError(f"refine must be 'auto', 'off' or a weight >= 0, got {choice!r}")
+  return weight
 
 
 def shipped_model_dir(name: str) -> Path:
@@ -208,14 +223,9 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
     kwargs["tile"] = tile
   if batch_size is not None:
     kwargs["batch_size"] = batch_size
-  if refine == "auto":
-    refine = refine_weight(loaded.path, int(bits))
-  elif refine == "off":
-    refine = 0.0
-  elif isinstance(refine, str):
-    raise ValueError(f"refine must be 'auto', 'off' or a weight >= 0, got {refine!r}")
   restored = inference.restore(gray, loaded.params, loaded.config, mask=mask, progress=progress,
-                               ensemble=ensemble, bits=int(bits), refine_weight=float(refine),
+                               ensemble=ensemble, bits=int(bits),
+                               refine_weight=resolve_refine(refine, loaded.path, int(bits)),
                                jpeg_table=jpeg_table, **kwargs)
   if depth is not None:  # back in the container's values
     restored = (restored.astype(np.float64) * depth.step + depth.offset).astype(np.float32)

@@ -169,13 +169,11 @@ def load_checkpoint(path: str | None, name: str | None = None) -> "gdc_jax.Model
 
 
 def refine_weight(choice: str, model_path: Path, bits: int) -> float:
-  """λ of --refine: 'auto' is the model's table (gdc_jax.refine_weight), 'off' 0, else the number."""
-  if choice == "auto":
-    try:
-      return gdc_jax.refine_weight(model_path, bits)
-    except ValueError as e:
-      raise ModelError(str(e)) from e
-  return 0.0 if choice == "off" else float(choice)
+  """λ of --refine (gdc_jax.resolve_refine: 'auto' is the model's table); a bad table is a ModelError."""
+  try:
+    return gdc_jax.resolve_refine(choice, model_path, bits)
+  except ValueError as e:
+    raise ModelError(str(e)) from e
 
 
 def _refine_choice(text: str) -> str:
