@@ -431,6 +431,39 @@ def _box_solve(lower, upper, ops, *, energy: str, iterations: int, tv_eps_gray: 
   return r
 
 
+def _cell_solve(gray, mask, *, energy: str, iterations: int, half_width_gray: float,
+                tv_eps_gray: float, restored=None, weight: float = 0.0) -> np.ndarray:
+  """argmin E(h) + (λ/2)‖h − ĥ₀‖² in the cell |h − h_g| ≤ w (:func:`_box_solve`), from ĥ₀.
+
+  ĥ₀ = `restored` (None: h_g itself), λ = `weight`; the checks and the
+  masking of :func:`box_smoother` and :func:`box_refine`. float32 [H, W] out.
+  """
+  gray, mask = check_inputs(gray, mask)
+  if energy not in BOX_ENERGIES:
+    raise ValueError(f"unknown box energy {energy!r}; use one of {BOX_ENERGIES}")
+  if int(iterations) < 0:
+    raise ValueError(f"iterations must be >= 0, got {iterations}")
+  if not 0.0 <= half_width_gray:
+    raise ValueError(f"half_width_gray must be >= 0, got {half_width_gray}")
+  if energy == "tv" and not tv_eps_gray > 0.0:
+    raise ValueError(f"tv_eps_gray must be > 0, got {tv_eps_gray}")
+  if not float(weight) >= 0.0:
+    raise ValueError(f"weight must be >= 0, got {weight}")
+  valid = np.ones(gray.shape, bool) if mask is None else mask
+  base = np.where(valid, gray, 0.0)
+  bound = jnp.asarray(np.where(valid, float(half_width_gray), 0.0), jnp.float32)
+  start = None
+  if restored is not None:
+    restored = np.asarray(restored, np.float64)
+    if restored.shape != gray.shape:
+      raise ValueError(f"restored has shape {restored.shape}, gray {gray.shape}")
+    start = jnp.asarray(np.where(valid, restored - base, 0.0), jnp.float32)
+  residual = _box_solve(-bound, bound, _box_operators(base, valid, energy), energy=energy,
+                        iterations=int(iterations), tv_eps_gray=float(tv_eps_gray), start=start,
+                        data_weight=jnp.float32(weight))
+  return _finish(base + np.asarray(residual, np.float64), gray, mask)
+
+
 def box_smoother(gray, mask=None, energy: str = "dirichlet", iterations: int = 300,
                  half_width_gray: float = CELL_HALF_WIDTH_GRAY,
                  tv_eps_gray: float = 0.5) -> np.ndarray:
@@ -445,22 +478,8 @@ def box_smoother(gray, mask=None, energy: str = "dirichlet", iterations: int = 3
   steps; every iterate stays in the cell, so round(ĥ) = h_g always (up to
   ties at ±½). Invalid pixels keep h_g and cut their edges (free boundary).
   """
-  gray, mask = check_inputs(gray, mask)
-  if energy not in BOX_ENERGIES:
-    raise ValueError(f"unknown box energy {energy!r}; use one of {BOX_ENERGIES}")
-  if int(iterations) < 0:
-    raise ValueError(f"iterations must be >= 0, got {iterations}")
-  if not 0.0 <= half_width_gray:
-    raise ValueError(f"half_width_gray must be >= 0, got {half_width_gray}")
-  if energy == "tv" and not tv_eps_gray > 0.0:
-    raise ValueError(f"tv_eps_gray must be > 0, got {tv_eps_gray}")
-  valid = np.ones(gray.shape, bool) if mask is None else mask
-  base = np.where(valid, gray, 0.0)
-  bound = jnp.asarray(np.where(valid, float(half_width_gray), 0.0), jnp.float32)
-  residual = _box_solve(-bound, bound, _box_operators(base, valid, energy), energy=energy,
-                        iterations=int(iterations), tv_eps_gray=float(tv_eps_gray))
-  out = base + np.asarray(residual, np.float64)
-  return _finish(out, gray, mask)
+  return _cell_solve(gray, mask, energy=energy, iterations=iterations,
+                     half_width_gray=half_width_gray, tv_eps_gray=tv_eps_gray)
 
 
 def box_refine(restored, gray, mask=None, weight: float = 0.1, energy: str = "thin_plate",
@@ -476,24 +495,9 @@ def box_refine(restored, gray, mask=None, weight: float = 0.1, energy: str = "th
   256² relief is 16 times wider than an 8-bit one, wider than the network's
   receptive field, and the smoother bends the flats that the network leaves.
   """
-  gray, mask = check_inputs(gray, mask)
-  restored = np.asarray(restored, np.float64)
-  if restored.shape != gray.shape:
-    raise ValueError(f"restored has shape {restored.shape}, gray {gray.shape}")
-  if energy not in BOX_ENERGIES:
-    raise ValueError(f"unknown box energy {energy!r}; use one of {BOX_ENERGIES}")
-  if not float(weight) >= 0.0:
-    raise ValueError(f"weight must be >= 0, got {weight}")
-  if int(iterations) < 0:
-    raise ValueError(f"iterations must be >= 0, got {iterations}")
-  valid = np.ones(gray.shape, bool) if mask is None else mask
-  base = np.where(valid, gray, 0.0)
-  bound = jnp.asarray(np.where(valid, float(half_width_gray), 0.0), jnp.float32)
-  start = jnp.asarray(np.where(valid, restored - base, 0.0), jnp.float32)
-  residual = _box_solve(-bound, bound, _box_operators(base, valid, energy), energy=energy,
-                        iterations=int(iterations), tv_eps_gray=0.5, start=start,
-                        data_weight=jnp.float32(weight))
-  return _finish(base + np.asarray(residual, np.float64), gray, mask)
+  return _cell_solve(gray, mask, energy=energy, iterations=iterations,
+                     half_width_gray=half_width_gray, tv_eps_gray=0.5, restored=restored,
+                     weight=weight)
 
 
 def box_tv(gray, mask=None, iterations: int = 500, tv_eps_gray: float = 0.5,

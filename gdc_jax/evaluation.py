@@ -47,6 +47,7 @@ Averages are means over images of the per-image values (as the paper's
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -361,8 +362,10 @@ def checkpoint_method(name: str, path: str | os.PathLike, tile: int | None = Non
   if batch_size:
     kwargs["batch_size"] = int(batch_size)
 
+  refine_weight = functools.cache(lambda bits: gdc_jax.refine_weight(path, bits))  # read once
+
   def restore(gray, mask, bits=8, jpeg_quality=0):
-    weight = gdc_jax.refine_weight(path, bits) if refine else 0.0
+    weight = refine_weight(bits) if refine else 0.0
     table = None
     if jpeg_quality and jpeg_projection:
       from gdc_jax import jpeg  # pylint: disable=g-import-not-at-top  (Pillow)
