@@ -4,7 +4,7 @@ Entry point: ``python -m benchmarks.run`` (see benchmarks/run.py); modules:
 flops (hand-counted FLOPs), timing (medians, spread, peak resident memory),
 torch_peer (the same network in PyTorch, weights copied from Flax), suite
 (the measurements), report (ratios, table, JSON). The PyTorch peer runs
-exactly the windows and batches of gdc_jax.inference.restore
+exactly the windows and batches of gdc_jax.restoration.inference.restore
 (inference.plan_windows), so the time ratio compares the two networks on the
 same work.
 
@@ -33,7 +33,7 @@ bf16 units, 8 MB L3, about 7 GB/s of memory bandwidth; jax 0.10.2, torch
     memory-bound at this bandwidth: 80–125 ms against 61 ms for one direct
     256²×64 conv); im2col and shifted-matmul forms (14–22 GFLOP/s);
     bfloat16 (no native bf16 here).
-  * The dilated architecture (gdc_jax.models.DilatedNet, same FLOPs, 127 px
+  * The dilated architecture (gdc_jax.core.models.DilatedNet, same FLOPs, 127 px
     receptive field at w32 d8 against 39): XLA's Eigen convolution runs
     dilation 2–8 at 0.67–0.75× the GFLOP/s of dilation 1 for one 256² conv
     of C = 32, 0.87–0.94× at 1024²; restore costs 1.15× (256²) and 1.26× (1024²) GDCNet's time

@@ -12,7 +12,7 @@ conv but the head (its input, the gray map, is not differentiated):
 
     F_train = 3·F − 18·H·W·C   per image.
 
-The dilated architecture (gdc_jax.models.DilatedNet) has the same
+The dilated architecture (gdc_jax.core.models.DilatedNet) has the same
 convolutions with their taps spread apart, so the same counts hold for it
 (XLA may skip a few more taps that fall on the zero padding).
 """

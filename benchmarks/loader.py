@@ -10,7 +10,7 @@ field is positive, background 0) of ``--loader_images`` sizes at
     ``data_gen.pack``'s function (its time is a row) and read again;
   * every other size is written directly in the packed form (no EXR).
 Each measurement runs in a fresh process (``python -m benchmarks.loader
-DIR ...``) so its resident memory is its own: ``gdc_jax.data.train_batches``
+DIR ...``) so its resident memory is its own: ``gdc_jax.training.data.train_batches``
 with the fields of experiments/configs/default.py (batch, patch,
 data_threads, data_prefetch), all of whose batches are consumed, either
 as fast as the loader gives them (patches/s) or by the jitted train step of
@@ -63,42 +63,43 @@ def _manifest(ids, resolution: int) -> dict:
               "height": f"samples/{sid}/height.exr", "gray": f"samples/{sid}/gray.png",
               "mask": f"samples/{sid}/mask.png", "record": f"samples/{sid}/record.json"}
              for i, sid in enumerate(ids)]
-  from gdc_jax import data  # pylint: disable=g-import-not-at-top
-  return {"format": data.MANIFEST_FORMAT, "resolution": resolution, "samples": samples}
+  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top
+  return {"format": datasets.MANIFEST_FORMAT, "resolution": resolution, "samples": samples}
 
 
 def write_synthetic(root: Path, images: int, resolution: int, form: str) -> Path:
   """A dataset of `images` fBm reliefs in `form` 'packed' (packed/ only) or 'exr' (EXR/PNG tree)."""
-  from gdc_jax import io  # pylint: disable=g-import-not-at-top
-  from gdc_jax import patch_store  # pylint: disable=g-import-not-at-top
-  from gdc_jax import quantize  # pylint: disable=g-import-not-at-top
+  from gdc_jax.files import formats  # pylint: disable=g-import-not-at-top
+  from gdc_jax.training import patch_store  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import quantize  # pylint: disable=g-import-not-at-top
 
   root.mkdir(parents=True, exist_ok=True)
   ids = [f"f{i:06d}" for i in range(images)]
   manifest = _manifest(ids, resolution)
-  io.write_json(root / "manifest.json", manifest)
+  formats.write_json(root / "manifest.json", manifest)
   if form == "packed":
     patch_store.write_packed(root, ((sid, *fbm_relief(i, resolution)) for i, sid in enumerate(ids)))
     return root
   for i, entry in enumerate(manifest["samples"]):
     (root / "samples" / entry["id"]).mkdir(parents=True, exist_ok=True)
     height, mask = fbm_relief(i, resolution)
-    io.write_exr(root / entry["height"], height)
-    io.write_png(root / entry["gray"], quantize.to_uint(height))
-    io.write_png(root / entry["mask"], (mask * 255).astype(np.uint8))
+    formats.write_exr(root / entry["height"], height)
+    formats.write_png(root / entry["gray"], quantize.to_uint(height))
+    formats.write_png(root / entry["mask"], (mask * 255).astype(np.uint8))
   return root
 
 
 def probe(dataset_dir: str, steps: int, image_cache: int, train_config: str | None) -> dict:
   """One measurement, in this process: `steps` batches of the default config's loader."""
   from experiments.configs import default  # pylint: disable=g-import-not-at-top
-  from gdc_jax import data  # pylint: disable=g-import-not-at-top
+  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top
+  from gdc_jax.training import data  # pylint: disable=g-import-not-at-top
 
   config = default.get_config()
   config.dataset_dir, config.image_cache, config.steps = dataset_dir, image_cache, steps
   consume = (lambda batch: None) if train_config is None else _train_step(config, train_config)
   start_rss = rss_bytes()
-  manifest = data.load_manifest(dataset_dir, check_files=False)
+  manifest = datasets.load_manifest(dataset_dir, check_files=False)
   late = []
   with PeakRss() as peak:
     batches = data.train_batches(manifest, config)
@@ -127,8 +128,8 @@ def _train_step(config, name: str):
   import importlib  # pylint: disable=g-import-not-at-top
   import jax  # pylint: disable=g-import-not-at-top
   from jax.sharding import NamedSharding, PartitionSpec as P  # pylint: disable=g-import-not-at-top
-  from gdc_jax import models  # pylint: disable=g-import-not-at-top
-  from gdc_jax import train  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
+  from gdc_jax.training import train  # pylint: disable=g-import-not-at-top
 
   model_config = importlib.import_module(f"experiments.configs.{name}").get_config()
   for field in ("width", "depth", "architecture", "dilations"):
@@ -168,7 +169,7 @@ def bench_loader(image_counts, resolution: int, steps: int, train_steps: int,
                  train_config: str = "tiny", bounded_cache: int = 16,
                  workdir: str | None = None) -> list[dict]:
   """Rows of loader throughput and memory (module docstring); datasets in a temporary folder."""
-  from gdc_jax import patch_store  # pylint: disable=g-import-not-at-top
+  from gdc_jax.training import patch_store  # pylint: disable=g-import-not-at-top
 
   rows = []
   with tempfile.TemporaryDirectory(prefix="gdc_loader_", dir=workdir) as tmp:

@@ -9,7 +9,7 @@ Usage:
 
 Parts (--parts, comma-separated):
   matmul     (e) float32 n × n matmul with jax, numpy, torch: the limit
-  inference  (a) gdc_jax.inference.restore, megapixels/s, per architecture
+  inference  (a) gdc_jax.restoration.inference.restore, megapixels/s, per architecture
              (--architectures), width and size; 'vs gdcnet' is the time
              ratio of another architecture to GDCNet of the same width,
              depth and size (the restore cost per pixel)
@@ -72,14 +72,14 @@ def parse_args(argv=None) -> argparse.Namespace:
   parser.add_argument("--widths", default="32,64")
   parser.add_argument("--depth", type=int, default=16)
   parser.add_argument("--architectures", default="gdcnet,dilated",
-                      help="gdc_jax.models.ARCHITECTURES to time, comma-separated")
+                      help="gdc_jax.core.models.ARCHITECTURES to time, comma-separated")
   parser.add_argument("--dilations", default=None,
                       help="block dilations of 'dilated', e.g. 1,2,4,8 (default: "
                       "experiments/configs/default.py)")
   parser.add_argument("--tile", type=int, default=None,
-                      help="window side for restore (default: gdc_jax.inference.DEFAULT_TILE)")
+                      help="window side for restore (default: gdc_jax.restoration.inference.DEFAULT_TILE)")
   parser.add_argument("--batch_size", type=int, default=None,
-                      help="windows per call (default: gdc_jax.inference.DEFAULT_BATCH_SIZE)")
+                      help="windows per call (default: gdc_jax.restoration.inference.DEFAULT_BATCH_SIZE)")
   parser.add_argument("--train_configs", default="default,tiny")
   parser.add_argument("--repeats", type=int, default=5)
   parser.add_argument("--big_repeats", type=int, default=1)
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> dict:
     os.environ["XLA_FLAGS"] = args.xla_flags
   from benchmarks import report  # pylint: disable=g-import-not-at-top
   from benchmarks import suite  # pylint: disable=g-import-not-at-top
-  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
 
   parts = [p.strip() for p in args.parts.split(",") if p.strip()]
   unknown = set(parts) - set(PARTS)

@@ -78,7 +78,7 @@ def bench_matmul(n: int, repeats: int, torch=None) -> list[dict]:
 def bench_params(config, seed: int = 0):
   """Params of a ModelConfig's network with a non-zero output conv (so Φ is not trivially 0)."""
   import jax  # pylint: disable=g-import-not-at-top
-  from gdc_jax import models  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
 
   params = models.init_params(models.make_model(config), jax.random.key(seed), patch=8)
   out = dict(params["output"])
@@ -87,8 +87,8 @@ def bench_params(config, seed: int = 0):
 
 
 def tiling_plan(height: int, width_px: int, config, tile: int, batch_size: int) -> dict:
-  """Windows gdc_jax.inference.restore runs for one image, and the pixels it computes."""
-  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
+  """Windows gdc_jax.restoration.inference.restore runs for one image, and the pixels it computes."""
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
 
   plan = inference.plan_windows(height, width_px, config, tile, batch_size)
   calls = -(-plan.windows // plan.batch_size)
@@ -98,15 +98,15 @@ def tiling_plan(height: int, width_px: int, config, tile: int, batch_size: int) 
 
 
 def torch_restore(model, gray: np.ndarray, config, tile: int, batch_size: int) -> np.ndarray:
-  """gdc_jax.inference.restore (its windows, batches and clip) with the torch peer as Φ."""
-  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
+  """gdc_jax.restoration.inference.restore (its windows, batches and clip) with the torch peer as Φ."""
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
   return inference.restore(gray, None, config, tile=tile, batch_size=batch_size,
                            apply_fn=lambda _, windows: torch_peer.apply_nhwc(model, windows))
 
 
 def inference_configs(widths, depth: int, architectures=("gdcnet",), dilations=(1, 2, 4, 8)):
   """The ModelConfigs bench_inference times: every architecture at every width."""
-  from gdc_jax import models  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
   return [models.ModelConfig(width=width, depth=depth, architecture=architecture,
                              dilations=dilations)
           for width in widths for architecture in architectures]
@@ -114,14 +114,14 @@ def inference_configs(widths, depth: int, architectures=("gdcnet",), dilations=(
 
 def bench_inference(sizes, configs, tile: int, batch_size: int, repeats: int,
                     big_repeats: int, torch=None, big_px: int = 4_000_000) -> list[dict]:
-  """Megapixels/s of gdc_jax.inference.restore (and of the torch peer on the same windows).
+  """Megapixels/s of gdc_jax.restoration.inference.restore (and of the torch peer on the same windows).
 
   configs: ModelConfigs (see inference_configs). Images of more than
   `big_px` pixels are timed `big_repeats` times; every measurement is warmed
   up on one window batch (compiles the same shape). The architectures have
   the same counted FLOPs at equal width and depth (benchmarks/flops.py).
   """
-  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
 
   rows = []
   for config in configs:
@@ -185,11 +185,11 @@ def _train_batch(batch: int, patch: int, seed: int = 0) -> dict[str, np.ndarray]
 
 
 def bench_train(config_names, repeats: int, torch=None) -> list[dict]:
-  """Pixels/s of gdc_jax.train's jitted train_step (and a torch Adam step of the same net)."""
+  """Pixels/s of gdc_jax.training.train's jitted train_step (and a torch Adam step of the same net)."""
   import jax  # pylint: disable=g-import-not-at-top
   from jax.sharding import NamedSharding, PartitionSpec as P  # pylint: disable=g-import-not-at-top
-  from gdc_jax import models  # pylint: disable=g-import-not-at-top
-  from gdc_jax import train  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
+  from gdc_jax.training import train  # pylint: disable=g-import-not-at-top
 
   rows = []
   for config_name in config_names:
@@ -224,7 +224,7 @@ def bench_train(config_names, repeats: int, torch=None) -> list[dict]:
 
 def _time_torch_train(torch, config, repeats: int, batch_np: dict):
   """Adam step of the torch peer on a masked height MSE (the convolutions dominate any loss)."""
-  from gdc_jax import models  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
   dilations = models.ModelConfig.from_config(config).dilations
   model = torch_peer.to_channels_last(torch_peer.make_model(config.width, config.depth,
                                                             dilations=dilations))

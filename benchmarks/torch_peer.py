@@ -1,6 +1,6 @@
 """GDCNet in PyTorch: the peer the JAX model is timed against.
 
-The same network as gdc_jax.models.GDCNet (head 1 → C, d blocks
+The same network as gdc_jax.core.models.GDCNet (head 1 → C, d blocks
 y + conv(relu(conv(y))), body conv + global skip, output C → 1, 0.5·tanh),
 built from torch.nn.Conv2d with padding 1, which is Flax's 'SAME' for 3×3;
 or as its DilatedNet (block convolutions with dilation r and padding r).
@@ -30,11 +30,11 @@ def make_model(width: int = 64, depth: int = 16, bounded: bool = True,
   """A torch.nn.Module: gray [B, 1, H, W] → residual Φ [B, 1, H, W].
 
   dilations: () for GDCNet; the block cycle of DilatedNet otherwise
-  (gdc_jax.models.block_dilations).
+  (gdc_jax.core.models.block_dilations).
   """
   import torch  # pylint: disable=g-import-not-at-top
   from torch import nn  # pylint: disable=g-import-not-at-top
-  from gdc_jax import models  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
 
   def conv(c_in, c_out, r=1):
     return nn.Conv2d(c_in, c_out, 3, padding=r, dilation=r)

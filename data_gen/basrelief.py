@@ -3,7 +3,7 @@
 Pipeline (pixel spacing 1, heights in pixel units until the final scaling):
 
 1. Gradients from camera-space normals n = (n_x, n_y, n_z) (x right, y down,
-   z to the viewer, the frame of gdc_jax.geometry, Eq. 3 of the GDCNet paper):
+   z to the viewer, the frame of gdc_jax.core.geometry, Eq. 3 of the GDCNet paper):
 
      p = ∂h/∂x = −n_x / n_z,   q = ∂h/∂y = −n_y / n_z,
 

@@ -7,7 +7,7 @@ Layout of `<out>/`:
                                     "samples": [{"id", "scene", "view", "split", "height",
                                                  "gray", "mask", "record"}, ...]}
   samples/s00000_v00/height.exr    float32 [H, W], channel Y, gray levels [0, 255], background 0
-                     gray.png      uint8 = gdc_jax.quantize.to_uint(height)
+                     gray.png      uint8 = gdc_jax.core.quantize.to_uint(height)
                      mask.png      uint8 0/255 (255 = relief pixel)
                      record.json   seed, objects, camera, compressor parameters, stats
 
@@ -45,7 +45,6 @@ import concurrent.futures
 import contextlib
 import ctypes
 import dataclasses
-import math
 import multiprocessing
 import os
 import re
@@ -62,8 +61,9 @@ from data_gen import render as render_lib
 from data_gen import scene as scene_lib
 from data_gen import shapes as shapes_lib
 from gdc_jax import errors
-from gdc_jax import io as gio
-from gdc_jax import quantize
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+from gdc_jax.core import quantize
 
 FORMAT = "gdc_jax.dataset/1"
 PART_FORMAT = "gdc_jax.dataset-part/1"
@@ -164,14 +164,14 @@ def is_finished(out: Path, sid: str) -> bool:
   """A sample is finished iff its record (written last) reads and its files exist."""
   files = sample_files(sid)
   try:
-    record = gio.read_json(out / files["record"])
-  except gio.FormatError:
+    record = formats.read_json(out / files["record"])
+  except atomic.FormatError:
     return False
   return record.get("id") == sid and all((out / files[k]).is_file() for k in ("height", "gray", "mask"))
 
 
 def remove_leftovers(folder: Path, min_age_s: float = 0.0) -> int:
-  """Deletes temporary files (gdc_jax.io.atomic_output's ``.<stem>.*.tmp*``) in a folder.
+  """Deletes temporary files (gdc_jax.files.atomic.atomic_output's ``.<stem>.*.tmp*``) in a folder.
 
   `min_age_s` spares younger files: the dataset root is shared by shards, one
   of which may be writing its manifest right now.
@@ -237,9 +237,9 @@ def generate_scene(out: Path, config: GenConfig, source: shapes_lib.ShapeSource,
     result.relief_s += t2 - t1
     files = sample_files(sid)
     height = relief["height"]
-    gio.write_exr(out / files["height"], height)
-    gio.write_png(out / files["gray"], quantize.to_uint(height))
-    gio.write_png(out / files["mask"], np.where(relief["mask"], 255, 0).astype(np.uint8))
+    formats.write_exr(out / files["height"], height)
+    formats.write_png(out / files["gray"], quantize.to_uint(height))
+    formats.write_png(out / files["mask"], np.where(relief["mask"], 255, 0).astype(np.uint8))
     record = {
         "format": FORMAT, "id": sid, "scene": scene_index, "view": view, "split": split,
         "seed": config.seed, "scene_seed": scene["scene_seed"], "render_seed": scene["render_seed"] + view,
@@ -252,7 +252,7 @@ def generate_scene(out: Path, config: GenConfig, source: shapes_lib.ShapeSource,
                   "suppressed_edges": relief["suppressed_edges"]},
         "files": {k: Path(v).name for k, v in files.items() if k != "record"},
     }
-    gio.write_json(out / files["record"], record)  # last: the "finished" marker.
+    formats.write_json(out / files["record"], record)  # last: the "finished" marker.
     result.finished.append(sid)
     if on_sample is not None:
       on_sample(sid)
@@ -286,18 +286,18 @@ def check_config(out: Path, config: GenConfig) -> None:
   path = out / "config.json"
   wanted = config.to_dict()
   if path.is_file():
-    existing = gio.read_json(path)
+    existing = formats.read_json(path)
     if existing != wanted:
       diff = sorted(k for k in set(existing) | set(wanted) if existing.get(k) != wanted.get(k))
       raise errors.ConfigError(f"{out}: dataset was made with a different config (differs in "
                                f"{diff}); use the same flags to resume, or a new --out")
   else:
-    gio.write_json(path, wanted)
+    formats.write_json(path, wanted)
 
 
 def _sample_entry(out: Path, sid: str) -> dict[str, Any]:
   """The manifest entry of a finished sample: id, scene, view, split (from its record) and paths."""
-  record = gio.read_json(out / sample_files(sid)["record"])
+  record = formats.read_json(out / sample_files(sid)["record"])
   return {"id": sid, "scene": record["scene"], "view": record["view"], "split": record["split"],
           **sample_files(sid)}
 
@@ -318,7 +318,7 @@ def write_manifest(out: Path, config: GenConfig) -> dict[str, Any]:
   samples = [_sample_entry(out, folder.name) for folder in sorted((out / "samples").glob("s*_v*"))
              if is_finished(out, folder.name)]
   manifest = _manifest(config.resolution, _presets(config), samples)
-  gio.write_json(out / "manifest.json", manifest)
+  formats.write_json(out / "manifest.json", manifest)
   return manifest
 
 
@@ -373,7 +373,7 @@ def finish_run(out: Path, config, shard_index: int, num_shards: int,
           "samples": sorted((_sample_entry(out, sid) for sid in sample_ids), key=lambda s: s["id"])}
   path = part_path(out, shard_index, num_shards)
   path.parent.mkdir(exist_ok=True)
-  gio.write_json(path, part)
+  formats.write_json(path, part)
   return part
 
 
@@ -394,11 +394,11 @@ def _read_parts(out: Path) -> tuple[int, dict[int, dict[str, Any]]]:
                      "of one run, remove the others, and --merge again")
   parts = {}
   for path, (k, n) in named.items():
-    part = gio.read_json(path)
+    part = formats.read_json(path)
     for field, wanted in (("format", PART_FORMAT), ("shard_index", k), ("num_shards", n)):
       if not isinstance(part, dict) or part.get(field) != wanted:
         got = part.get(field) if isinstance(part, dict) else part
-        raise gio.FormatError(f"{path}: field {field!r} is {got!r}, expected {wanted!r}")
+        raise atomic.FormatError(f"{path}: field {field!r} is {got!r}, expected {wanted!r}")
     parts[k] = part
   return counts[0], parts
 
@@ -414,7 +414,7 @@ def merge_manifest_parts(out: str | Path) -> dict[str, Any]:
       are not all finished; parts of different num_shards, or whose config
       differs from another part's or from config.json. The message names the
       shard and the command that makes it.
-    gdc_jax.io.FormatError: a part that does not read.
+    gdc_jax.files.atomic.FormatError: a part that does not read.
   """
   out = Path(out)
   num_shards, parts = _read_parts(out)
@@ -425,7 +425,7 @@ def merge_manifest_parts(out: str | Path) -> dict[str, Any]:
                                for k in missing))
   first = parts[0]
   config_path = out / "config.json"
-  if config_path.is_file() and first["presets"]["config"] != gio.read_json(config_path):
+  if config_path.is_file() and first["presets"]["config"] != formats.read_json(config_path):
     raise ShardError(f"{part_path(out, 0, num_shards)}: made with a config other than "
                      f"{config_path}; remove the stale parts and rerun the shards")
   samples, seen = [], set()
@@ -447,7 +447,7 @@ def merge_manifest_parts(out: str | Path) -> dict[str, Any]:
     seen.update(ids)
     samples.extend(_sample_entry(out, sid) for sid in ids)
   manifest = _manifest(first["resolution"], first["presets"], samples)
-  gio.write_json(out / "manifest.json", manifest)
+  formats.write_json(out / "manifest.json", manifest)
   return manifest
 
 
@@ -462,7 +462,7 @@ def combine_datasets(out: str | Path, parts: list[str]) -> dict[str, Any]:
   out = Path(out)
   samples, resolutions, offset = [], set(), 0
   for part in parts:
-    manifest = gio.read_json(out / part / "manifest.json")
+    manifest = formats.read_json(out / part / "manifest.json")
     if manifest.get("format") != FORMAT:
       raise ValueError(f"{out / part / 'manifest.json'}: field 'format' is "
                        f"{manifest.get('format')!r}, expected {FORMAT!r}")
@@ -476,7 +476,7 @@ def combine_datasets(out: str | Path, parts: list[str]) -> dict[str, Any]:
     offset += max(scenes, default=-1) + 1
   manifest = {"format": FORMAT, "resolution": max(resolutions), "parts": list(parts),
               "samples": samples}
-  gio.write_json(out / "manifest.json", manifest)
+  formats.write_json(out / "manifest.json", manifest)
   return manifest
 
 

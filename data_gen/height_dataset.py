@@ -5,7 +5,7 @@ r"""Datasets of procedural height maps (terrain and relief textures), no render.
 
 The folder has exactly the layout of a rendered dataset (data_gen/dataset.py):
 config.json, manifest.json and samples/sNNNNN_v00/{height.exr, gray.png,
-mask.png, record.json}, so gdc_jax.data.load_manifest reads it and
+mask.png, record.json}, so gdc_jax.files.datasets.load_manifest reads it and
 dataset.combine_datasets merges it with rendered parts.
 
 Map k (k = 0..N+T−1) is the only view (v00) of "scene" k:
@@ -38,8 +38,8 @@ from data_gen import scene as scene_lib
 from data_gen import terrain
 from data_gen import textures
 from gdc_jax import errors
-from gdc_jax import io as gio
-from gdc_jax import quantize
+from gdc_jax.files import formats
+from gdc_jax.core import quantize
 
 FAMILIES = {**terrain.FAMILIES, **textures.FAMILIES}
 DEFAULT_FAMILIES = tuple(FAMILIES)  # fbm, ridged, eroded, stamps, panels, rivets, stone, wood
@@ -135,9 +135,9 @@ def write_map(out: Path, config: HeightConfig, index: int) -> bool:
   folder.mkdir(parents=True, exist_ok=True)
   dataset.remove_leftovers(folder)
   height, spec = make_map(config, index)
-  gio.write_exr(out / files["height"], height)
-  gio.write_png(out / files["gray"], quantize.to_uint(height))
-  gio.write_png(out / files["mask"], np.full(height.shape, 255, np.uint8))
+  formats.write_exr(out / files["height"], height)
+  formats.write_png(out / files["gray"], quantize.to_uint(height))
+  formats.write_png(out / files["mask"], np.full(height.shape, 255, np.uint8))
   record = {
       "format": dataset.FORMAT, "id": sid, "scene": index, "view": 0,
       "split": split_of(config, index), "seed": config.seed, "map_seed": [config.seed, index],
@@ -146,7 +146,7 @@ def write_map(out: Path, config: HeightConfig, index: int) -> bool:
                 **slope_stats(height)},
       "files": {k: Path(v).name for k, v in files.items() if k != "record"},
   }
-  gio.write_json(out / files["record"], record)  # last: the "finished" marker.
+  formats.write_json(out / files["record"], record)  # last: the "finished" marker.
   return True
 
 

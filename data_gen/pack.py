@@ -2,7 +2,7 @@ r"""Writes a dataset's training format: python -m data_gen.pack DIR [--chunk_mb 
 
 Reads every sample of DIR/manifest.json (the EXR heights and PNG masks, which
 stay as the human-readable form) and writes DIR/packed/: chunked .npy
-arrays that the trainer maps one image at a time (gdc_jax.patch_store), so
+arrays that the trainer maps one image at a time (gdc_jax.training.patch_store), so
 its host memory does not grow with the dataset. Training on DIR then reads
 the packed form, and cuts the same patches as from the EXR files.
 
@@ -18,7 +18,7 @@ from __future__ import annotations
 from absl import flags
 
 from gdc_jax import errors
-from gdc_jax import patch_store
+from gdc_jax.training import patch_store
 
 _CHUNK_MB = flags.DEFINE_integer("chunk_mb", patch_store.DEFAULT_CHUNK_BYTES >> 20,
                                  "Heights per chunk file, MiB (host memory while packing: about "

@@ -1,10 +1,10 @@
 """A picture of generated reliefs: shaded float heights beside their 8-bit versions.
 
-Shading is gdc_jax.shading.shade (Lambertian + Blinn–Phong on
-gdc_jax.geometry.normals, a low, grazing light from the upper left), so the
+Shading is gdc_jax.surfaces.shading.shade (Lambertian + Blinn–Phong on
+gdc_jax.core.geometry.normals, a low, grazing light from the upper left), so the
 terraces ("false contours") of the 8-bit heights show as they do in
 `gdc restore --preview`. The zoom is centred on the relief's mask centroid
-(gdc_jax.evaluation.crop_origin, anchor "center").
+(gdc_jax.files.datasets.crop_origin, anchor "center").
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from typing import Sequence
 
 import numpy as np
 
-from gdc_jax import evaluation
-from gdc_jax import geometry
-from gdc_jax import io as gio
-from gdc_jax import shading
+from gdc_jax.files import datasets
+from gdc_jax.core import geometry
+from gdc_jax.files import formats
+from gdc_jax.surfaces import shading
 
 
 def relief_z_scale(height_gray: np.ndarray, slope: float = 1.0) -> float:
@@ -30,7 +30,7 @@ def relief_z_scale(height_gray: np.ndarray, slope: float = 1.0) -> float:
 
 def pick_samples(dataset_dir: str | Path, count: int = 3) -> list[tuple[Path, dict]]:
   """The first `count` manifest entries of a dataset, as (dataset_dir, entry) pairs."""
-  manifest = gio.read_json(Path(dataset_dir) / "manifest.json")
+  manifest = formats.read_json(Path(dataset_dir) / "manifest.json")
   return [(Path(dataset_dir), entry) for entry in manifest["samples"][:count]]
 
 
@@ -46,10 +46,10 @@ def write_preview(samples: Sequence[tuple[Path, dict]], out_png: str | Path,
   fig, axes = plt.subplots(len(samples), 4, figsize=(16, 4 * len(samples)), squeeze=False)
   for row, (dataset_dir, entry) in zip(axes, samples):
     sid = entry["id"]
-    height = gio.read_height(Path(dataset_dir) / entry["height"])
-    gray = gio.read_raster(Path(dataset_dir) / entry["gray"]).astype(np.float32)
+    height = formats.read_height(Path(dataset_dir) / entry["height"])
+    gray = formats.read_raster(Path(dataset_dir) / entry["gray"]).astype(np.float32)
     side = crop or max(height.shape[0] // 4, 16)
-    y0, x0 = evaluation.crop_origin(height > 0, side, anchor="center")
+    y0, x0 = datasets.crop_origin(height > 0, side, anchor="center")
     zoom = (slice(y0, y0 + side), slice(x0, x0 + side))
     z = relief_z_scale(height)
     panels = [(height, f"{sid} float32"), (gray, "8-bit"),
@@ -63,4 +63,4 @@ def write_preview(samples: Sequence[tuple[Path, dict]], out_png: str | Path,
   fig.canvas.draw()
   rgba = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
   plt.close(fig)
-  gio.write_png(out_png, rgba)
+  formats.write_png(out_png, rgba)

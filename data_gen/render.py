@@ -10,7 +10,7 @@ film averages over the pixel's footprint (misses count as 0):
 
 so that the normal of the covered part is n = N/‖N‖ and its depth t = T/c.
 World normals go to the camera frame used by the height maps
-(gdc_jax.geometry): x along image columns (right), y along image rows (down),
+(gdc_jax.core.geometry): x along image columns (right), y along image rows (down),
 z towards the viewer:
 
   n_cam = (n·right, −n·up, −n·forward).

@@ -30,13 +30,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from gdc_jax import io as gio
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
 
 # Dihedral angle above which an edge is shaded sharp (vertices split).
 CREASE_ANGLE_RAD = math.radians(35.0)
 
 # Files in a ModelNet-style folder: <class>/{train,test}/*.off, or any mix.
-MESH_SUFFIXES = tuple(s.lower() for s in gio.MESH_EXTENSIONS)
+MESH_SUFFIXES = tuple(s.lower() for s in formats.MESH_EXTENSIONS)
 
 
 # trimesh's winding repair is per connected body and slow for meshes made of
@@ -57,7 +58,7 @@ def _count_bodies(mesh) -> int:
   return int(scipy.sparse.csgraph.connected_components(graph, directed=False)[0])
 
 
-class MeshError(gio.FormatError):
+class MeshError(atomic.FormatError):
   """A mesh that cannot be rendered; the message names the file or family."""
 
 
@@ -249,8 +250,8 @@ class MeshFolder:
       return self._cache[relpath]
     path = self.root / relpath
     try:
-      mesh = gio.read_mesh(path)
-    except gio.FormatError as e:
+      mesh = formats.read_mesh(path)
+    except atomic.FormatError as e:
       raise MeshError(str(e)) from e
     shape = shape_from_arrays(mesh.vertices, mesh.faces, label=str(path))
     if len(self._cache) >= self.CACHE_SIZE:

@@ -1,4 +1,4 @@
-"""The loss ablation (the paper's Tables 1–2): a thin main over gdc_jax.ablation.run_ablation.
+"""The loss ablation (the paper's Tables 1–2): a thin main over experiments.recipes.ablation.run_ablation.
 
   python -m experiments.ablate_losses --config experiments/configs/ablation_tiny.py \
       --workdir runs/ablation_tiny
@@ -21,9 +21,9 @@ from absl import logging
 from ml_collections import config_flags
 
 from data_gen import ensure
-from gdc_jax import ablation
+from experiments.recipes import ablation
 from gdc_jax import errors
-from gdc_jax import train
+from gdc_jax.training import train
 
 REPO = Path(__file__).resolve().parents[1]
 # What config.ablation.ood_dir = 'auto' means: the project's real height maps, when present.

@@ -12,7 +12,7 @@
       --checkpoint normal=runs/tiny --baselines tv,nlm,bm3d,box \
       --tune_dataset runs/tiny/dataset --out_dir runs/eval_heightmaps
 
-  # The same under another test condition (gdc_jax.evaluation.degrade): 10-bit
+  # The same under another test condition (gdc_jax.evaluation.testsets.degrade): 10-bit
   # inputs, or JPEG at quality 75; the baselines are tuned on val inputs of that condition:
   python -m experiments.evaluate ... --bits 10
   python -m experiments.evaluate ... --jpeg_quality 75 --checkpoint jpeg=gdc_jax/weights/jpeg
@@ -34,9 +34,13 @@ from absl import app
 from absl import flags
 from absl import logging
 
-from gdc_jax import baselines
+from gdc_jax.evaluation import baselines
 from gdc_jax import errors
-from gdc_jax import evaluation
+from gdc_jax.evaluation import comparators
+from gdc_jax.evaluation import reports
+from gdc_jax.evaluation import scoring
+from gdc_jax.evaluation import testsets
+from gdc_jax.files import datasets
 
 _DATASET = flags.DEFINE_string("dataset_dir", None, "A data_gen dataset to test on (with --split).")
 _SPLIT = flags.DEFINE_enum("split", "test", ["train", "val", "test"], "Split of --dataset_dir.")
@@ -45,7 +49,7 @@ _PART = flags.DEFINE_string("part", None, "Only this part of a combined --datase
 _FOLDER = flags.DEFINE_string("folder", None, "A folder of float height maps to test on instead.")
 _CHECKPOINTS = flags.DEFINE_multi_string(
     "checkpoint", [], "name=path of a model directory or training workdir (repeatable).")
-_BASELINES = flags.DEFINE_list("baselines", [], "Baselines (gdc_jax.baselines.BASELINES names).")
+_BASELINES = flags.DEFINE_list("baselines", [], "Baselines (gdc_jax.evaluation.baselines.BASELINES names).")
 _TUNE = flags.DEFINE_boolean("tune", True, "Tune the baselines on validation images "
                              "(else use their registry defaults).")
 _TUNE_DATASET = flags.DEFINE_string("tune_dataset", None,
@@ -59,23 +63,23 @@ _TUNE_METRIC = flags.DEFINE_string("tune_metric", "psnr", "Tuning metric: psnr, 
 _TUNE_MAX = flags.DEFINE_integer("tune_max_images", 4, "Validation images used for tuning.")
 _TUNE_CROP = flags.DEFINE_integer("tune_crop", 128, "Side of the validation crops (0: whole).")
 _CROP = flags.DEFINE_integer("crop", 0, "Crop test images to this side (0: whole images).")
-_ANCHOR = flags.DEFINE_enum("crop_anchor", None, list(evaluation.CROP_ANCHORS),
+_ANCHOR = flags.DEFINE_enum("crop_anchor", None, list(datasets.CROP_ANCHORS),
                             "Crop position (default: top-left for --folder, "
                             "centre of the relief for --dataset_dir).")
 _MAX_IMAGES = flags.DEFINE_integer("max_images", 0, "Use at most this many test images (0: all).")
 _BITS = flags.DEFINE_integer("bits", 8, "Test condition: quantize the surfaces to this many bits "
-                             "(1..16; gdc_jax.evaluation.degrade), tuning images too.")
+                             "(1..16; gdc_jax.evaluation.testsets.degrade), tuning images too.")
 _JPEG_QUALITY = flags.DEFINE_integer("jpeg_quality", 0, "Test condition: JPEG the 8-bit inputs "
                                      "at this quality (1..100; 0: none), tuning images too, "
-                                     "over the wider grids of gdc_jax.baselines.JPEG_GRIDS.")
+                                     "over the wider grids of gdc_jax.evaluation.baselines.JPEG_GRIDS.")
 _CLOSEUPS = flags.DEFINE_integer("closeups", 4, "Images with lit close-up renderings.")
 _CLOSEUP_PX = flags.DEFINE_integer("closeup_px", 96, "Side of the close-ups in pixels.")
 _REFINE = flags.DEFINE_boolean("refine", False, "Also score each checkpoint with the cell "
                                "refinement of its refine.json (row '<name>+refine').")
 _PROJECT = flags.DEFINE_boolean("jpeg_projection", True, "Under --jpeg_quality, project the "
                                 "checkpoints' outputs onto the JPEG's quantization cells "
-                                "(gdc_jax.jpeg.project_coefficients), as `gdc restore` does.")
-_TILE = flags.DEFINE_integer("tile", 0, "Inference tile side (0: gdc_jax.inference default).")
+                                "(gdc_jax.core.jpeg.project_coefficients), as `gdc restore` does.")
+_TILE = flags.DEFINE_integer("tile", 0, "Inference tile side (0: gdc_jax.restoration.inference default).")
 _OUT = flags.DEFINE_string("out_dir", None, "Output folder.")
 flags.mark_flags_as_required(["out_dir"])
 
@@ -106,14 +110,14 @@ def main(argv):
                      bool(_BASELINES.value and _TUNE.value), _ALLOW_SAME_SPLIT.value)
   crop = _CROP.value or None
   if _FOLDER.value:
-    images = evaluation.load_folder(_FOLDER.value, crop, _ANCHOR.value or "top-left",
+    images = testsets.load_folder(_FOLDER.value, crop, _ANCHOR.value or "top-left",
                                     _MAX_IMAGES.value or None)
   else:
-    images = evaluation.load_split(_DATASET.value, _SPLIT.value, crop, _ANCHOR.value or "center",
+    images = datasets.load_split(_DATASET.value, _SPLIT.value, crop, _ANCHOR.value or "center",
                                    _MAX_IMAGES.value or None, part=_PART.value)
   condition = {"bits": _BITS.value, "jpeg_quality": _JPEG_QUALITY.value}
-  images = [evaluation.degrade(im, **condition) for im in images]
-  label = evaluation.condition_label(**condition)
+  images = [testsets.degrade(im, **condition) for im in images]
+  label = testsets.condition_label(**condition)
   logging.info("%d test images (%s)", len(images), label)
 
   out_dir = Path(_OUT.value)
@@ -124,30 +128,30 @@ def main(argv):
     if not tune_dataset:
       raise app.UsageError("tuning the baselines needs --tune_dataset (a dataset with a val "
                            "split), or --notune for their defaults")
-    val_images = evaluation.load_split(tune_dataset, "val", _TUNE_CROP.value or None, "center",
+    val_images = datasets.load_split(tune_dataset, "val", _TUNE_CROP.value or None, "center",
                                        _TUNE_MAX.value or None, part=_PART.value)
-    val_images = [evaluation.degrade(im, **condition) for im in val_images]
+    val_images = [testsets.degrade(im, **condition) for im in val_images]
     source = f"{Path(tune_dataset).absolute()}:{_PART.value or ''}:val:{label}"
-  methods = evaluation.baseline_methods(
+  methods = comparators.baseline_methods(
       _BASELINES.value, tune=_TUNE.value, val_images=val_images, metric=_TUNE_METRIC.value,
-      cache_path=out_dir / evaluation.TUNED_PARAMS_JSON, source=source,
+      cache_path=out_dir / comparators.TUNED_PARAMS_JSON, source=source,
       grids=baselines.JPEG_GRIDS if _JPEG_QUALITY.value else None)
   for spec in _CHECKPOINTS.value:
-    name, path = evaluation.parse_named_path(spec)
+    name, path = comparators.parse_named_path(spec)
     kwargs = {"tile": _TILE.value or None, "jpeg_projection": _PROJECT.value}
-    methods.append(evaluation.checkpoint_method(name, path, **kwargs))
+    methods.append(comparators.checkpoint_method(name, path, **kwargs))
     if _REFINE.value:
-      methods.append(evaluation.checkpoint_method(f"{name}+refine", path, refine=True, **kwargs))
+      methods.append(comparators.checkpoint_method(f"{name}+refine", path, refine=True, **kwargs))
 
   part = f" part {_PART.value}" if _PART.value else ""
   title = f"{_FOLDER.value or f'{_DATASET.value} ({_SPLIT.value}{part})'}" + (
       f", {crop}² crops" if crop else "") + f", {label} inputs"
   # The input row under a condition is that condition's input, not the 8-bit one.
-  labels = {} if label == evaluation.condition_label() else {
-      evaluation.INPUT_METHOD: f"{label} input"}
-  report = evaluation.run(images, methods, out_dir, num_closeups=_CLOSEUPS.value,
+  labels = {} if label == testsets.condition_label() else {
+      scoring.INPUT_METHOD: f"{label} input"}
+  report = reports.run(images, methods, out_dir, num_closeups=_CLOSEUPS.value,
                           closeup_px=_CLOSEUP_PX.value, title=title, labels=labels, progress=True)
-  print(evaluation.summary_markdown(report["summary"], labels))
+  print(reports.summary_markdown(report["summary"], labels))
   logging.info("wrote %d files to %s", len(report["files"]), out_dir)
 
 

@@ -2,12 +2,12 @@ r"""Makes the data, then trains, measures and exports the release model (gdc_jax
 
   python -m experiments.release --config experiments/configs/release.py --workdir runs/release
 
-A thin main over gdc_jax.release.run_release. Steps, each resumable (a rerun
+A thin main over experiments.recipes.release.run_release. Steps, each resumable (a rerun
 skips what is finished):
   1. data (data_gen/ensure.py): <workdir>/data/procedural and, when
      config.generate_mesh_dir (relative to the repository root) exists,
      <workdir>/data/meshes, combined under <workdir>/data/manifest.json;
-  2. training: gdc_jax.train.train_and_evaluate(config, <workdir>/train);
+  2. training: gdc_jax.training.train.train_and_evaluate(config, <workdir>/train);
   3. evaluation of the best model on the test split (never val) against the
      8-bit input, the model it was fine-tuned from and the baselines tuned on
      the val split: each part of config.release.test_sets (held-out meshes at
@@ -26,9 +26,9 @@ from ml_collections import config_flags
 
 from data_gen import ensure
 from gdc_jax import errors
-from gdc_jax import evaluation
-from gdc_jax import release
-from gdc_jax import train
+from gdc_jax.evaluation import reports
+from experiments.recipes import release
+from gdc_jax.training import train
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_EXPORT = REPO / "gdc_jax" / "weights" / "default"
@@ -59,7 +59,7 @@ def main(argv):
                                 heightmaps if heightmaps.is_dir() else None,
                                 skip_train=_SKIP_TRAIN.value)
   for key, report in results["reports"].items():
-    print(f"\n## {key}\n\n{evaluation.summary_markdown(report['summary'])}")
+    print(f"\n## {key}\n\n{reports.summary_markdown(report['summary'])}")
   print(f"exported the release model to {_EXPORT.value}")
 
 

@@ -3,7 +3,7 @@
     python -m experiments.smoke [--steps 150] [--size 64] [--loss height]
 
 A self-contained check that the model, a loss and the library's optimizer and
-train step (gdc_jax.train, configured by experiments/configs/tiny.py with a
+train step (gdc_jax.training.train, configured by experiments/configs/tiny.py with a
 constant learning rate) work together on this machine; the real experiments
 are train.py and ablate_losses.py.
 """
@@ -15,7 +15,11 @@ import jax
 import numpy as np
 
 from experiments.configs import tiny
-from gdc_jax import errors, metrics, models, quantize, train
+from gdc_jax import errors
+from gdc_jax.core import metrics
+from gdc_jax.core import models
+from gdc_jax.core import quantize
+from gdc_jax.training import train
 
 _STEPS = flags.DEFINE_integer("steps", 150, "Adam steps.")
 _SIZE = flags.DEFINE_integer("size", 64, "Surface side in pixels.")

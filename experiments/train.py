@@ -1,4 +1,4 @@
-"""Trains GDCNet: a thin main over gdc_jax.train.train_and_evaluate.
+"""Trains GDCNet: a thin main over gdc_jax.training.train.train_and_evaluate.
 
   python -m experiments.train --config experiments/configs/tiny.py --workdir runs/tiny
   python -m experiments.train --config experiments/configs/default.py --workdir runs/default \
@@ -22,7 +22,7 @@ from ml_collections import config_flags
 
 from data_gen import ensure
 from gdc_jax import errors
-from gdc_jax import train
+from gdc_jax.training import train
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, logs and the model.")
 _CONFIG = config_flags.DEFINE_config_file(

@@ -1,7 +1,7 @@
 """Tunes the cell refinement weight λ of a model per bit depth, on val images.
 
-The refinement (gdc_jax.baselines.box_refine, after the network in
-gdc_jax.inference.restore) smooths the network's surface inside the
+The refinement (gdc_jax.restoration.refine.box_refine, after the network in
+gdc_jax.restoration.inference.restore) smooths the network's surface inside the
 quantization cell: ĥ = argmin E_thin-plate(h) + (λ/2)‖h − ĥ_net‖², |h − h_g| ≤ ½.
 For each bit depth b this restores the val images at b bits once with the
 network, refines them with every λ of --grid, and keeps
@@ -31,12 +31,13 @@ from absl import flags
 import numpy as np
 
 import gdc_jax
-from gdc_jax import baselines
-from gdc_jax import checkpoint
+from gdc_jax.restoration import refine
+from gdc_jax.restoration import checkpoint
 from gdc_jax import errors
-from gdc_jax import evaluation
-from gdc_jax import inference
-from gdc_jax import metrics
+from gdc_jax.evaluation import testsets
+from gdc_jax.files import datasets
+from gdc_jax.restoration import inference
+from gdc_jax.core import metrics
 
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Model directory or training workdir.")
 _DATASET = flags.DEFINE_string("dataset_dir", None, "A data_gen dataset with a val split.")
@@ -67,11 +68,11 @@ def tune_depth(images, params, config, bits: int, grid, iterations: int) -> list
   sums = {None: [], **{w: [] for w in grid}}
   clip = inference.residual_clip(config, bits)
   for image in images:
-    image = evaluation.degrade(image, bits=bits)
+    image = testsets.degrade(image, bits=bits)
     truth = image.in_gray_levels(image.truth)
     net = inference.restore(image.gray, params, config, mask=image.mask, bits=bits)
     for weight in sums:
-      out = net if weight is None else baselines.box_refine(
+      out = net if weight is None else refine.box_refine(
           net, image.gray, image.mask, weight=weight, iterations=iterations,
           half_width_gray=clip)
       m = metrics.evaluate_pair(image.in_gray_levels(out), truth, image.mask)
@@ -92,7 +93,7 @@ def main(argv):
   params, config, _ = checkpoint.load_model(_CHECKPOINT.value)
   images = []
   for part in _PARTS.value or [None]:
-    images += evaluation.load_split(_DATASET.value, "val", max_images=_MAX_IMAGES.value or None,
+    images += datasets.load_split(_DATASET.value, "val", max_images=_MAX_IMAGES.value or None,
                                     part=part)
   table = {"rule": choose.__doc__, "psnr_tolerance_db": _TOLERANCE.value, "checkpoint": str(_CHECKPOINT.value),
            "dataset_dir": str(Path(_DATASET.value).absolute()), "parts": _PARTS.value,

@@ -15,7 +15,7 @@ directory (or training workdir) by path, once per process. Heights are in
 levels in and out (0..255 for 8-bit, 0..2^b − 1 for b bits: the problem is
 scale-invariant, so heights stay in units of the step); round(restored) ==
 gray for the rounding models (the consistency of Eq. 1, see
-gdc_jax.inference).
+gdc_jax.restoration.inference).
 
 Importing the package imports no JAX: the heavy modules load on first use,
 so the `gdc` command answers `--help` at once.
@@ -50,7 +50,7 @@ DEFAULT_MESH_MAX_ERROR_LEVELS = 0.1
 class Model(NamedTuple):
   """A loaded model: GDCNet params, its architecture and the saved metadata."""
   params: Any
-  config: Any  # gdc_jax.models.ModelConfig
+  config: Any  # gdc_jax.core.models.ModelConfig
   metadata: dict
   path: Path
 
@@ -117,7 +117,7 @@ def model_dir(name_or_path: str | os.PathLike) -> Path:
 
 @functools.lru_cache(maxsize=8)
 def _load_cached(model_dir: str) -> Model:
-  from gdc_jax import checkpoint  # pylint: disable=g-import-not-at-top
+  from gdc_jax.restoration import checkpoint  # pylint: disable=g-import-not-at-top
   path = checkpoint.resolve_model_dir(model_dir)
   params, config, metadata = checkpoint.load_model(path)
   return Model(params, config, metadata, path)
@@ -130,7 +130,7 @@ def load_model(name_or_path: str | os.PathLike = "default") -> Model:
 
   Raises:
     ValueError / FileNotFoundError: an unknown name or a missing path.
-    gdc_jax.checkpoint.CheckpointError: not a model directory, or unreadable.
+    gdc_jax.restoration.checkpoint.CheckpointError: not a model directory, or unreadable.
   """
   return _load_cached(str(model_dir(name_or_path)))
 
@@ -156,29 +156,29 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
     mask: optional bool validity of gray's shape; ĥ = h_g outside it.
     ensemble: average Φ over the 8 flips and rotations (self-ensemble; about
       8× the time, a few tenths of a dB better); round(ĥ) == h_g still holds.
-    tile, batch_size: tiling of the network (gdc_jax.inference defaults).
+    tile, batch_size: tiling of the network (gdc_jax.restoration.inference defaults).
     progress: a progress bar over the windows of large images.
     jpeg: gray is a decoded JPEG (8-bit); picks the JPEG model for "auto".
-    refine: the cell refinement after the network (gdc_jax.inference,
+    refine: the cell refinement after the network (gdc_jax.restoration.inference,
       "Refinement"): "auto" is the model's weight for `bits`
       (:func:`refine_weight`, on val), "off" or 0 none, a number λ > 0 that weight.
     jpeg_table: the JPEG's luma quantization table [8, 8]
-      (gdc_jax.jpeg.read_luma_table(path), or jpeg.quantization_table(q) for
+      (gdc_jax.core.jpeg.read_luma_table(path), or jpeg.quantization_table(q) for
       Pillow's quality q): ĥ is projected onto the maps that encode to the
-      same coefficients (gdc_jax.inference, "JPEG"). None: no projection.
+      same coefficients (gdc_jax.restoration.inference, "JPEG"). None: no projection.
 
   Returns:
     float32 ĥ, the shape of gray, in gray's levels (container values for a
     uint16 gray with a detected step). round(ĥ) == h_g for the rounding
     models (residual bound 0.5); the JPEG model's residual is bounded by
-    gdc_jax.jpeg.JPEG_RESIDUAL_BOUND instead.
+    gdc_jax.core.jpeg.JPEG_RESIDUAL_BOUND instead.
 
   Raises:
     ValueError: a shape, dtype, bit depth or value the model cannot take, named.
   """
   import numpy as np  # pylint: disable=g-import-not-at-top
-  from gdc_jax import inference  # pylint: disable=g-import-not-at-top
-  from gdc_jax import io  # pylint: disable=g-import-not-at-top
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
+  from gdc_jax.files import input_policy  # pylint: disable=g-import-not-at-top
 
   gray = np.asarray(gray)
   if gray.ndim == 3 and gray.shape[-1] == 1 and gray.shape[0] > 1:
@@ -198,7 +198,7 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
     raise ValueError("jpeg_table is for a decoded JPEG: pass jpeg=True")
   depth = None
   if bits is None and gray.dtype == np.uint16:
-    depth = io.detect_depth(gray, 16)
+    depth = input_policy.detect_depth(gray, 16)
     if depth.step == 1.0:  # levels with a step of 1: their own range says the bits
       depth = None
       bits = max(8, int(gray.max(initial=0)).bit_length())

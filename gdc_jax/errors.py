@@ -12,7 +12,7 @@ which is absl's ``app.run(main)`` with, around ``main``:
     ``<prog>: error: <file or field>: <reason>``, exit status 1;
   * Ctrl-C: ``<prog>: interrupted``, exit 130; SIGTERM: ``<prog>: terminated``,
     exit 143 (raised as KeyboardInterrupt, so every ``with`` block, e.g.
-    gdc_jax.io.atomic_output, removes its temporaries on the way out);
+    gdc_jax.files.atomic.atomic_output, removes its temporaries on the way out);
   * ``--debug`` (or the environment variable GDC_DEBUG=1) also prints the
     traceback; any other exception is a bug and keeps its traceback;
   * third-party INFO logs (orbax, absl, ...) at WARNING unless ``--verbosity``
@@ -30,7 +30,7 @@ import threading
 import traceback
 from typing import Callable, Iterator, Mapping
 
-from gdc_jax import io
+from gdc_jax.files import atomic
 
 EXIT_ERROR, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 130, 143
 DEBUG_ENV = "GDC_DEBUG"
@@ -53,9 +53,9 @@ def known_errors() -> tuple[type[BaseException], ...]:
   Types of modules that are not loaded cannot have been raised, so they are
   looked up in sys.modules (an entry point that does not train never imports jax).
   """
-  kinds = [ConfigError, io.FormatError, OSError, MemoryError]
-  for module, name in (("gdc_jax.data", "DatasetError"), ("gdc_jax.checkpoint", "CheckpointError"),
-                       ("gdc_jax.train", "NonFiniteError")):
+  kinds = [ConfigError, atomic.FormatError, OSError, MemoryError]
+  for module, name in (("gdc_jax.data", "DatasetError"), ("gdc_jax.restoration.checkpoint", "CheckpointError"),
+                       ("gdc_jax.training.train", "NonFiniteError")):
     if module in sys.modules:
       kinds.append(getattr(sys.modules[module], name))
   return tuple(kinds)

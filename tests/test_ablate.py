@@ -1,4 +1,4 @@
-"""Tests of the loss ablation (gdc_jax.ablation, experiments/ablate_losses.py) with a micro config.
+"""Tests of the loss ablation (experiments.recipes.ablation, experiments/ablate_losses.py) with a micro config.
 
 One micro run (width 8, depth 2, 2 steps per loss, 40-48 px images) is shared
 by the tests of this module; it takes well under a minute on 2 CPU cores.
@@ -8,7 +8,11 @@ import numpy as np
 import pytest
 
 from experiments.configs import ablation_micro
-from gdc_jax import ablation, checkpoint, data, evaluation, io
+from experiments.recipes import ablation
+from gdc_jax.restoration import checkpoint
+from gdc_jax.files import datasets
+from gdc_jax.evaluation import comparators
+from gdc_jax.files import formats
 import tiny_dataset
 
 BASELINE_ROWS = ["8bit", "gaussian", "box"]
@@ -23,8 +27,8 @@ def micro_run(tmp_path_factory):
   ood.mkdir()
   height = tiny_dataset.relief(40, 11)[0] * 7.0 + 100.0
   height[:2, :2] = np.nan  # no data
-  io.write_height(ood / "a.npy", height)
-  io.write_height(ood / "b.exr", tiny_dataset.relief(40, 12)[0])
+  formats.write_height(ood / "a.npy", height)
+  formats.write_height(ood / "b.exr", tiny_dataset.relief(40, 12)[0])
   config = ablation_micro.get_config()
   config.dataset_dir = str(dataset)
   config.ablation.ood_dir = str(ood)
@@ -35,7 +39,7 @@ def micro_run(tmp_path_factory):
 def test_ablation_writes_every_table_and_figure(micro_run):
   results, workdir, _ = micro_run
   for name in ("report.md", "ablation.csv", "training.csv", "training_curves.png",
-               "results.json", evaluation.TUNED_PARAMS_JSON):
+               "results.json", comparators.TUNED_PARAMS_JSON):
     assert (workdir / name).is_file(), name
   for key in ("in_domain", "out_of_domain"):
     folder = workdir / f"eval_{key}"
@@ -48,13 +52,13 @@ def test_ablation_writes_every_table_and_figure(micro_run):
 
 def test_tables_have_a_row_per_loss_and_baseline(micro_run):
   results, workdir, _ = micro_run
-  rows = io.read_csv(workdir / "ablation.csv")
+  rows = formats.read_csv(workdir / "ablation.csv")
   for key in ("in_domain", "out_of_domain"):
     methods = [r["method"] for r in rows if r["test_set"] == key]
     assert methods == BASELINE_ROWS + list(ablation.LOSSES), key
     for row in rows:
       assert np.isfinite(float(row["psnr_db"])) and float(row["images"]) == 2
-  training = io.read_csv(workdir / "training.csv")
+  training = formats.read_csv(workdir / "training.csv")
   assert [r["loss"] for r in training] == list(ablation.LOSSES)
   report = results["report_text"]
   assert report == (workdir / "report.md").read_text()
@@ -94,5 +98,5 @@ def test_ood_dir_resolution(tmp_path):
 
 def test_an_empty_dataset_dir_is_a_clear_error(tmp_path):
   config = ablation_micro.get_config()
-  with pytest.raises(data.DatasetError, match="config.dataset_dir is empty"):
+  with pytest.raises(datasets.DatasetError, match="config.dataset_dir is empty"):
     ablation.run_ablation(config, tmp_path)

@@ -1,4 +1,4 @@
-"""gdc_jax.app: the local web page, in a real (headless) Chromium, and its pieces.
+"""gdc_jax.apps.app: the local web page, in a real (headless) Chromium, and its pieces.
 
 The browser tests need the app extra (gradio), selenium and Debian's
 chromium + chromium-driver (.ci/run installs them); they are skipped, with
@@ -23,8 +23,10 @@ import numpy as np
 import pytest
 
 import gdc_jax
-from gdc_jax import app
-from gdc_jax import io
+from gdc_jax.apps import app
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+from gdc_jax.files import input_policy
 
 CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 CHROMIUM_FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
@@ -53,27 +55,27 @@ def free_port() -> int:
 
 
 def test_importing_gdc_jax_and_the_app_module_imports_no_gradio():
-  code = "import sys, gdc_jax, gdc_jax.app, gdc_jax.cli; sys.exit('gradio' in sys.modules)"
+  code = "import sys, gdc_jax, gdc_jax.apps.app, gdc_jax.apps.cli; sys.exit('gradio' in sys.modules)"
   assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
 
 
 def test_bad_uploads_are_named_by_their_file_name(tmp_path):
   good = tmp_path / "good.png"
-  io.write_png(good, relief(32))
+  formats.write_png(good, relief(32))
   truncated = tmp_path / "cut.png"
   truncated.write_bytes(good.read_bytes()[:200])
   rgb = tmp_path / "color.png"
   image = np.zeros((32, 32, 3), np.uint8)
   image[..., 0] = 200
-  io.write_png(rgb, image)
+  formats.write_png(rgb, image)
   text = tmp_path / "notes.png"
   text.write_text("not an image")
   cases = {truncated: "cut.png", rgb: "color image", text: "not a readable image"}
   for path, expected in cases.items():
-    with pytest.raises(io.FormatError, match=expected) as caught:
+    with pytest.raises(atomic.FormatError, match=expected) as caught:
       app.read_upload(path)
     assert str(tmp_path) not in str(caught.value)
-  with pytest.raises(io.InputError, match="good.png: image of 32x32 = 1024 pixels exceeds"):
+  with pytest.raises(input_policy.InputError, match="good.png: image of 32x32 = 1024 pixels exceeds"):
     app.read_upload(good, max_pixels=1000)
 
 
@@ -81,13 +83,13 @@ def test_read_upload_describes_what_it_found(tmp_path):
   from PIL import Image  # pylint: disable=g-import-not-at-top
 
   path = tmp_path / "dome.png"
-  io.write_png(path, relief(48))
+  formats.write_png(path, relief(48))
   upload = app.read_upload(path)
   assert (upload.gray.bits, upload.gray.jpeg, upload.format) == (8, False, "PNG")
   assert "**dome.png**: 48×48 px, PNG, 8-bit, not JPEG" in app.describe(upload)
   ten_bit = tmp_path / "ten.png"
   levels = relief(48).astype(np.int64) * 4 + np.arange(48) % 4  # 10-bit levels
-  io.write_png(ten_bit, (levels * 64).astype(np.uint16))  # in a 16-bit file
+  formats.write_png(ten_bit, (levels * 64).astype(np.uint16))  # in a 16-bit file
   upload = app.read_upload(ten_bit)
   assert "48×48 px, PNG, 10-bit, not JPEG" in app.describe(upload)
   assert "written through" not in app.describe(upload)  # the bit-depth model restores it
@@ -95,7 +97,7 @@ def test_read_upload_describes_what_it_found(tmp_path):
   assert np.abs(restored - levels).max() <= 0.5 + 1e-3
   twelve_bit = tmp_path / "twelve.png"
   levels = relief(48).astype(np.int64) * 16 + np.arange(48) % 16  # 12-bit levels
-  io.write_png(twelve_bit, (levels * 16).astype(np.uint16))
+  formats.write_png(twelve_bit, (levels * 16).astype(np.uint16))
   upload = app.read_upload(twelve_bit)
   assert "written through unchanged (12-bit data" in app.describe(upload)
   np.testing.assert_allclose(app.restore_upload(upload), levels * 16 / 257, atol=1e-4, rtol=0)
@@ -123,9 +125,9 @@ def test_downloads_read_back_as_the_restored_heights(tmp_path):
   assert sorted(p.name for p in tmp_path.iterdir()) == [
       "my_map_1_restored.exr", "my_map_1_restored.tif", "my_map_1_restored_16bit.png"]
   for kind, path in files.items():
-    np.testing.assert_allclose(io.read_height(path), restored,
+    np.testing.assert_allclose(formats.read_height(path), restored,
                                atol=0.5 / 257 if kind == "png" else 1e-5, rtol=0)
-  mesh = io.read_mesh(app.write_stl(tmp_path / "relief.stl", restored, z_scale=0.5, base=2.0))
+  mesh = formats.read_mesh(app.write_stl(tmp_path / "relief.stl", restored, z_scale=0.5, base=2.0))
   mesh.merge_vertices()  # STL stores each triangle's corners apart
   assert mesh.is_watertight and np.isclose(mesh.bounds[1, 2], 2.0 + 0.5 * restored.max())
   with pytest.raises(ValueError, match="base 0 leaves no solid"):
@@ -135,7 +137,7 @@ def test_downloads_read_back_as_the_restored_heights(tmp_path):
 def test_page_handlers_relight_and_remesh_without_restoring(tmp_path):
   pytest.importorskip("gradio")
   path = tmp_path / "dome.png"
-  io.write_png(path, relief(32))
+  formats.write_png(path, relief(32))
   demo = app.build_app(tmp_path)
   fns = {f.fn.__name__: f.fn for f in demo.fns.values()}
   info, status, pair, crop, *downloads, state = fns["on_restore"](
@@ -163,7 +165,7 @@ def test_command_line_defaults_bind_loopback():
   args = parser.parse_args([])
   assert (args.host, args.port) == ("127.0.0.1", app.DEFAULT_PORT)
   assert parser.parse_args(["--host", "0.0.0.0"]).host == "0.0.0.0"
-  with pytest.raises(io.FormatError, match="--port 0 is not a port"):
+  with pytest.raises(atomic.FormatError, match="--port 0 is not a port"):
     app.main(parser.parse_args(["--port", "0"]))
 
 
@@ -230,7 +232,7 @@ def test_page_restores_an_upload_and_downloads_the_exact_exr(server, browser, tm
 
   gray = relief(128)
   path = tmp_path / "dome.png"
-  io.write_png(path, gray)
+  formats.write_png(path, gray)
   _upload(browser, server, path)
   _wait(lambda: "Files ready" in _text(browser, app.ELEM["status"]), "the restored result")
   assert "128×128 px, PNG, 8-bit, not JPEG" in _text(browser, app.ELEM["info"])
@@ -239,7 +241,7 @@ def test_page_restores_an_upload_and_downloads_the_exact_exr(server, browser, tm
   browser.find_element(By.CSS_SELECTOR, f"#{app.ELEM['exr']} button, "
                        f"button#{app.ELEM['exr']}").click()
   exr = _wait(lambda: [p for p in browser.downloads.glob("*.exr")], "the EXR download", 20.0)[0]
-  np.testing.assert_allclose(io.read_height(exr), gdc_jax.restore(gray), atol=1e-5, rtol=0)
+  np.testing.assert_allclose(formats.read_height(exr), gdc_jax.restore(gray), atol=1e-5, rtol=0)
 
   shots = {}
   for width, height in ((1280, 800), (400, 800)):  # a laptop, a phone
@@ -259,7 +261,7 @@ def test_page_restores_an_upload_and_downloads_the_exact_exr(server, browser, tm
 
 def test_truncated_png_gives_a_message_and_the_server_goes_on(server, browser, tmp_path):
   good = tmp_path / "whole.png"
-  io.write_png(good, relief(64))
+  formats.write_png(good, relief(64))
   cut = tmp_path / "cut.png"
   cut.write_bytes(good.read_bytes()[:300])
   _upload(browser, server, cut)
@@ -306,7 +308,7 @@ def test_files_are_served_only_from_the_app_folder(server, path):
 
 
 def test_gdc_app_is_a_subcommand_of_the_cli():
-  from gdc_jax import cli  # pylint: disable=g-import-not-at-top
+  from gdc_jax.apps import cli  # pylint: disable=g-import-not-at-top
 
   args = cli.build_parser().parse_args(["app", "--port", "7999"])
   assert args.func is app.main and args.port == 7999 and args.host == "127.0.0.1"

@@ -5,7 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from gdc_jax import baselines, metrics, quantize
+from gdc_jax.evaluation import baselines
+from gdc_jax.core import metrics
+from gdc_jax.core import quantize
 
 SIZE = 40
 

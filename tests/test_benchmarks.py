@@ -13,7 +13,7 @@ from benchmarks import run as run_lib
 from benchmarks import suite
 from benchmarks import timing
 from benchmarks import torch_peer
-from gdc_jax import models
+from gdc_jax.core import models
 
 
 def test_forward_flops_match_a_hand_count_for_a_tiny_net():
@@ -141,7 +141,7 @@ def test_torch_peer_matches_the_jax_model_with_copied_weights(dilations):
 
 @pytest.mark.skipif(not torch_peer.available(), reason="torch not installed (bench extra)")
 def test_torch_tiled_restore_matches_gdc_jax_restore():
-  from gdc_jax import inference
+  from gdc_jax.restoration import inference
   model, params = _tiny_params(depth=1)
   config = models.ModelConfig(width=4, depth=1)
   gray = np.random.default_rng(1).integers(0, 256, (70, 50)).astype(np.float32)
@@ -153,7 +153,7 @@ def test_torch_tiled_restore_matches_gdc_jax_restore():
 
 def test_torch_restore_runs_restores_loop_with_the_peer_as_phi(monkeypatch):
   """Without torch: a stand-in peer (the Flax net itself) gives restore's output exactly."""
-  from gdc_jax import inference
+  from gdc_jax.restoration import inference
   model, params = _tiny_params(depth=1)
   config = models.ModelConfig(width=4, depth=1)
   monkeypatch.setattr(torch_peer, "apply_nhwc",

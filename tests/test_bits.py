@@ -6,13 +6,14 @@ import pytest
 from PIL import Image
 
 import gdc_jax
-from gdc_jax import checkpoint
-from gdc_jax import cli
-from gdc_jax import inference
-from gdc_jax import io
-from gdc_jax import metrics
-from gdc_jax import models
-from gdc_jax import quantize
+from gdc_jax.restoration import checkpoint
+from gdc_jax.apps import cli
+from gdc_jax.restoration import inference
+from gdc_jax.files import formats
+from gdc_jax.files import input_policy
+from gdc_jax.core import metrics
+from gdc_jax.core import models
+from gdc_jax.core import quantize
 
 TINY = models.ModelConfig(width=8, depth=2)
 
@@ -36,21 +37,21 @@ def _scaled(levels, bits):
 def test_detect_bits_from_the_levels_used(bits):
   rng = np.random.default_rng(bits)
   full = rng.integers(0, 2**bits, (32, 32))
-  assert io.detect_bits(_shifted(full, bits)) == bits  # b bits in the high bits
-  assert io.detect_bits(_scaled(full, bits)) == bits  # b bits stretched to 0..65535
+  assert input_policy.detect_bits(_shifted(full, bits)) == bits  # b bits in the high bits
+  assert input_policy.detect_bits(_scaled(full, bits)) == bits  # b bits stretched to 0..65535
   # A map that uses few, consecutive levels in the middle of the range.
   few = 2**(bits - 1) + rng.integers(0, min(4, 2**(bits - 1)), (32, 32))
   few[0, :2] = 2**(bits - 1), 2**(bits - 1) + 1
-  assert io.detect_bits(_shifted(few, bits)) == bits
+  assert input_policy.detect_bits(_shifted(few, bits)) == bits
   if bits < 16:
-    assert io.detect_bits(_scaled(few, bits)) == bits
+    assert input_policy.detect_bits(_scaled(few, bits)) == bits
 
 
 def test_detect_depth_gives_step_and_offset():
-  depth = io.detect_depth(_shifted([[3, 5], [7, 700]], 10) + 5)
-  assert depth == io.BitDepth(10, 16, 64.0, 5.0)
-  assert io.detect_depth(np.full((4, 4), 9, np.uint16)) == io.BitDepth(16, 16, 1.0, 0.0)  # flat
-  assert io.detect_bits(np.arange(256, dtype=np.uint8).reshape(16, 16)) == 8
+  depth = input_policy.detect_depth(_shifted([[3, 5], [7, 700]], 10) + 5)
+  assert depth == input_policy.BitDepth(10, 16, 64.0, 5.0)
+  assert input_policy.detect_depth(np.full((4, 4), 9, np.uint16)) == input_policy.BitDepth(16, 16, 1.0, 0.0)  # flat
+  assert input_policy.detect_bits(np.arange(256, dtype=np.uint8).reshape(16, 16)) == 8
 
 
 def test_quantize_bits_is_scale_invariant():
@@ -115,10 +116,10 @@ def _tiny_model(tmp_path):
 
 def test_16bit_png_output_round_trips_at_full_precision(tmp_path):
   heights = np.random.default_rng(0).uniform(0, 255, (9, 11)).astype(np.float32)
-  io.write_height(tmp_path / "h.png", heights)
-  back = io.read_height(tmp_path / "h.png")
-  assert np.abs(back - heights).max() <= 0.5 / io.LEVELS_PER_16BIT + 1e-5
-  assert io.read_raster(tmp_path / "h.png").dtype == np.uint16
+  formats.write_height(tmp_path / "h.png", heights)
+  back = formats.read_height(tmp_path / "h.png")
+  assert np.abs(back - heights).max() <= 0.5 / formats.LEVELS_PER_16BIT + 1e-5
+  assert formats.read_raster(tmp_path / "h.png").dtype == np.uint16
 
 
 def _restore_via_cli(tmp_path, capsys, bits):
@@ -131,7 +132,7 @@ def _restore_via_cli(tmp_path, capsys, bits):
   src = tmp_path / f"in{bits}.png"
   Image.fromarray(_shifted(levels, bits)).save(src)
   assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
-  return (levels, io.read_raster(tmp_path / "out.png"), capsys.readouterr().err,
+  return (levels, formats.read_raster(tmp_path / "out.png"), capsys.readouterr().err,
           quantize.to_bits_scale(surface, bits))
 
 

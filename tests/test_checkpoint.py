@@ -6,7 +6,8 @@ import jax
 import numpy as np
 import pytest
 
-from gdc_jax import checkpoint, models
+from gdc_jax.restoration import checkpoint
+from gdc_jax.core import models
 
 
 def _save(path, cfg, seed=0):

@@ -19,12 +19,14 @@ import tifffile
 import trimesh
 from PIL import Image
 
-from gdc_jax import checkpoint
-from gdc_jax import cli
-from gdc_jax import inference
-from gdc_jax import io
-from gdc_jax import models
-from gdc_jax import relief
+from gdc_jax.restoration import checkpoint
+from gdc_jax.apps import cli
+from gdc_jax.restoration import inference
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+from gdc_jax.files import input_policy
+from gdc_jax.core import models
+from gdc_jax.surfaces import relief
 
 TINY = models.ModelConfig(width=8, depth=2)
 VENV_BIN = Path(sys.executable).parent
@@ -86,7 +88,7 @@ def test_restore_round_trips_every_output_format(tmp_path, gray_png, model_dir, 
   out = tmp_path / f"out{ext}"
   assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q", "--units", "levels"]) == 0
   want = inference.restore(gray, params, TINY)
-  got = io.read_height(out)
+  got = formats.read_height(out)
   assert got.shape == gray.shape and got.dtype == np.float32
   np.testing.assert_allclose(got, want, rtol=0, atol=atol)
   if ext != ".png":
@@ -100,8 +102,8 @@ def test_restore_ensemble_flag_matches_library(tmp_path, gray_png, model_dir, pa
   assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q", "--units", "levels",
                "--ensemble"]) == 0
   want = inference.restore(gray, params, TINY, ensemble=True)
-  np.testing.assert_allclose(io.read_height(out), want, rtol=0, atol=1e-6)
-  np.testing.assert_array_equal(np.round(io.read_height(out)), gray)
+  np.testing.assert_allclose(formats.read_height(out), want, rtol=0, atol=1e-6)
+  np.testing.assert_array_equal(np.round(formats.read_height(out)), gray)
 
 
 def test_restore_with_mesh_and_preview(tmp_path, gray_png, model_dir):
@@ -128,7 +130,7 @@ def test_gif_of_five_frames_gives_five_outputs(tmp_path, model_dir, params):
                "--units", "levels"]) == 0
   names = _listing(out)
   assert names == [f"anim_{k:04d}.exr" for k in range(5)]
-  np.testing.assert_allclose(io.read_height(out / names[3]),
+  np.testing.assert_allclose(formats.read_height(out / names[3]),
                              inference.restore(frames[3], params, TINY), atol=1e-6)
   assert not [p for p in _listing(tmp_path) if p.startswith(".")]  # no staging left
 
@@ -136,7 +138,7 @@ def test_gif_of_five_frames_gives_five_outputs(tmp_path, model_dir, params):
 def test_mesh_command_solid_and_surface(tmp_path):
   height = np.random.default_rng(0).uniform(0, 30, (12, 17)).astype(np.float32)
   src = tmp_path / "h.exr"
-  io.write_height(src, height)
+  formats.write_height(src, height)
   assert _run(["mesh", src, "-o", tmp_path / "m.ply", "--base", "2", "--pixel-size", "0.5",
                "--max-error", "0"]) == 0
   mesh = trimesh.load(tmp_path / "m.ply", process=False)
@@ -151,12 +153,12 @@ def test_displace_command_keeps_uvs_and_subdivides(tmp_path):
   base = trimesh.creation.box()
   uv = np.random.default_rng(0).uniform(0, 1, (len(base.vertices), 2))
   base_path = tmp_path / "base.obj"
-  io.write_obj_with_uv(base_path, base.vertices, base.faces, uv)
+  formats.write_obj_with_uv(base_path, base.vertices, base.faces, uv)
   height = tmp_path / "h.npy"
-  io.write_height(height, np.full((8, 8), 255.0, np.float32))
+  formats.write_height(height, np.full((8, 8), 255.0, np.float32))
   out = tmp_path / "out.obj"
   assert _run(["displace", base_path, height, "-o", out, "--amount", "0.1", "--subdivide", "1"]) == 0
-  mesh = io.read_mesh(out)
+  mesh = formats.read_mesh(out)
   assert len(mesh.faces) == 4 * len(base.faces)
   assert mesh.visual.uv.shape == (len(mesh.vertices), 2)
   # Every point moved 0.1 outwards along its (pooled) normal: corners farther than 0.5·√3.
@@ -166,7 +168,7 @@ def test_displace_command_keeps_uvs_and_subdivides(tmp_path):
 
 def test_shade_command(tmp_path):
   src = tmp_path / "h.tif"
-  io.write_height(src, np.round(_relief((20, 25)).astype(np.float32)))
+  formats.write_height(src, np.round(_relief((20, 25)).astype(np.float32)))
   assert _run(["shade", src, "-o", tmp_path / "p.png"]) == 0
   assert np.asarray(Image.open(tmp_path / "p.png")).shape == (20, 25)
 
@@ -257,7 +259,7 @@ def _zero_size(path):
 def _nan_height(path):
   height = np.ones((6, 6), np.float32)
   height[2, 3] = np.nan
-  io.write_height(path, height)
+  formats.write_height(path, height)
   return path
 
 
@@ -352,7 +354,7 @@ def test_non_finite_heights_are_refused_by_mesh_and_displace(tmp_path, capsys, m
   height = make(tmp_path / ("h.exr" if make is _nan_height else "h.npy"))
   base = tmp_path / "base.obj"
   box = trimesh.creation.box()
-  io.write_obj_with_uv(base, box.vertices, box.faces, np.zeros((len(box.vertices), 2)))
+  formats.write_obj_with_uv(base, box.vertices, box.faces, np.zeros((len(box.vertices), 2)))
   before = _listing(tmp_path)
   for argv in (["mesh", height, "-o", tmp_path / "m.stl"],
                ["displace", base, height, "-o", tmp_path / "d.obj"]):
@@ -365,9 +367,9 @@ def test_non_finite_heights_are_refused_by_mesh_and_displace(tmp_path, capsys, m
 def test_displace_needs_uvs(tmp_path, capsys):
   base = tmp_path / "base.stl"
   box = trimesh.creation.box()
-  io.write_mesh(base, box.vertices, box.faces)
+  formats.write_mesh(base, box.vertices, box.faces)
   height = tmp_path / "h.npy"
-  io.write_height(height, np.zeros((4, 4), np.float32))
+  formats.write_height(height, np.zeros((4, 4), np.float32))
   assert _run(["displace", base, height, "-o", tmp_path / "d.obj"]) == 1
   assert "no UV" in capsys.readouterr().err
   assert not (tmp_path / "d.obj").exists()
@@ -395,7 +397,7 @@ def test_gdc_console_script_runs(tmp_path, gray_png, model_dir):
   proc = subprocess.run([str(script), "restore", str(src), "-o", str(out), "--checkpoint",
                          str(model_dir), "-q"], capture_output=True, text=True, timeout=120)
   assert proc.returncode == 0, proc.stderr
-  np.testing.assert_array_equal(np.round(io.read_height(out)), gray)
+  np.testing.assert_array_equal(np.round(formats.read_height(out)), gray)
 
 
 def test_missing_input_file(tmp_path, capsys):
@@ -411,7 +413,7 @@ def test_3600x2500_restores_in_bounded_memory(tmp_path, model_dir):
   out = tmp_path / "large.npy"
   code = textwrap.dedent(f"""
       import resource, sys
-      from gdc_jax import cli
+      from gdc_jax.apps import cli
       code = cli.main(["restore", {str(src)!r}, "-o", {str(out)!r}, "--checkpoint",
                        {str(model_dir)!r}, "-q"])
       print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)  # KiB on Linux
@@ -477,10 +479,10 @@ def test_full_disk_leaves_no_partial_file_and_one_line(tmp_path, gray_png, model
 
 def test_permission_denied_while_writing_is_one_line(tmp_path, monkeypatch, capsys):
   src = tmp_path / "h.npy"
-  io.write_height(src, np.zeros((4, 4), np.float32))
+  formats.write_height(src, np.zeros((4, 4), np.float32))
   def denied(*a, **k):
     raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(tmp_path / ".p.x.tmp.png"))
-  monkeypatch.setattr(io.tempfile, "mkstemp", denied)
+  monkeypatch.setattr(atomic.tempfile, "mkstemp", denied)
   assert _run(["shade", src, "-o", tmp_path / "p.png"]) == 1
   assert capsys.readouterr().err.strip() == f"gdc: error: {tmp_path / 'p.png'}: Permission denied"
 
@@ -491,9 +493,9 @@ def test_outputs_never_clobber_inputs(tmp_path, gray_png, model_dir, capsys, cas
   src, _ = gray_png
   base = tmp_path / "base.obj"
   box = trimesh.creation.box()
-  io.write_obj_with_uv(base, box.vertices, box.faces, np.zeros((len(box.vertices), 2)))
+  formats.write_obj_with_uv(base, box.vertices, box.faces, np.zeros((len(box.vertices), 2)))
   height = tmp_path / "h.png"
-  io.write_height(height, np.full((6, 6), 3.0, np.float32))
+  formats.write_height(height, np.full((6, 6), 3.0, np.float32))
   (tmp_path / "link.png").symlink_to(src)
   argv = {
       "restore_in_place": ["restore", src, "-o", src],
@@ -517,7 +519,7 @@ def test_an_unrelated_existing_output_is_replaced(tmp_path, gray_png, model_dir)
   out = tmp_path / "out.exr"
   out.write_bytes(b"old")
   assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q"]) == 0
-  np.testing.assert_array_equal(np.round(io.read_height(out)), gray)
+  np.testing.assert_array_equal(np.round(formats.read_height(out)), gray)
 
 
 BAD_FLAGS = [
@@ -544,9 +546,9 @@ def test_bad_numeric_flags_are_refused_at_parse_time(tmp_path, capsys, command, 
 def test_subdivision_beyond_the_face_budget_is_refused(tmp_path, monkeypatch, capsys):
   base = tmp_path / "base.obj"
   box = trimesh.creation.box()
-  io.write_obj_with_uv(base, box.vertices, box.faces, np.zeros((len(box.vertices), 2)))
+  formats.write_obj_with_uv(base, box.vertices, box.faces, np.zeros((len(box.vertices), 2)))
   height = tmp_path / "h.npy"
-  io.write_height(height, np.zeros((4, 4), np.float32))
+  formats.write_height(height, np.zeros((4, 4), np.float32))
   monkeypatch.setattr(cli, "MAX_DISPLACED_FACES", 100)
   assert _run(["displace", base, height, "-o", tmp_path / "d.obj", "--subdivide", "2"]) == 1
   assert "would make 192 faces" in capsys.readouterr().err
@@ -598,7 +600,7 @@ def test_existing_frames_are_replaced_as_a_set(tmp_path, model_dir):
   (out / "notes.txt").write_text("mine")
   assert _run(["restore", src, "-o", out, "--checkpoint", model_dir]) == 0
   assert _listing(out) == ["anim_0000.png", "anim_0001.png", "anim_0002.png", "notes.txt"]
-  assert io.read_height(out / "anim_0001.png").shape == (12, 14)
+  assert formats.read_height(out / "anim_0001.png").shape == (12, 14)
 
 
 # ----------------------------------------------------------------------------
@@ -755,7 +757,7 @@ def test_batch_restores_files_folders_and_globs_with_one_compilation(tmp_path, m
   # Five images of one size (map0 named twice is restored once): one compilation.
   assert _listing(outdir) == ["extra0.exr", "extra1.exr", "map0.exr", "map1.exr", "map2.exr"]
   assert apply._cache_size() - compiled_before <= 1  # pylint: disable=protected-access
-  np.testing.assert_allclose(io.read_height(outdir / "map1.exr"),
+  np.testing.assert_allclose(formats.read_height(outdir / "map1.exr"),
                              inference.restore(_relief((20, 24), seed=1), params, TINY), atol=3e-5)
 
 
@@ -773,7 +775,7 @@ def test_batch_with_a_corrupt_file_writes_the_others_and_exits_1(tmp_path, model
   assert len(err) == 2
   assert _listing(outdir) == sorted(f"map{k}{suffix}" for k in range(3)
                                     for suffix in (".png", ".stl", "_preview.png"))
-  assert io.read_height(outdir / "map2.png").shape == (20, 24)
+  assert formats.read_height(outdir / "map2.png").shape == (20, 24)
   del maps
 
 
@@ -806,7 +808,7 @@ def test_one_input_into_an_existing_folder(tmp_path, gray_png, model_dir):
   assert _run(["restore", src, "-o", outdir, "--format", "tif", "--checkpoint", model_dir,
                "-q"]) == 0
   assert _listing(outdir) == ["in.tif"]
-  np.testing.assert_array_equal(np.round(io.read_height(outdir / "in.tif")), gray)
+  np.testing.assert_array_equal(np.round(formats.read_height(outdir / "in.tif")), gray)
   assert _run(["restore", src, "-o", f"{tmp_path / 'new'}/", "--checkpoint", model_dir, "-q"]) == 0
   assert _listing(tmp_path / "new") == ["in.png"]  # a trailing slash makes the folder
   assert _run(["restore", src, "-o", tmp_path / "x.exr", "--format", "npy"]) == 1
@@ -828,7 +830,7 @@ def test_default_exr_is_in_fractions_and_meshes_as_before(tmp_path, gray_png, mo
   np.testing.assert_allclose(raw, want / 255.0, rtol=1e-6)
   assert 0 <= raw.min() and raw.max() <= 1
   levels = tmp_path / "l.exr"
-  io.write_height(levels, want)  # gray levels, as EXRs were written before
+  formats.write_height(levels, want)  # gray levels, as EXRs were written before
   for name in ("f", "l"):
     assert _run(["mesh", tmp_path / f"{name}.exr", "-o", tmp_path / f"{name}.ply",
                  "--max-error", "0"]) == 0
@@ -839,7 +841,7 @@ def test_default_exr_is_in_fractions_and_meshes_as_before(tmp_path, gray_png, mo
 
 def test_npy_in_fractions_needs_units_fraction_and_says_so(tmp_path, capsys):
   height = _relief((10, 12)).astype(np.float32)
-  io.write_height(tmp_path / "h.npy", height, units="fraction")
+  formats.write_height(tmp_path / "h.npy", height, units="fraction")
   assert _run(["mesh", tmp_path / "h.npy", "-o", tmp_path / "flat.stl", "--base", "1"]) == 0
   assert "pass --units fraction" in capsys.readouterr().err
   assert _run(["mesh", tmp_path / "h.npy", "-o", tmp_path / "m.ply", "--units", "fraction",
@@ -856,7 +858,7 @@ def test_batch_names_a_glob_or_folder_that_gives_nothing(tmp_path, model_dir, ca
   assert _run(["restore", tmp_path / "maps", tmp_path / "empty", pattern, "-o",
                f"{tmp_path / 'out'}/", "--checkpoint", model_dir, "-q"]) == 1
   err = capsys.readouterr().err.strip().splitlines()
-  assert err[0] == f"gdc: error: {tmp_path / 'empty'}: folder has no image file ({', '.join(io.INPUT_EXTENSIONS)})"
+  assert err[0] == f"gdc: error: {tmp_path / 'empty'}: folder has no image file ({', '.join(input_policy.INPUT_EXTENSIONS)})"
   assert err[1] == f"gdc: error: {pattern}: no file matches this pattern"
   assert err[2].startswith("gdc: restored 1 of 3 into ")
   assert _listing(tmp_path / "out") == ["map0.png"]

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gdc_jax import compile_options
-from gdc_jax import models
+from gdc_jax.core import compile_options
+from gdc_jax.core import models
 
 
 def _conv(x, k):

@@ -5,8 +5,9 @@ import itertools
 import numpy as np
 import pytest
 
-from gdc_jax import data
-from gdc_jax import io
+from gdc_jax.files import datasets
+from gdc_jax.training import data
+from gdc_jax.files import formats
 
 import tiny_dataset
 
@@ -18,7 +19,7 @@ def dataset_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def manifest(dataset_dir):
-  return data.load_manifest(dataset_dir)
+  return datasets.load_manifest(dataset_dir)
 
 
 def _config(dataset_dir, **overrides):
@@ -46,19 +47,19 @@ def test_manifest_is_read(manifest):
     (lambda m: m["samples"][3].update(id=m["samples"][0]["id"]), "appears twice"),
 ])
 def test_manifest_errors_name_the_field(dataset_dir, tmp_path, edit, message):
-  record = io.read_json(dataset_dir / data.MANIFEST)
+  record = formats.read_json(dataset_dir / datasets.MANIFEST)
   edit(record)
   (tmp_path / "samples").symlink_to(dataset_dir / "samples")
-  io.write_json(tmp_path / data.MANIFEST, record)
-  with pytest.raises(data.DatasetError, match=None) as info:
-    data.load_manifest(tmp_path)
+  formats.write_json(tmp_path / datasets.MANIFEST, record)
+  with pytest.raises(datasets.DatasetError, match=None) as info:
+    datasets.load_manifest(tmp_path)
   assert message in str(info.value)
-  assert str(tmp_path / data.MANIFEST) in str(info.value)
+  assert str(tmp_path / datasets.MANIFEST) in str(info.value)
 
 
 def test_missing_manifest_says_how_to_make_one(tmp_path):
-  with pytest.raises(data.DatasetError, match="data_gen"):
-    data.load_manifest(tmp_path)
+  with pytest.raises(datasets.DatasetError, match="data_gen"):
+    datasets.load_manifest(tmp_path)
 
 
 def test_batches_are_quantized_patches(manifest, dataset_dir):
@@ -80,7 +81,7 @@ def test_unaugmented_patch_is_a_crop_of_the_height_map(manifest, dataset_dir):
   source = data.ImageSource(manifest.split("train"))
   options = data.PatchOptions.from_config(config)
   patch = data.make_patch(source, options, seed=3, index=5)["truth"][..., 0]
-  heights = [data.read_sample(s)[0] for s in manifest.split("train")]
+  heights = [datasets.read_sample(s)[0] for s in manifest.split("train")]
   p = config.patch
   found = any(np.array_equal(h[i:i + p, j:j + p], patch)
               for h in heights for i in range(65 - p) for j in range(65 - p))
@@ -129,7 +130,7 @@ def test_processes_read_disjoint_slices_of_the_global_batch(manifest, dataset_di
 def test_patches_favour_relief_pixels(tmp_path):
   # A small relief (disc of radius 0.3·64 ≈ 28 % of the image) seen through 12 px patches.
   root = tiny_dataset.make_dataset(tmp_path, splits=("train", "val"))
-  manifest = data.load_manifest(root)
+  manifest = datasets.load_manifest(root)
   coverage = {}
   for fraction in (0.0, 1.0):
     config = _config(root, patch=12, batch=16, mask_fraction=fraction)
@@ -154,15 +155,15 @@ def test_eval_set_is_fixed_crops_of_the_val_split(manifest):
 
 def test_too_large_patch_is_a_clear_error(manifest, dataset_dir):
   config = _config(dataset_dir, patch=80)
-  with pytest.raises(data.DatasetError, match="larger than the image"):
+  with pytest.raises(datasets.DatasetError, match="larger than the image"):
     _take(manifest, config, 1)
 
 
 def test_eval_set_uses_the_evaluation_loader(manifest, dataset_dir):
-  from gdc_jax import evaluation  # pylint: disable=g-import-not-at-top
+  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top
 
   stacked = data.eval_set(manifest, "val", crop=32)
-  images = evaluation.load_split(dataset_dir, "val", 32, "center")
+  images = datasets.load_split(dataset_dir, "val", 32, "center")
   assert stacked["ids"] == [im.name for im in images]
   for key in ("gray", "truth", "mask"):
     np.testing.assert_array_equal(stacked[key][..., 0],
@@ -170,7 +171,7 @@ def test_eval_set_uses_the_evaluation_loader(manifest, dataset_dir):
 
 
 def test_too_large_eval_crop_is_a_clear_error(manifest):
-  with pytest.raises(data.DatasetError, match="eval crop 80 is larger than the image"):
+  with pytest.raises(datasets.DatasetError, match="eval crop 80 is larger than the image"):
     data.eval_set(manifest, "val", crop=80)
 
 
@@ -180,12 +181,12 @@ def test_patches_and_eval_crops_span_images_of_different_sizes(tmp_path):
   for part, resolution in (("small", 32), ("large", 64)):
     tiny_dataset.make_dataset(tmp_path / part, resolution=resolution, splits=("train", "val"),
                               seed=resolution)
-    for s in io.read_json(tmp_path / part / "manifest.json")["samples"]:
+    for s in formats.read_json(tmp_path / part / "manifest.json")["samples"]:
       samples.append(dict(s, id=f"{part}/{s['id']}",
                           **{k: f"{part}/{s[k]}" for k in ("height", "gray", "mask", "record")}))
-  io.write_json(tmp_path / "manifest.json", {"format": data.MANIFEST_FORMAT, "resolution": 64,
+  formats.write_json(tmp_path / "manifest.json", {"format": datasets.MANIFEST_FORMAT, "resolution": 64,
                                              "samples": samples})
-  manifest = data.load_manifest(tmp_path)
+  manifest = datasets.load_manifest(tmp_path)
   config = _config(tmp_path, patch=24, batch=8, patches_per_image=1)
   source = data.ImageSource(manifest.split("train"))
   seen = {data.make_patch(source, data.PatchOptions.from_config(config), 0, k)["gray"].shape
@@ -197,7 +198,7 @@ def test_patches_and_eval_crops_span_images_of_different_sizes(tmp_path):
   assert images == {0, 1}  # both sizes are drawn
   crops = data.eval_set(manifest, "val", crop=32)
   assert crops["gray"].shape == (2, 32, 32, 1)
-  with pytest.raises(data.DatasetError, match="differ in size"):
+  with pytest.raises(datasets.DatasetError, match="differ in size"):
     data.eval_set(manifest, "val", crop=None)
 
 

@@ -19,8 +19,8 @@ from data_gen import dataset
 from data_gen import render
 from data_gen import scene as scene_lib
 from data_gen import shapes
-from gdc_jax import io as gio
-from gdc_jax import quantize
+from gdc_jax.files import formats
+from gdc_jax.core import quantize
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = dict(num_scenes=3, views=2, resolution=32, spp=4, test_scenes=1)
@@ -115,7 +115,7 @@ def test_variant_prefers_llvm():
 def test_dataset_files_and_manifest(tmp_path):
   config = dataset.GenConfig.from_preset("defaults", **TINY)
   result = dataset.generate_dataset(config, tmp_path, progress=False)
-  manifest = gio.read_json(tmp_path / "manifest.json")
+  manifest = formats.read_json(tmp_path / "manifest.json")
   assert manifest == result["manifest"]
   assert manifest["format"] == "gdc_jax.dataset/1" and manifest["resolution"] == 32
   ids = [s["id"] for s in manifest["samples"]]
@@ -123,10 +123,10 @@ def test_dataset_files_and_manifest(tmp_path):
   assert {s["split"] for s in manifest["samples"]} == {"train", "val", "test"}
   for s in manifest["samples"]:
     assert set(s) == {"id", "scene", "view", "split", "height", "gray", "mask", "record"}
-    height = gio.read_height(tmp_path / s["height"])
-    gray = gio.read_raster(tmp_path / s["gray"])
-    mask = gio.read_raster(tmp_path / s["mask"])
-    record = gio.read_json(tmp_path / s["record"])
+    height = formats.read_height(tmp_path / s["height"])
+    gray = formats.read_raster(tmp_path / s["gray"])
+    mask = formats.read_raster(tmp_path / s["mask"])
+    record = formats.read_json(tmp_path / s["record"])
     assert height.shape == gray.shape == mask.shape == (32, 32)
     assert gray.dtype == np.uint8 and np.array_equal(gray, quantize.to_uint(height))
     assert set(np.unique(mask)) <= {0, 255}
@@ -236,13 +236,13 @@ def test_bad_meshes_are_skipped_with_a_warning_when_asked(tmp_path, caplog):
   meshes.mkdir()
   (meshes / "a_empty.obj").write_text("")
   (meshes / "b_broken.ply").write_bytes(b"ply\nformat nonsense\n")
-  gio.write_mesh(meshes / "c_box.off", *_box())
+  formats.write_mesh(meshes / "c_box.off", *_box())
   with caplog.at_level(logging.WARNING):
     result = dataset.generate_dataset(_tiny_config(meshes, skip_bad_meshes=True), tmp_path / "out",
                                       progress=False)
   assert len(result["manifest"]["samples"]) == 1
   assert "a_empty.obj" in caplog.text or "b_broken.ply" in caplog.text
-  record = gio.read_json(tmp_path / "out" / result["manifest"]["samples"][0]["record"])
+  record = formats.read_json(tmp_path / "out" / result["manifest"]["samples"][0]["record"])
   assert {o["label"] for o in record["objects"]} == {"c_box.off"}
   # Nothing usable: an error naming the folder, not a crash.
   (meshes / "c_box.off").unlink()
@@ -259,7 +259,7 @@ def _box():
 def test_modelnet_layout_holds_out_test_meshes(tmp_path):
   for name, split in (("chair_0001", "train"), ("chair_0002", "train"), ("chair_0100", "test")):
     (tmp_path / "chair" / split).mkdir(parents=True, exist_ok=True)
-    gio.write_mesh(tmp_path / "chair" / split / f"{name}.off", *_box())
+    formats.write_mesh(tmp_path / "chair" / split / f"{name}.off", *_box())
   source = shapes.MeshFolder(tmp_path)
   assert source.test_files == ["chair/test/chair_0100.off"]
   rng = np.random.default_rng(0)
@@ -280,7 +280,7 @@ def test_real_meshes_render(shared_meshes, tmp_path):
   result = dataset.generate_dataset(dataclass_replace(config, num_scenes=2), tmp_path / "out",
                                     progress=False)
   for s in result["manifest"]["samples"]:
-    assert gio.read_height(tmp_path / "out" / s["height"]).max() == pytest.approx(255)
+    assert formats.read_height(tmp_path / "out" / s["height"]).max() == pytest.approx(255)
 
 
 def test_make_dataset_main(tmp_path):
@@ -289,7 +289,7 @@ def test_make_dataset_main(tmp_path):
          "--resolution=32", "--spp=1", "--test_scenes=0", "--alpha=2"]
   proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
   assert proc.returncode == 0, proc.stderr[-2000:]
-  manifest = gio.read_json(out / "manifest.json")
+  manifest = formats.read_json(out / "manifest.json")
   assert [s["id"] for s in manifest["samples"]] == ["s00000_v00"]
   assert manifest["presets"]["config"]["relief"]["alpha"] == 2.0
 
@@ -300,24 +300,24 @@ def test_preview_picture(tmp_path):
                                          test_scenes=0)
   dataset.generate_dataset(config, tmp_path / "ds", progress=False)
   preview.write_preview(preview.pick_samples(tmp_path / "ds", 2), tmp_path / "preview.png")
-  picture = gio.read_raster(tmp_path / "preview.png")
+  picture = formats.read_raster(tmp_path / "preview.png")
   assert picture.ndim == 3 and picture.shape[-1] == 3
 
 
 def test_combined_datasets_load_as_one(tmp_path):
-  from gdc_jax import data  # pylint: disable=g-import-not-at-top
+  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top
 
   for part, seed in (("a", 0), ("b", 1)):
     config = dataset.GenConfig.from_preset("defaults", num_scenes=2, views=1, resolution=32, spp=1,
                                            test_scenes=0, seed=seed)
     dataset.generate_dataset(config, tmp_path / part, progress=False)
   combined = dataset.combine_datasets(tmp_path, ["a", "b"])
-  manifest = data.load_manifest(tmp_path)
+  manifest = datasets.load_manifest(tmp_path)
   assert len(manifest.samples) == len(combined["samples"]) == 4
   assert [s.id for s in manifest.samples] == ["a/s00000_v00", "a/s00001_v00", "b/s00000_v00",
                                               "b/s00001_v00"]
   assert sorted({s.scene for s in manifest.samples}) == [0, 1, 2, 3]
-  height, _ = data.read_sample(manifest.samples[3])
+  height, _ = datasets.read_sample(manifest.samples[3])
   assert height.shape == (32, 32)
 
 

@@ -18,10 +18,10 @@ import jax
 import numpy as np
 import pytest
 
-from gdc_jax import checkpoint
-from gdc_jax import io
-from gdc_jax import run_state
-from gdc_jax import train
+from gdc_jax.restoration import checkpoint
+from gdc_jax.files import formats
+from gdc_jax.training import run_state
+from gdc_jax.training import train
 
 import tiny_dataset
 
@@ -36,7 +36,7 @@ if {process_id} is not None:
   jax.distributed.initialize(coordinator_address="127.0.0.1:{port}", num_processes=2,
                              process_id={process_id})
 import tiny_dataset
-from gdc_jax import train
+from gdc_jax.training import train
 assert len(jax.devices()) == 2, jax.devices()
 config = tiny_dataset.micro_config({dataset!r}, **json.loads({run!r}))
 results = train.train_and_evaluate(config, {workdir!r})
@@ -104,7 +104,7 @@ def test_two_processes_match_one_process_with_two_devices(tmp_path):
   workdir = tmp_path / "two"
   assert sorted(p.name for p in (workdir / "checkpoints" / "latest").iterdir()) == ["4"]
   assert len(list((workdir / "checkpoints" / "best").iterdir())) == 1
-  rows = [(r["step"], r["split"]) for r in io.read_jsonl(workdir / train.METRICS_JSONL)]
+  rows = [(r["step"], r["split"]) for r in formats.read_jsonl(workdir / train.METRICS_JSONL)]
   assert rows == [(2, "train"), (2, "val"), (4, "train"), (4, "val")]
   assert not [p for p in workdir.rglob(".*") if p.name.endswith((".tmp", ".old"))]
   params, model_config, metadata = checkpoint.load_model(workdir)

@@ -1,8 +1,8 @@
-"""gdc_jax.early_stopping: the pure init/update pair."""
+"""gdc_jax.training.early_stopping: the pure init/update pair."""
 
 import pytest
 
-from gdc_jax import early_stopping
+from gdc_jax.training import early_stopping
 from experiments.configs import default
 
 

@@ -4,7 +4,7 @@ from pathlib import Path
 
 from data_gen import ensure
 from experiments.configs import ablation_micro
-from gdc_jax import io
+from gdc_jax.files import formats
 
 
 def _micro_config(**overrides):
@@ -26,7 +26,7 @@ def test_generates_a_dataset_with_data_gen_once(tmp_path, monkeypatch):
   config = _micro_config()
   dataset = ensure.ensure_dataset(config, tmp_path / "dataset")
   assert dataset == tmp_path / "dataset"
-  splits = {s["split"] for s in io.read_json(dataset / "manifest.json")["samples"]}
+  splits = {s["split"] for s in formats.read_json(dataset / "manifest.json")["samples"]}
   assert splits == {"train", "val", "test"}
   monkeypatch.setattr(ensure, "_generate", lambda *a: (_ for _ in ()).throw(AssertionError))
   assert ensure.ensure_dataset(config, tmp_path / "dataset") == dataset  # made once
@@ -70,14 +70,14 @@ def test_impossible_generation_configs_fail_before_anything_is_made(tmp_path):
 
 
 def test_height_maps_are_a_part_beside_the_rendered_scenes(tmp_path):
-  from gdc_jax import data  # pylint: disable=g-import-not-at-top
+  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top
 
   config = _micro_config(generate_height_maps=3, generate_height_resolution=48,
                          generate_height_families="fbm,panels")
   target = ensure.ensure_dataset(config, tmp_path / "dataset")
-  manifest = io.read_json(target / "manifest.json")
+  manifest = formats.read_json(target / "manifest.json")
   assert manifest["parts"] == ["procedural", "heights"]
   heights = [s for s in manifest["samples"] if s["id"].startswith("heights/")]
   assert [s["split"] for s in heights] == ["train", "train", "val", "test"]
-  loaded = data.load_manifest(target)
-  assert {data.read_sample(s)[0].shape for s in loaded.samples} == {(32, 32), (48, 48)}
+  loaded = datasets.load_manifest(target)
+  assert {datasets.read_sample(s)[0].shape for s in loaded.samples} == {(32, 32), (48, 48)}

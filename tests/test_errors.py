@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from gdc_jax import errors
-from gdc_jax import io
+from gdc_jax.files import atomic
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -26,7 +26,7 @@ def test_a_known_error_is_one_line_and_exit_1(capsys):
   assert errors.handle(_raise(FileNotFoundError(2, "No such file or directory", "/x/y")),
                        "prog") == 1
   assert capsys.readouterr().err == "prog: error: /x/y: No such file or directory\n"
-  assert errors.handle(_raise(io.FormatError("a.png:\n  truncated")), "prog") == 1
+  assert errors.handle(_raise(atomic.FormatError("a.png:\n  truncated")), "prog") == 1
   assert capsys.readouterr().err == "prog: error: a.png: truncated\n"
 
 

@@ -8,7 +8,17 @@ import jax
 import numpy as np
 import pytest
 
-from gdc_jax import baselines, checkpoint, evaluation, io, metrics, models, quantize
+from gdc_jax.evaluation import baselines
+from gdc_jax.restoration import checkpoint
+from gdc_jax.files import datasets
+from gdc_jax.evaluation import testsets
+from gdc_jax.evaluation import comparators
+from gdc_jax.evaluation import scoring
+from gdc_jax.evaluation import reports
+from gdc_jax.files import formats
+from gdc_jax.core import metrics
+from gdc_jax.core import models
+from gdc_jax.core import quantize
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -26,48 +36,48 @@ def npy_folder(tmp_path):
   folder = tmp_path / "maps"
   folder.mkdir()
   for k in range(2):
-    io.write_height(folder / f"map{k}.npy", smooth_map(seed=k))
+    formats.write_height(folder / f"map{k}.npy", smooth_map(seed=k))
   return folder
 
 
 def test_normalize_height_maps_valid_pixels_linearly_and_masks_nan():
   height = np.array([[1.0, 2.0], [np.nan, 3.0]], np.float32)
-  mapped, mask = evaluation.normalize_height(height)
+  mapped, mask = datasets.normalize_height(height)
   np.testing.assert_array_equal(mask, [[True, True], [False, True]])
   np.testing.assert_allclose(mapped, [[0.0, 127.5], [0.0, 255.0]])
 
 
 def test_normalize_height_refuses_flat_and_empty_maps():
   with pytest.raises(ValueError, match="flat"):
-    evaluation.normalize_height(np.full((3, 3), 5.0))
+    datasets.normalize_height(np.full((3, 3), 5.0))
   with pytest.raises(ValueError, match="no finite"):
-    evaluation.normalize_height(np.full((3, 3), np.nan))
+    datasets.normalize_height(np.full((3, 3), np.nan))
 
 
 def test_make_test_image_quantizes_and_crops():
   truth = np.linspace(0, 255, 64 * 64, dtype=np.float32).reshape(64, 64)
-  image = evaluation.make_test_image("a", truth, crop=16)
+  image = datasets.make_test_image("a", truth, crop=16)
   np.testing.assert_array_equal(image.truth, truth[:16, :16])
   np.testing.assert_array_equal(image.gray, np.round(truth[:16, :16]))
   mask = np.zeros((64, 64), bool)
   mask[40:60, 30:50] = True
-  centred = evaluation.make_test_image("b", truth, mask, crop=16, anchor="center")
+  centred = datasets.make_test_image("b", truth, mask, crop=16, anchor="center")
   assert centred.mask.all()  # centred on the mask's centroid (50, 40)
   np.testing.assert_array_equal(centred.truth, truth[42:58, 32:48])
-  assert evaluation.make_test_image("c", truth, mask, crop=16, anchor="top-left") is None
+  assert datasets.make_test_image("c", truth, mask, crop=16, anchor="top-left") is None
   # a flat relief (a render whose mesh gave no usable normals): nothing to measure
-  assert evaluation.make_test_image("d", np.zeros((64, 64), np.float32), mask) is None
+  assert datasets.make_test_image("d", np.zeros((64, 64), np.float32), mask) is None
 
 
 def test_load_folder_reads_every_height_format_alike(tmp_path):
   height = smooth_map(32, seed=3, lo=0.0, hi=200.0)
   height[0, :4] = np.nan
-  io.write_height(tmp_path / "a.npy", height)
-  io.write_height(tmp_path / "b.exr", height)
-  io.write_height(tmp_path / "c.tif", height)
-  io.write_height(tmp_path / "d.png", np.nan_to_num(height))  # 16-bit: no NaN
-  io.write_png(tmp_path / "e.png", quantize.to_uint(np.nan_to_num(height)))  # 8-bit: skipped
-  images = {im.name: im for im in evaluation.load_folder(tmp_path)}
+  formats.write_height(tmp_path / "a.npy", height)
+  formats.write_height(tmp_path / "b.exr", height)
+  formats.write_height(tmp_path / "c.tif", height)
+  formats.write_height(tmp_path / "d.png", np.nan_to_num(height))  # 16-bit: no NaN
+  formats.write_png(tmp_path / "e.png", quantize.to_uint(np.nan_to_num(height)))  # 8-bit: skipped
+  images = {im.name: im for im in testsets.load_folder(tmp_path)}
   assert sorted(images) == ["a", "b", "c", "d"]
   for name in "bc":
     np.testing.assert_array_equal(images[name].truth, images["a"].truth)
@@ -79,12 +89,12 @@ def test_load_folder_reads_every_height_format_alike(tmp_path):
   d = images["d"].truth
   assert d.max() == pytest.approx(255.0) and d.min() == 0.0
   np.testing.assert_allclose(d[valid] / 255.0 * 200.0, np.nan_to_num(height)[valid], atol=0.01)
-  assert len(evaluation.load_folder(tmp_path, max_images=2)) == 2
+  assert len(testsets.load_folder(tmp_path, max_images=2)) == 2
 
 
 def test_identity_method_gives_the_8bit_psnr(npy_folder):
-  images = evaluation.load_folder(npy_folder)
-  result = evaluation.evaluate(images, [], num_closeups=0)
+  images = testsets.load_folder(npy_folder)
+  result = scoring.evaluate(images, [], num_closeups=0)
   assert result.methods == ["8bit"] and result.images == ["map0", "map1"]
   for row, image in zip(result.rows, images):
     gray = np.round(image.truth)
@@ -93,122 +103,122 @@ def test_identity_method_gives_the_8bit_psnr(npy_folder):
         metrics.normal_errors(gray, image.truth)["capped_mean_deg"], abs=1e-6)
     # 40² map spanning 0..255: uniform rounding error, MSE ≈ 1/12, PSNR ≈ 58.9 dB.
     assert 58.0 < row["psnr_db"] < 60.0
-  summary = evaluation.summarize(result)
+  summary = scoring.summarize(result)
   assert summary[0]["psnr_db"] == pytest.approx(np.mean([r["psnr_db"] for r in result.rows]))
 
 
 def test_a_cached_method_runs_once_per_image_and_reports_its_first_seconds(tmp_path, npy_folder):
-  images = evaluation.load_folder(npy_folder)
+  images = testsets.load_folder(npy_folder)
   calls = []
 
   def smooth(gray, mask):
     calls.append(gray.shape)
     return gray + 0.25
 
-  method = evaluation.Method("plus", smooth, info={"params": {"add": 0.25}},
+  method = comparators.Method("plus", smooth, info={"params": {"add": 0.25}},
                              cache_dir=str(tmp_path / "cache"))
-  first = evaluation.evaluate(images, [method], num_closeups=1)
-  again = evaluation.evaluate(images, [method], num_closeups=1)
+  first = scoring.evaluate(images, [method], num_closeups=1)
+  again = scoring.evaluate(images, [method], num_closeups=1)
   assert len(calls) == len(images)  # the second evaluation read every ĥ back
   plus = lambda e: [r for r in e.rows if r["method"] == "plus"]  # pylint: disable=unnecessary-lambda-assignment
   assert plus(again) == plus(first)  # seconds included
-  other = evaluation.Method("plus", smooth, info={"params": {"add": 0.5}},
+  other = comparators.Method("plus", smooth, info={"params": {"add": 0.5}},
                             cache_dir=str(tmp_path / "cache"))
-  evaluation.evaluate(images, [other], num_closeups=0)
+  scoring.evaluate(images, [other], num_closeups=0)
   assert len(calls) == 2 * len(images)  # other params: another cache entry
   assert not [p for p in (tmp_path / "cache").iterdir() if p.name.startswith(".")]
 
 
 def test_a_deeper_condition_is_restored_in_its_levels_and_measured_in_gray_levels(npy_folder):
-  images = [evaluation.degrade(im, bits=10) for im in evaluation.load_folder(npy_folder)]
+  images = [testsets.degrade(im, bits=10) for im in testsets.load_folder(npy_folder)]
   seen = []
 
   def plane_fit(gray, mask, bits=8):  # a method told the depth: here it only records it
     seen.append((bits, float(gray.max())))
     return gray
 
-  result = evaluation.evaluate(images, [evaluation.Method("id10", plane_fit)], num_closeups=1)
+  result = scoring.evaluate(images, [comparators.Method("id10", plane_fit)], num_closeups=1)
   assert {b for b, _ in seen} == {10} and max(top for _, top in seen) > 255  # 0..1023 levels
   for row in result.rows:  # 10-bit rounding: MSE (255/1023)²/12 gray levels², 12.04 dB above 8 bits
     assert 70.0 < row["psnr_db"] < 72.0
-  eight = evaluation.evaluate(evaluation.load_folder(npy_folder), [], num_closeups=0)
+  eight = scoring.evaluate(testsets.load_folder(npy_folder), [], num_closeups=0)
   assert np.mean([r["capped_mean_deg"] for r in result.rows if r["method"] == "8bit"]) < \
       np.mean([r["capped_mean_deg"] for r in eight.rows])  # the same surface, finer steps
   with pytest.raises(ValueError, match="already degraded"):
-    evaluation.degrade(images[0], bits=12)
+    testsets.degrade(images[0], bits=12)
 
 
 def test_a_jpeg_condition_decodes_the_8bit_levels_and_refuses_other_depths(npy_folder):
-  image = evaluation.load_folder(npy_folder)[0]
-  jpeg75 = evaluation.degrade(image, jpeg_quality=75)
+  image = testsets.load_folder(npy_folder)[0]
+  jpeg75 = testsets.degrade(image, jpeg_quality=75)
   assert jpeg75.jpeg_quality == 75 and jpeg75.bits == 8
   assert np.array_equal(jpeg75.truth, image.truth) and not np.array_equal(jpeg75.gray, image.gray)
   assert np.array_equal(jpeg75.gray, np.round(jpeg75.gray))  # decoded 8-bit levels
   assert metrics.psnr(jpeg75.gray, image.truth) < metrics.psnr(image.gray, image.truth)
-  assert evaluation.condition_label(8, 75) == "8-bit JPEG q75"
+  assert testsets.condition_label(8, 75) == "8-bit JPEG q75"
   with pytest.raises(ValueError, match="JPEG is 8-bit"):
-    evaluation.degrade(image, bits=10, jpeg_quality=75)
+    testsets.degrade(image, bits=10, jpeg_quality=75)
   with pytest.raises(ValueError, match="jpeg_quality = 101"):
-    evaluation.degrade(image, jpeg_quality=101)
+    testsets.degrade(image, jpeg_quality=101)
 
 
 def test_untrained_checkpoint_restores_the_input(tmp_path, npy_folder):
   config = models.ModelConfig(width=4, depth=1, bounded=True)
   params = models.init_params(models.make_model(config), jax.random.key(0), patch=8)
   checkpoint.save_model(tmp_path / "model", params, config, {"loss": "normal"})
-  method = evaluation.checkpoint_method("untrained", tmp_path / "model")
+  method = comparators.checkpoint_method("untrained", tmp_path / "model")
   assert method.info["loss"] == "normal" and method.jitted
-  images = evaluation.load_folder(npy_folder)
-  result = evaluation.evaluate(images, [method], num_closeups=0)
+  images = testsets.load_folder(npy_folder)
+  result = scoring.evaluate(images, [method], num_closeups=0)
   by = {(r["image"], r["method"]): r for r in result.rows}
   for image in result.images:  # zero output convolution: Φ = 0, ĥ = h_g
     assert by[(image, "untrained")]["psnr_db"] == pytest.approx(by[(image, "8bit")]["psnr_db"])
 
 
 def test_parse_named_path():
-  assert evaluation.parse_named_path("normal=runs/a") == ("normal", "runs/a")
-  assert evaluation.parse_named_path("runs/tiny/") == ("tiny", "runs/tiny/")
+  assert comparators.parse_named_path("normal=runs/a") == ("normal", "runs/a")
+  assert comparators.parse_named_path("runs/tiny/") == ("tiny", "runs/tiny/")
   with pytest.raises(ValueError):
-    evaluation.parse_named_path("=runs/a")
+    comparators.parse_named_path("=runs/a")
 
 
 def test_tune_baselines_caches_and_reuses(tmp_path, npy_folder, monkeypatch):
-  val = evaluation.load_folder(npy_folder)
+  val = testsets.load_folder(npy_folder)
   cache = tmp_path / "tuned.json"
-  tuned = evaluation.tune_baselines(["gaussian", "box"], val, "psnr", cache, source="v")
+  tuned = comparators.tune_baselines(["gaussian", "box"], val, "psnr", cache, source="v")
   assert tuned["gaussian"]["params"]["sigma_px"] in baselines.BASELINES["gaussian"].grid["sigma_px"]
   assert tuned["box"]["val_score"] is None  # no grid: defaults
   monkeypatch.setattr(baselines, "tune", lambda *a, **k: pytest.fail("re-tuned a cached baseline"))
-  again = evaluation.tune_baselines(["gaussian"], val, "psnr", cache, source="v")
+  again = comparators.tune_baselines(["gaussian"], val, "psnr", cache, source="v")
   assert again["gaussian"] == tuned["gaussian"]
-  assert set(io.read_json(cache)) == {"gaussian", "box"}
+  assert set(formats.read_json(cache)) == {"gaussian", "box"}
 
 
 def test_a_jpeg_grid_is_searched_and_keys_its_own_cache_entry(tmp_path, npy_folder):
-  val = [evaluation.degrade(im, jpeg_quality=60) for im in evaluation.load_folder(npy_folder)]
+  val = [testsets.degrade(im, jpeg_quality=60) for im in testsets.load_folder(npy_folder)]
   cache = tmp_path / "tuned.json"
   grid = {"gaussian": {"sigma_px": (2.5, 3.0)}}
-  wide = evaluation.tune_baselines(["gaussian"], val, "psnr", cache, source="v", grids=grid)
+  wide = comparators.tune_baselines(["gaussian"], val, "psnr", cache, source="v", grids=grid)
   assert wide["gaussian"]["params"]["sigma_px"] in (2.5, 3.0) and wide["gaussian"]["grid_size"] == 2
-  plain = evaluation.tune_baselines(["gaussian"], val, "psnr", cache, source="v")
+  plain = comparators.tune_baselines(["gaussian"], val, "psnr", cache, source="v")
   assert plain["gaussian"]["grid_size"] == len(baselines.BASELINES["gaussian"].grid["sigma_px"])
   assert set(baselines.JPEG_GRIDS) <= set(baselines.BASELINES)
 
 
 def test_report_writes_tables_and_figures(tmp_path, npy_folder):
-  images = evaluation.load_folder(npy_folder, crop=32)
-  methods = [evaluation.baseline_method("gaussian", {"sigma_px": 0.75})]
-  report = evaluation.run(images, methods, tmp_path / "out", num_closeups=1, closeup_px=16,
+  images = testsets.load_folder(npy_folder, crop=32)
+  methods = [comparators.baseline_method("gaussian", {"sigma_px": 0.75})]
+  report = reports.run(images, methods, tmp_path / "out", num_closeups=1, closeup_px=16,
                           labels={"gaussian": "Gaussian σ 0.75"})
   out = tmp_path / "out"
   for name in ("summary.md", "summary.csv", "per_image.md", "per_image.csv",
                "psnr_histogram.png", "methods.json", "closeups/map0.png"):
     assert (out / name).is_file(), name
   assert not (out / "closeups" / "map1.png").exists()
-  summary = io.read_csv(out / "summary.csv")
+  summary = formats.read_csv(out / "summary.csv")
   assert [r["method"] for r in summary] == ["8bit", "gaussian"]
-  assert set(summary[0]) == {"method", "images", *evaluation.METRIC_KEYS}
-  per_image = io.read_csv(out / "per_image.csv")
+  assert set(summary[0]) == {"method", "images", *scoring.METRIC_KEYS}
+  per_image = formats.read_csv(out / "per_image.csv")
   assert [(r["image"], r["method"]) for r in per_image] == [
       ("map0", "8bit"), ("map0", "gaussian"), ("map1", "8bit"), ("map1", "gaussian")]
   text = (out / "summary.md").read_text()
@@ -222,8 +232,8 @@ def test_closeup_window_finds_the_terraces():
   # Left half steep (no visible terraces), right half nearly flat: 8-bit errors on the right.
   y, x = np.mgrid[0:48, 0:96].astype(np.float32)
   truth = np.where(x < 48, 5.0 * x, 240.0 + 0.05 * x + 0.03 * y)
-  image = evaluation.make_test_image("t", truth)
-  top, left, side = evaluation.closeup_window(image, 24)
+  image = datasets.make_test_image("t", truth)
+  top, left, side = scoring.closeup_window(image, 24)
   assert side == 24 and left >= 48
 
 
@@ -238,4 +248,4 @@ def test_evaluate_main_on_a_folder(tmp_path, npy_folder):
   assert "10-bit inputs" in (out / "summary.md").read_text()
   assert "| 10-bit input |" in proc.stdout  # the input row names its condition
   assert (out / "summary.csv").is_file() and (out / "psnr_histogram.png").is_file()
-  assert not (out / evaluation.TUNED_PARAMS_JSON).exists()
+  assert not (out / comparators.TUNED_PARAMS_JSON).exists()

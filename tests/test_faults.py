@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 
 from data_gen import dataset
-from gdc_jax import checkpoint
-from gdc_jax import io
-from gdc_jax import models
-from gdc_jax import patch_store
-from gdc_jax import train
+from gdc_jax.restoration import checkpoint
+from gdc_jax.files import formats
+from gdc_jax.core import models
+from gdc_jax.training import patch_store
+from gdc_jax.training import train
 
 import tiny_dataset
 
@@ -39,7 +39,7 @@ _KILLED_IN_A_CHECKPOINT = """
 import json, os, signal, sys
 sys.path.insert(0, {tests!r})
 import tiny_dataset
-from gdc_jax import run_state, train
+from gdc_jax.training import run_state, train
 save = run_state.RunCheckpoints.save
 def killing_save(self, which, step, state, progress):
   save(self, which, step, state, progress)
@@ -53,7 +53,7 @@ train.train_and_evaluate(tiny_dataset.micro_config({dataset!r}, **json.loads({ru
 # its temporary written and not yet renamed (height.exr is in place, the rest is not).
 _KILLED_IN_A_SAMPLE = """
 import os, signal, sys
-from gdc_jax import io
+from gdc_jax.files import formats
 rename_all = io._rename_all
 def killing_rename_all(temps, finals):
   if finals[0].name == "gray.png":
@@ -95,7 +95,7 @@ def test_sigkill_in_a_checkpoint_write_resumes_to_the_uninterrupted_result(tmp_p
   for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
   assert sorted(p.name for p in latest.iterdir()) == ["6"]  # the temporary was cleaned up
-  rows = [(r["step"], r["split"]) for r in io.read_jsonl(killed / train.METRICS_JSONL)]
+  rows = [(r["step"], r["split"]) for r in formats.read_jsonl(killed / train.METRICS_JSONL)]
   assert rows == [(s, split) for s in (2, 4, 6) for split in ("train", "val")]
 
 
@@ -165,10 +165,10 @@ def test_a_full_disk_leaves_no_partial_file_and_names_the_file(tmp_path):
     # An atomic file write (a JSON record), an EXR and a model export on the full disk.
     target = disk / "big.json"
     with pytest.raises(OSError, match="No space left on device") as failure:
-      io.write_json(target, {"values": list(range(10_000))})
+      formats.write_json(target, {"values": list(range(10_000))})
     assert failure.value.filename == str(target)
     with pytest.raises((OSError, RuntimeError), match="No space left on device"):
-      io.write_exr(disk / "big.exr", np.random.default_rng(0).random((256, 256), np.float32))
+      formats.write_exr(disk / "big.exr", np.random.default_rng(0).random((256, 256), np.float32))
     model_config = models.ModelConfig.from_config(tiny_dataset.micro_config(""))
     params = models.init_params(models.make_model(model_config), jax.random.key(0), patch=8)
     with pytest.raises(OSError, match="No space left on device") as failure:
@@ -197,5 +197,5 @@ def test_a_simulated_full_disk_in_the_pack_names_the_chunk(tmp_path, monkeypatch
 def test_a_full_disk_in_an_exr_write_names_the_file(tmp_path):
   with _tiny_tmpfs(tmp_path / "disk", "64k") as disk:
     with pytest.raises(OSError, match="No space left on device") as failure:
-      io.write_exr(disk / "big.exr", np.random.default_rng(0).random((256, 256), np.float32))
+      formats.write_exr(disk / "big.exr", np.random.default_rng(0).random((256, 256), np.float32))
     assert failure.value.filename == str(disk / "big.exr")

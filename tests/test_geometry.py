@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gdc_jax import geometry
+from gdc_jax.core import geometry
 
 
 def _grid(rows, cols):

@@ -9,9 +9,9 @@ import pytest
 
 from data_gen import dataset
 from data_gen import height_dataset
-from gdc_jax import data
-from gdc_jax import io as gio
-from gdc_jax import quantize
+from gdc_jax.files import datasets
+from gdc_jax.files import formats
+from gdc_jax.core import quantize
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = dict(families=("fbm", "stamps", "panels", "wood"), num_maps=5, test_maps=2, resolution=32)
@@ -24,16 +24,16 @@ def _tree(root: Path) -> dict[str, bytes]:
 def test_dataset_loads_with_splits_files_and_records(tmp_path):
   result = height_dataset.write_height_dataset(tmp_path / "h", seed=3, progress=False, **TINY)
   assert result["generated"] == 7 and result["skipped"] == 0
-  manifest = data.load_manifest(tmp_path / "h")
+  manifest = datasets.load_manifest(tmp_path / "h")
   assert manifest.resolution == 32
   assert [s.id for s in manifest.split("train")] == [f"s0000{k}_v00" for k in range(4)]
   assert [s.id for s in manifest.split("val")] == ["s00004_v00"]
   assert [s.id for s in manifest.split("test")] == ["s00005_v00", "s00006_v00"]
   for k, sample in enumerate(manifest.samples):
-    height, mask = data.read_sample(sample)
+    height, mask = datasets.read_sample(sample)
     assert height.shape == (32, 32) and mask.all()
-    np.testing.assert_array_equal(gio.read_raster(sample.gray), quantize.to_uint(height))
-    record = gio.read_json(sample.record)
+    np.testing.assert_array_equal(formats.read_raster(sample.gray), quantize.to_uint(height))
+    record = formats.read_json(sample.record)
     assert record["family"] == TINY["families"][k % 4] and record["params"]
     assert record["fit"]["span"] >= 40.0 and record["stats"]["slope_p50"] >= 0.0
     height_again, _ = height_dataset.make_map(height_dataset.HeightConfig(seed=3, **TINY), k)
@@ -91,7 +91,7 @@ def test_combines_with_other_parts_into_one_manifest(tmp_path):
   height_dataset.write_height_dataset(tmp_path / "textures", families=("rivets", "stone"), num_maps=2,
                                       test_maps=1, resolution=64, progress=False)
   dataset.combine_datasets(tmp_path, ["terrain", "textures"])
-  manifest = data.load_manifest(tmp_path)
+  manifest = datasets.load_manifest(tmp_path)
   assert manifest.resolution == 64 and len(manifest.samples) == 5
   assert {s.scene for s in manifest.samples} == {0, 1, 2, 3, 4}  # scenes renumbered per part
   assert len(manifest.split("test")) == 1
@@ -120,6 +120,6 @@ def test_main(tmp_path):
          "--test_maps=1", "--resolution=32", "--families=fbm,rivets"]
   proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
   assert proc.returncode == 0, proc.stderr[-2000:]
-  manifest = gio.read_json(out / "manifest.json")
+  manifest = formats.read_json(out / "manifest.json")
   assert [s["split"] for s in manifest["samples"]] == ["train", "val", "test"]  # 2 maps: 1 val
   assert manifest["presets"]["config"]["families"] == ["fbm", "rivets"]

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 import hypothesis.strategies as st
 
-from gdc_jax import inference
-from gdc_jax import models
+from gdc_jax.restoration import inference
+from gdc_jax.core import models
 
 TINY = models.ModelConfig(width=8, depth=2)
 # Radius 3 + 2·(1 + 3) = 11 px: tiles of 32 keep 10 px per window.

@@ -10,7 +10,9 @@ import pytest
 import tifffile
 from PIL import Image
 
-from gdc_jax import io
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+from gdc_jax.files import input_policy
 
 
 @pytest.mark.parametrize("ext", [".exr", ".tif", ".npy", ".png"])
@@ -18,35 +20,35 @@ def test_height_round_trip(tmp_path, ext):
   rng = np.random.default_rng(0)
   height = rng.uniform(0, 255, (9, 13)).astype(np.float32)
   path = tmp_path / f"h{ext}"
-  io.write_height(path, height)
-  back = io.read_height(path)
+  formats.write_height(path, height)
+  back = formats.read_height(path)
   assert back.shape == height.shape and back.dtype == np.float32
-  tol = 0.5 / io.LEVELS_PER_16BIT + 1e-6 if ext == ".png" else 0.0
+  tol = 0.5 / formats.LEVELS_PER_16BIT + 1e-6 if ext == ".png" else 0.0
   np.testing.assert_allclose(back, height, atol=tol)
   assert [p.name for p in tmp_path.iterdir()] == [path.name]
 
 
 def test_png16_maps_levels_exactly(tmp_path):
   levels = np.arange(256, dtype=np.float32).reshape(16, 16)
-  io.write_height(tmp_path / "h.png", levels)
-  raw = io.read_raster(tmp_path / "h.png")
+  formats.write_height(tmp_path / "h.png", levels)
+  raw = formats.read_raster(tmp_path / "h.png")
   assert raw.dtype == np.uint16
   np.testing.assert_array_equal(raw, levels.astype(np.uint16) * 257)
 
 
 def test_png8_and_rgb_exr(tmp_path):
   img = np.arange(48, dtype=np.uint8).reshape(4, 4, 3)
-  io.write_png(tmp_path / "a.png", img)
-  np.testing.assert_array_equal(io.read_raster(tmp_path / "a.png"), img)
+  formats.write_png(tmp_path / "a.png", img)
+  np.testing.assert_array_equal(formats.read_raster(tmp_path / "a.png"), img)
   rgb = np.random.default_rng(1).random((3, 5, 3)).astype(np.float32)
-  io.write_exr(tmp_path / "a.exr", rgb)
-  np.testing.assert_array_equal(io.read_exr(tmp_path / "a.exr"), rgb)
+  formats.write_exr(tmp_path / "a.exr", rgb)
+  np.testing.assert_array_equal(formats.read_exr(tmp_path / "a.exr"), rgb)
 
 
 def test_atomic_output_leaves_nothing_on_failure(tmp_path):
   target = tmp_path / "out.npy"
   with pytest.raises(RuntimeError):
-    with io.atomic_output(target) as tmp:
+    with atomic.atomic_output(target) as tmp:
       tmp.write_bytes(b"partial")
       raise RuntimeError("killed")
   assert list(tmp_path.iterdir()) == []
@@ -55,46 +57,46 @@ def test_atomic_output_leaves_nothing_on_failure(tmp_path):
 def test_errors_name_the_file(tmp_path):
   bad = tmp_path / "bad.exr"
   bad.write_bytes(b"not an exr")
-  with pytest.raises(io.FormatError, match="bad.exr"):
-    io.read_height(bad)
+  with pytest.raises(atomic.FormatError, match="bad.exr"):
+    formats.read_height(bad)
   (tmp_path / "x.jpg").write_bytes(b"")
-  with pytest.raises(io.FormatError, match="unsupported height format"):
-    io.read_height(tmp_path / "x.jpg")
-  with pytest.raises(io.FormatError, match="does not exist"):
-    io.write_height(tmp_path / "missing" / "h.exr", np.zeros((2, 2)))
-  with pytest.raises(io.FormatError, match="unsupported output format"):
-    io.write_height(tmp_path / "h.jpg", np.zeros((2, 2)))
+  with pytest.raises(atomic.FormatError, match="unsupported height format"):
+    formats.read_height(tmp_path / "x.jpg")
+  with pytest.raises(atomic.FormatError, match="does not exist"):
+    formats.write_height(tmp_path / "missing" / "h.exr", np.zeros((2, 2)))
+  with pytest.raises(atomic.FormatError, match="unsupported output format"):
+    formats.write_height(tmp_path / "h.jpg", np.zeros((2, 2)))
   trunc = tmp_path / "t.png"
-  io.write_png(trunc, np.zeros((32, 32), np.uint8))
+  formats.write_png(trunc, np.zeros((32, 32), np.uint8))
   trunc.write_bytes(trunc.read_bytes()[:40])
-  with pytest.raises(io.FormatError, match="t.png"):
-    io.read_raster(trunc)
+  with pytest.raises(atomic.FormatError, match="t.png"):
+    formats.read_raster(trunc)
 
 
 def test_pixel_limit_and_zero_size(tmp_path):
-  io.write_png(tmp_path / "big.png", np.zeros((20, 30), np.uint8))
-  with pytest.raises(io.FormatError, match="exceeds the limit"):
-    io.read_raster(tmp_path / "big.png", max_pixels=100)
+  formats.write_png(tmp_path / "big.png", np.zeros((20, 30), np.uint8))
+  with pytest.raises(atomic.FormatError, match="exceeds the limit"):
+    formats.read_raster(tmp_path / "big.png", max_pixels=100)
   np.save(tmp_path / "empty.npy", np.zeros((0, 4), np.float32))
-  with pytest.raises(io.FormatError, match="zero-size"):
-    io.read_height(tmp_path / "empty.npy")
+  with pytest.raises(atomic.FormatError, match="zero-size"):
+    formats.read_height(tmp_path / "empty.npy")
 
 
 def test_json_and_mesh_round_trip(tmp_path):
-  io.write_json(tmp_path / "r.json", {"b": 1, "a": [1, 2]})
-  assert io.read_json(tmp_path / "r.json") == {"a": [1, 2], "b": 1}
+  formats.write_json(tmp_path / "r.json", {"b": 1, "a": [1, 2]})
+  assert formats.read_json(tmp_path / "r.json") == {"a": [1, 2], "b": 1}
   (tmp_path / "broken.json").write_text("{")
-  with pytest.raises(io.FormatError, match="invalid JSON"):
-    io.read_json(tmp_path / "broken.json")
+  with pytest.raises(atomic.FormatError, match="invalid JSON"):
+    formats.read_json(tmp_path / "broken.json")
   vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
   faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
   for ext in (".stl", ".ply", ".obj"):
-    io.write_mesh(tmp_path / f"m{ext}", vertices, faces)
-    mesh = io.read_mesh(tmp_path / f"m{ext}")
+    formats.write_mesh(tmp_path / f"m{ext}", vertices, faces)
+    mesh = formats.read_mesh(tmp_path / f"m{ext}")
     assert len(mesh.faces) == 4
   (tmp_path / "empty.off").write_text("OFF\n0 0 0\n")
-  with pytest.raises(io.FormatError, match="empty.off"):
-    io.read_mesh(tmp_path / "empty.off")
+  with pytest.raises(atomic.FormatError, match="empty.off"):
+    formats.read_mesh(tmp_path / "empty.off")
 
 
 # ----------------------------------------------------------------------------
@@ -105,11 +107,11 @@ def test_atomic_outputs_commit_together_or_not_at_all(tmp_path):
   a, b = tmp_path / "a.txt", tmp_path / "b.txt"
   a.write_text("old a")
   with pytest.raises(RuntimeError):
-    with io.atomic_outputs([a, b]) as (ta, tb):
+    with atomic.atomic_outputs([a, b]) as (ta, tb):
       ta.write_text("new a")
       raise RuntimeError("the second output failed")
   assert a.read_text() == "old a" and sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
-  with io.atomic_outputs([a, b]) as (ta, tb):
+  with atomic.atomic_outputs([a, b]) as (ta, tb):
     ta.write_text("new a")
     tb.write_text("new b")
   assert (a.read_text(), b.read_text()) == ("new a", "new b")
@@ -125,9 +127,9 @@ def test_a_failed_rename_undoes_the_renames_before_it(tmp_path, monkeypatch):
     if Path(dst) == b:
       raise OSError(errno.EXDEV, os.strerror(errno.EXDEV), str(src))
     real_replace(src, dst)
-  monkeypatch.setattr(io.os, "replace", replace)
+  monkeypatch.setattr(atomic.os, "replace", replace)
   with pytest.raises(OSError):
-    with io.atomic_outputs([a, b]) as (ta, tb):
+    with atomic.atomic_outputs([a, b]) as (ta, tb):
       ta.write_text("new a")
       tb.write_text("new b")
   assert (a.read_text(), b.read_text()) == ("old a", "old b")
@@ -136,10 +138,10 @@ def test_a_failed_rename_undoes_the_renames_before_it(tmp_path, monkeypatch):
 
 def test_writers_into_a_reserved_temporary_write_in_place(tmp_path):
   out = tmp_path / "h.exr"
-  with io.atomic_outputs([out]) as (tmp,):
-    io.write_height(tmp, np.ones((3, 4), np.float32))
+  with atomic.atomic_outputs([out]) as (tmp,):
+    formats.write_height(tmp, np.ones((3, 4), np.float32))
     assert sorted(p.name for p in tmp_path.iterdir()) == [tmp.name]  # no nested temporary
-  np.testing.assert_array_equal(io.read_height(out), np.ones((3, 4)))
+  np.testing.assert_array_equal(formats.read_height(out), np.ones((3, 4)))
 
 
 def test_oserrors_name_the_final_file(tmp_path, monkeypatch):
@@ -147,7 +149,7 @@ def test_oserrors_name_the_final_file(tmp_path, monkeypatch):
     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
   monkeypatch.setattr(np, "save", full)
   with pytest.raises(OSError) as info:
-    io.write_height(tmp_path / "h.npy", np.zeros((2, 2)))
+    formats.write_height(tmp_path / "h.npy", np.zeros((2, 2)))
   assert info.value.errno == errno.ENOSPC and info.value.filename == str(tmp_path / "h.npy")
   assert list(tmp_path.iterdir()) == []
 
@@ -157,14 +159,14 @@ def test_atomic_directory_replaces_or_keeps_the_old_folder(tmp_path):
   target.mkdir()
   (target / "old.txt").write_text("old")
   with pytest.raises(RuntimeError):
-    with io.atomic_directory(target) as staging:
+    with atomic.atomic_directory(target) as staging:
       (staging / "new.txt").write_text("new")
       raise RuntimeError("killed")
   assert [p.name for p in target.iterdir()] == ["old.txt"]
-  with io.atomic_directory(target) as staging:
+  with atomic.atomic_directory(target) as staging:
     (staging / "new.txt").write_text("new")
   assert [p.name for p in target.iterdir()] == ["new.txt"]
-  with io.atomic_directory(target, merge=True) as staging:
+  with atomic.atomic_directory(target, merge=True) as staging:
     (staging / "more.txt").write_text("more")
     (staging / "new.txt").write_text("newer")
   assert sorted(p.name for p in target.iterdir()) == ["more.txt", "new.txt"]
@@ -183,7 +185,7 @@ def test_stale_temporaries_only_old_and_only_ours(tmp_path):
   (tmp_path / ".out.png.k3y7_8ab.tmp").mkdir()  # an atomic_directory staging folder
   os.utime(tmp_path / ".out.png.k3y7_8ab.tmp", (time.time() - 3600,) * 2)
   (tmp_path / ".out.fresh123.tmp.png").write_bytes(b"a concurrent run's")
-  removed = sorted(p.name for p in io.remove_stale_temporaries(out))
+  removed = sorted(p.name for p in atomic.remove_stale_temporaries(out))
   assert removed == [".out.abcd1234.old.png", ".out.abcd1234.tmp.png", ".out.png.k3y7_8ab.tmp"]
 
 
@@ -193,13 +195,13 @@ def test_stale_temporaries_only_old_and_only_ours(tmp_path):
 
 def test_input_file_checks_say_what_is_wrong(tmp_path):
   (tmp_path / "d.png").mkdir()
-  with pytest.raises(io.FormatError, match="is a directory"):
-    io.read_gray_input(tmp_path / "d.png")
-  with pytest.raises(io.FormatError, match="no such file"):
-    io.read_gray_input(tmp_path / "missing.png")
+  with pytest.raises(atomic.FormatError, match="is a directory"):
+    input_policy.read_gray_input(tmp_path / "d.png")
+  with pytest.raises(atomic.FormatError, match="no such file"):
+    input_policy.read_gray_input(tmp_path / "missing.png")
   (tmp_path / "x.txt").write_text("hi")
-  with pytest.raises(io.FormatError, match="unsupported input format"):
-    io.read_gray_input(tmp_path / "x.txt")
+  with pytest.raises(atomic.FormatError, match="unsupported input format"):
+    input_policy.read_gray_input(tmp_path / "x.txt")
 
 
 def test_multi_frame_files_give_every_frame(tmp_path):
@@ -209,7 +211,7 @@ def test_multi_frame_files_give_every_frame(tmp_path):
   pil[0].save(tmp_path / "a.png", save_all=True, append_images=pil[1:])
   pil[0].save(tmp_path / "a.gif", save_all=True, append_images=pil[1:])
   for name, fmt in (("s.tif", "TIFF"), ("a.png", "PNG"), ("a.gif", "GIF")):
-    read, got_fmt = io.read_input_frames(tmp_path / name)
+    read, got_fmt = input_policy.read_input_frames(tmp_path / name)
     assert got_fmt == fmt and len(read) == 3
     np.testing.assert_array_equal(np.stack(read), np.stack(frames))  # gray GIF frames stay gray
 
@@ -217,24 +219,24 @@ def test_multi_frame_files_give_every_frame(tmp_path):
 def test_planar_tiff_has_samples_last(tmp_path):
   rgb = np.random.default_rng(0).integers(0, 256, (3, 8, 9), np.uint8)
   tifffile.imwrite(tmp_path / "p.tif", rgb, photometric="rgb", planarconfig="separate")
-  (frame,), _ = io.read_input_frames(tmp_path / "p.tif")
+  (frame,), _ = input_policy.read_input_frames(tmp_path / "p.tif")
   np.testing.assert_array_equal(frame, np.moveaxis(rgb, 0, -1))
 
 
 def test_interpret_image_policy_and_messages():
   notes = []
-  gray = io.interpret_image("g", np.stack([np.full((4, 4), 7, np.uint8)] * 3, -1), warn=notes.append)
+  gray = input_policy.interpret_image("g", np.stack([np.full((4, 4), 7, np.uint8)] * 3, -1), warn=notes.append)
   assert gray.levels.dtype == np.uint8 and not gray.passthrough and "equal channels" in notes[-1]
-  wide = io.interpret_image("w", np.array([[-3.0, 300.0], [1.0, 2.0]], np.float32), warn=notes.append)
+  wide = input_policy.interpret_image("w", np.array([[-3.0, 300.0], [1.0, 2.0]], np.float32), warn=notes.append)
   assert wide.passthrough and "outside the 8-bit range" in notes[-1]
   assert "above 8-bit precision" not in notes[-1]
-  forced = io.interpret_image("w", np.array([[-3.0, 300.0]], np.float32), force=True,
+  forced = input_policy.interpret_image("w", np.array([[-3.0, 300.0]], np.float32), force=True,
                               warn=notes.append)
   np.testing.assert_array_equal(forced.levels, [[0, 255]])
-  with pytest.raises(io.InputError, match="color image"):
-    io.interpret_image("c", np.arange(12, dtype=np.uint8).reshape(2, 2, 3))
-  with pytest.raises(io.InputError, match="NaN or Inf"):
-    io.interpret_image("n", np.array([[np.nan, 1.0]], np.float32))
+  with pytest.raises(input_policy.InputError, match="color image"):
+    input_policy.interpret_image("c", np.arange(12, dtype=np.uint8).reshape(2, 2, 3))
+  with pytest.raises(input_policy.InputError, match="NaN or Inf"):
+    input_policy.interpret_image("n", np.array([[np.nan, 1.0]], np.float32))
 
 
 def test_jpeg_is_marked_by_decoded_format(tmp_path):
@@ -242,12 +244,12 @@ def test_jpeg_is_marked_by_decoded_format(tmp_path):
   Image.fromarray(gray).save(tmp_path / "png.jpg", format="PNG")
   Image.fromarray(gray).save(tmp_path / "jpeg.png", format="JPEG")
   notes = []
-  (png,) = io.read_gray_input(tmp_path / "png.jpg", warn=notes.append)
-  (jpeg,) = io.read_gray_input(tmp_path / "jpeg.png", warn=notes.append)
+  (png,) = input_policy.read_gray_input(tmp_path / "png.jpg", warn=notes.append)
+  (jpeg,) = input_policy.read_gray_input(tmp_path / "jpeg.png", warn=notes.append)
   assert notes == [] and not png.jpeg and jpeg.jpeg and jpeg.bits == 8
-  with pytest.raises(io.InputError, match="--bits 10 does not apply to a JPEG"):
-    io.read_gray_input(tmp_path / "jpeg.png", bits=10)
-  assert io.read_gray_input(tmp_path / "jpeg.png", bits=8)[0].jpeg
+  with pytest.raises(input_policy.InputError, match="--bits 10 does not apply to a JPEG"):
+    input_policy.read_gray_input(tmp_path / "jpeg.png", bits=10)
+  assert input_policy.read_gray_input(tmp_path / "jpeg.png", bits=8)[0].jpeg
 
 
 def _patched_jpeg(tmp_path, name, precision=None, mode="L"):
@@ -262,19 +264,19 @@ def _patched_jpeg(tmp_path, name, precision=None, mode="L"):
 
 
 def test_12bit_and_cmyk_jpeg_are_refused_by_name(tmp_path):
-  with pytest.raises(io.InputError, match="12-bit JPEG is not supported"):
-    io.read_gray_input(_patched_jpeg(tmp_path, "deep.jpg", precision=12))
-  with pytest.raises(io.InputError, match="CMYK JPEG"):
-    io.read_gray_input(_patched_jpeg(tmp_path, "cmyk.jpg", mode="CMYK"))
+  with pytest.raises(input_policy.InputError, match="12-bit JPEG is not supported"):
+    input_policy.read_gray_input(_patched_jpeg(tmp_path, "deep.jpg", precision=12))
+  with pytest.raises(input_policy.InputError, match="CMYK JPEG"):
+    input_policy.read_gray_input(_patched_jpeg(tmp_path, "cmyk.jpg", mode="CMYK"))
 
 
 def test_pixel_limit_without_touching_pillows(tmp_path, monkeypatch, recwarn):
   monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 10)
-  io.write_png(tmp_path / "p.png", np.zeros((10, 12), np.uint8))
-  (g,) = io.read_gray_input(tmp_path / "p.png", max_pixels=1000)  # over Pillow's 2 x 10
+  formats.write_png(tmp_path / "p.png", np.zeros((10, 12), np.uint8))
+  (g,) = input_policy.read_gray_input(tmp_path / "p.png", max_pixels=1000)  # over Pillow's 2 x 10
   assert g.levels.shape == (10, 12) and Image.MAX_IMAGE_PIXELS == 10
-  with pytest.raises(io.InputError, match="exceeds max_pixels 100"):
-    io.read_gray_input(tmp_path / "p.png", max_pixels=100)
+  with pytest.raises(input_policy.InputError, match="exceeds max_pixels 100"):
+    input_policy.read_gray_input(tmp_path / "p.png", max_pixels=100)
   assert not [w for w in recwarn if issubclass(w.category, Image.DecompressionBombWarning)]
 
 
@@ -288,7 +290,7 @@ def test_fraction_units_are_recorded_and_read_back_as_levels(tmp_path, ext):
 
   height = np.random.default_rng(2).uniform(0, 255, (6, 7)).astype(np.float32)
   path = tmp_path / f"h{ext}"
-  io.write_height(path, height, units="fraction")
+  formats.write_height(path, height, units="fraction")
   if ext == ".exr":
     with OpenEXR.File(str(path)) as f:
       raw, header = f.channels()["Y"].pixels, dict(f.header())
@@ -297,40 +299,40 @@ def test_fraction_units_are_recorded_and_read_back_as_levels(tmp_path, ext):
       raw, header = tif.asarray(), tif.shaped_metadata[0]
   np.testing.assert_allclose(raw, height / 255.0, rtol=1e-6)
   assert raw.min() >= 0 and raw.max() <= 1
-  assert header[io.UNITS_KEY] == "fraction" and header[io.FULL_SCALE_KEY] == 255.0
-  assert io.height_record(path) == ("fraction", 255.0)
-  np.testing.assert_allclose(io.read_height(path), height, rtol=1e-6)
-  with pytest.raises(io.FormatError, match="records gdc_units 'fraction'"):
-    io.read_height(path, units="levels")
-  io.write_height(path, height)  # the library's default: gray levels, recorded as such
-  assert io.height_record(path) == ("levels", 255.0)
-  np.testing.assert_array_equal(io.read_height(path), height)
+  assert header[formats.UNITS_KEY] == "fraction" and header[formats.FULL_SCALE_KEY] == 255.0
+  assert formats.height_record(path) == ("fraction", 255.0)
+  np.testing.assert_allclose(formats.read_height(path), height, rtol=1e-6)
+  with pytest.raises(atomic.FormatError, match="records gdc_units 'fraction'"):
+    formats.read_height(path, units="levels")
+  formats.write_height(path, height)  # the library's default: gray levels, recorded as such
+  assert formats.height_record(path) == ("levels", 255.0)
+  np.testing.assert_array_equal(formats.read_height(path), height)
 
 
 def test_npy_and_foreign_files_have_no_record_and_take_the_callers_units(tmp_path):
   height = np.full((3, 4), 51.0, np.float32)
-  io.write_height(tmp_path / "h.npy", height, units="fraction")
+  formats.write_height(tmp_path / "h.npy", height, units="fraction")
   np.testing.assert_allclose(np.load(tmp_path / "h.npy"), 0.2, rtol=1e-6)
-  assert io.height_record(tmp_path / "h.npy") is None
-  np.testing.assert_allclose(io.read_height(tmp_path / "h.npy", units="fraction"), height, rtol=1e-6)
+  assert formats.height_record(tmp_path / "h.npy") is None
+  np.testing.assert_allclose(formats.read_height(tmp_path / "h.npy", units="fraction"), height, rtol=1e-6)
   tifffile.imwrite(tmp_path / "other.tif", np.full((3, 4), 0.5, np.float32))
-  assert io.height_record(tmp_path / "other.tif") is None
-  np.testing.assert_array_equal(io.read_height(tmp_path / "other.tif"), 0.5)  # gray levels
+  assert formats.height_record(tmp_path / "other.tif") is None
+  np.testing.assert_array_equal(formats.read_height(tmp_path / "other.tif"), 0.5)  # gray levels
   with pytest.raises(ValueError, match="units must be one of"):
-    io.write_height(tmp_path / "h.exr", height, units="metres")
-  io.write_height(tmp_path / "p.png", height, units="fraction")  # 16-bit PNG: gray·257 always
-  np.testing.assert_array_equal(io.read_raster(tmp_path / "p.png"), 51 * 257)
+    formats.write_height(tmp_path / "h.exr", height, units="metres")
+  formats.write_height(tmp_path / "p.png", height, units="fraction")  # 16-bit PNG: gray·257 always
+  np.testing.assert_array_equal(formats.read_raster(tmp_path / "p.png"), 51 * 257)
 
 
 def test_unknown_recorded_units_are_refused(tmp_path):
-  io.write_exr(tmp_path / "h.exr", np.zeros((2, 2)), attributes={io.UNITS_KEY: "metres"})
-  with pytest.raises(io.FormatError, match="unknown gdc_units 'metres'"):
-    io.read_height(tmp_path / "h.exr")
+  formats.write_exr(tmp_path / "h.exr", np.zeros((2, 2)), attributes={formats.UNITS_KEY: "metres"})
+  with pytest.raises(atomic.FormatError, match="unknown gdc_units 'metres'"):
+    formats.read_height(tmp_path / "h.exr")
 
 
 def test_our_own_fraction_tiff_is_read_back_in_gray_levels_as_an_input(tmp_path):
   height = np.random.default_rng(3).uniform(10, 200, (8, 9)).astype(np.float32)
-  io.write_height(tmp_path / "h.tif", height, units="fraction")
-  (frame,) = io.read_gray_input(tmp_path / "h.tif", warn=lambda message: None)
+  formats.write_height(tmp_path / "h.tif", height, units="fraction")
+  (frame,) = input_policy.read_gray_input(tmp_path / "h.tif", warn=lambda message: None)
   assert frame.passthrough  # above 8-bit precision: written through, in gray levels
   np.testing.assert_allclose(frame.levels, height, rtol=1e-6)

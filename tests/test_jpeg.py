@@ -7,12 +7,13 @@ import pytest
 from PIL import Image
 
 import gdc_jax
-from gdc_jax import cli
-from gdc_jax import data
-from gdc_jax import inference
-from gdc_jax import jpeg
-from gdc_jax import metrics
-from gdc_jax import quantize
+from gdc_jax.apps import cli
+from gdc_jax.files import datasets
+from gdc_jax.training import data
+from gdc_jax.restoration import inference
+from gdc_jax.core import jpeg
+from gdc_jax.core import metrics
+from gdc_jax.core import quantize
 
 import tiny_dataset
 
@@ -43,7 +44,7 @@ def test_frame_header_reads_precision_and_components(tmp_path):
 
 def test_patches_are_jpeg_of_the_quantized_patch(tmp_path):
   root = tiny_dataset.make_dataset(tmp_path / "ds", resolution=32, splits=("train", "val"))
-  source = data.ImageSource(data.load_manifest(root).split("train"))
+  source = data.ImageSource(datasets.load_manifest(root).split("train"))
   plain = data.PatchOptions(patch=16, mask_fraction=0.9, patches_per_image=1, augment_flips=True,
                             augment_rotations=True, height_scale_min=0.5, height_scale_max=1.0,
                             height_offset_max=0.5)
@@ -139,10 +140,11 @@ def test_jpeg_patches_carry_their_table_and_the_train_step_scores_the_projection
   import functools  # pylint: disable=g-import-not-at-top
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  from gdc_jax import models, train  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
+  from gdc_jax.training import train  # pylint: disable=g-import-not-at-top
 
   root = tiny_dataset.make_dataset(tmp_path / "ds", resolution=32, splits=("train", "val"))
-  source = data.ImageSource(data.load_manifest(root).split("train"))
+  source = data.ImageSource(datasets.load_manifest(root).split("train"))
   options = data.PatchOptions(patch=16, mask_fraction=0.9, patches_per_image=1,
                               augment_flips=False, augment_rotations=False,
                               height_scale_min=1.0, height_scale_max=1.0, height_offset_max=0.0,

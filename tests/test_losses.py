@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gdc_jax import losses, quantize
+from gdc_jax.core import losses
+from gdc_jax.core import quantize
 
 
 def _surface(rows=24, cols=24, seed=0):

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from gdc_jax import metrics, quantize
+from gdc_jax.core import metrics
+from gdc_jax.core import quantize
 
 
 def test_psnr_of_8bit_quantization_of_a_smooth_surface():

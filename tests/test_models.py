@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 import hypothesis.strategies as st
 
-from gdc_jax import models
+from gdc_jax.core import models
 
 
 def _perturbed_params(model, seed=0, scale=1.0, patch=16):
@@ -162,15 +162,15 @@ def test_model_config_json_round_trip_keeps_equality():
 
 def test_old_checkpoints_without_architecture_load_as_gdcnet(tmp_path):
   """A model.json written before `architecture` and `dilations` existed (as the shipped one)."""
-  from gdc_jax import checkpoint
-  from gdc_jax import io as gio
+  from gdc_jax.restoration import checkpoint
+  from gdc_jax.files import formats
   cfg = models.ModelConfig(width=4, depth=1)
   params = _perturbed_params(models.make_model(cfg))
   path = checkpoint.save_model(tmp_path / "old", params, cfg, {"step": 7})
-  record = gio.read_json(path / checkpoint.MODEL_JSON)
+  record = formats.read_json(path / checkpoint.MODEL_JSON)
   for name in ("architecture", "dilations"):
     del record["model"][name]
-  gio.write_json(path / checkpoint.MODEL_JSON, record)
+  formats.write_json(path / checkpoint.MODEL_JSON, record)
   loaded, loaded_cfg, metadata = checkpoint.load_model(path)
   assert loaded_cfg == cfg and loaded_cfg.architecture == "gdcnet" and metadata == {"step": 7}
   jax.tree_util.tree_map(np.testing.assert_array_equal, loaded, params)
@@ -179,7 +179,7 @@ def test_old_checkpoints_without_architecture_load_as_gdcnet(tmp_path):
 
 
 def test_dilated_checkpoint_round_trip(tmp_path):
-  from gdc_jax import checkpoint
+  from gdc_jax.restoration import checkpoint
   cfg = models.ModelConfig(width=4, depth=2, architecture="dilated", dilations=(1, 3))
   params = _perturbed_params(models.make_model(cfg))
   checkpoint.save_model(tmp_path / "m", params, cfg)

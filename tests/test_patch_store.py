@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gdc_jax import data
-from gdc_jax import io
-from gdc_jax import patch_store
+from gdc_jax.files import datasets
+from gdc_jax.training import data
+from gdc_jax.files import formats
+from gdc_jax.training import patch_store
 
 import tiny_dataset
 
@@ -25,10 +26,10 @@ def _mixed_dataset(root: Path) -> Path:
   for part, resolution, splits in (("small", 32, ("train", "train", "val")),
                                    ("large", 64, ("train", "train", "val"))):
     tiny_dataset.make_dataset(root / part, resolution=resolution, splits=splits, seed=resolution)
-    for s in io.read_json(root / part / "manifest.json")["samples"]:
+    for s in formats.read_json(root / part / "manifest.json")["samples"]:
       samples.append(dict(s, id=f"{part}/{s['id']}",
                           **{k: f"{part}/{s[k]}" for k in ("height", "gray", "mask", "record")}))
-  io.write_json(root / "manifest.json", {"format": data.MANIFEST_FORMAT, "resolution": 64,
+  formats.write_json(root / "manifest.json", {"format": datasets.MANIFEST_FORMAT, "resolution": 64,
                                          "samples": samples})
   return root
 
@@ -45,16 +46,16 @@ def exr_and_packed(tmp_path_factory):
 
 def _batches(dataset_dir, n, **overrides):
   config = tiny_dataset.micro_config(dataset_dir, patch=24, batch=4, **overrides)
-  return list(itertools.islice(data.train_batches(data.load_manifest(dataset_dir), config), n))
+  return list(itertools.islice(data.train_batches(datasets.load_manifest(dataset_dir), config), n))
 
 
 def test_packed_loader_gives_the_same_patches_as_the_exr_loader(exr_and_packed):
   exr, packed = exr_and_packed
   index = patch_store.read_index(packed / "packed")
   assert len(index["chunks"]) > 1 and len(index["samples"]) == 6  # images of both sides share chunks
-  manifest = data.load_manifest(packed)
+  manifest = datasets.load_manifest(packed)
   assert isinstance(data.open_source(manifest, manifest.split("train")), patch_store.PackedSource)
-  assert isinstance(data.open_source(data.load_manifest(exr), manifest.split("train")),
+  assert isinstance(data.open_source(datasets.load_manifest(exr), manifest.split("train")),
                     data.ImageSource)
   for overrides in ({}, {"patches_per_image": 3, "mask_fraction": 0.5, "seed": 7}):
     want, got = _batches(exr, 6, **overrides), _batches(packed, 6, **overrides)
@@ -76,8 +77,8 @@ def test_a_process_split_reads_the_same_from_both_forms(exr_and_packed):
   for process_index in range(2):
     kwargs = dict(process_index=process_index, process_count=2, start_step=3)
     config = tiny_dataset.micro_config(exr, patch=24, batch=4)
-    want = next(data.train_batches(data.load_manifest(exr), config, **kwargs))
-    got = next(data.train_batches(data.load_manifest(packed), config, **kwargs))
+    want = next(data.train_batches(datasets.load_manifest(exr), config, **kwargs))
+    got = next(data.train_batches(datasets.load_manifest(packed), config, **kwargs))
     np.testing.assert_array_equal(want["truth"], got["truth"])
 
 
@@ -85,24 +86,24 @@ def test_a_stale_or_damaged_packed_form_is_named(exr_and_packed, tmp_path):
   _, packed = exr_and_packed
   copy = tmp_path / "ds"
   shutil.copytree(packed, copy)
-  manifest = data.load_manifest(copy)
+  manifest = datasets.load_manifest(copy)
   # The manifest changed after packing (a sample removed): refused, with the command.
-  record = io.read_json(copy / "manifest.json")
-  io.write_json(copy / "manifest.json", dict(record, samples=record["samples"][1:]))
-  with pytest.raises(data.DatasetError, match=r"index\.json: packed from another manifest\.json "
+  record = formats.read_json(copy / "manifest.json")
+  formats.write_json(copy / "manifest.json", dict(record, samples=record["samples"][1:]))
+  with pytest.raises(datasets.DatasetError, match=r"index\.json: packed from another manifest\.json "
                      r"\(stale\); pack it again: python -m data_gen\.pack"):
-    data.train_batches(data.load_manifest(copy), tiny_dataset.micro_config(copy))
-  io.write_json(copy / "manifest.json", record)
+    data.train_batches(datasets.load_manifest(copy), tiny_dataset.micro_config(copy))
+  formats.write_json(copy / "manifest.json", record)
   chunk = copy / "packed" / patch_store.chunk_file("chunk-00001", "height")
   chunk.write_bytes(chunk.read_bytes()[:-4])
-  with pytest.raises(data.DatasetError, match=r"chunk-00001\.height\.npy: truncated \(\d+ bytes"):
+  with pytest.raises(datasets.DatasetError, match=r"chunk-00001\.height\.npy: truncated \(\d+ bytes"):
     patch_store.PackedSource(copy, manifest.split("train"))
   chunk.unlink()
-  with pytest.raises(data.DatasetError, match=r"chunk-00001\.height\.npy: not a readable \.npy"):
+  with pytest.raises(datasets.DatasetError, match=r"chunk-00001\.height\.npy: not a readable \.npy"):
     patch_store.PackedSource(copy, manifest.split("train"))
-  other = data.Sample(id="nope", scene=0, view=0, split="train", height=copy, gray=copy, mask=copy,
+  other = datasets.Sample(id="nope", scene=0, view=0, split="train", height=copy, gray=copy, mask=copy,
                       record=copy)
-  with pytest.raises(data.DatasetError, match=r"samples\['nope'\] is missing"):
+  with pytest.raises(datasets.DatasetError, match=r"samples\['nope'\] is missing"):
     patch_store.PackedSource(copy, [other])
 
 

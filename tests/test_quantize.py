@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 
-from gdc_jax import quantize
+from gdc_jax.core import quantize
 
 
 def test_quantize_rounds_and_clips():

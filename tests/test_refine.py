@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 import gdc_jax
-from gdc_jax import baselines
-from gdc_jax import checkpoint
-from gdc_jax import cli
-from gdc_jax import inference
-from gdc_jax import metrics
-from gdc_jax import models
-from gdc_jax import quantize
+from gdc_jax.restoration import refine
+from gdc_jax.restoration import checkpoint
+from gdc_jax.apps import cli
+from gdc_jax.restoration import inference
+from gdc_jax.core import metrics
+from gdc_jax.core import models
+from gdc_jax.core import quantize
 
 from experiments import tune_refine
 import tiny_dataset
@@ -33,7 +33,7 @@ def _bowl(bits: int, side: int = 48):
 
 def test_box_refine_of_the_staircase_bends_the_flats_and_stays_in_the_cell():
   truth, levels = _bowl(4)
-  refined = baselines.box_refine(levels, levels, weight=0.1, iterations=1000)
+  refined = refine.box_refine(levels, levels, weight=0.1, iterations=1000)
   assert np.all(np.abs(refined - levels) <= 0.5 + 1e-6)  # in the cell (ties at ±½ allowed)
   peak = quantize.max_level(4)
   assert metrics.psnr(refined, truth, peak=peak) > metrics.psnr(levels, truth, peak=peak) + 3.0
@@ -44,9 +44,9 @@ def test_box_refine_of_the_staircase_bends_the_flats_and_stays_in_the_cell():
 def test_box_refine_with_a_large_weight_keeps_the_start_and_clips_it_into_the_cell():
   truth, levels = _bowl(6)
   start = levels + np.clip(truth - levels, -0.4, 0.4)
-  kept = baselines.box_refine(start, levels, weight=1e6, iterations=50)
+  kept = refine.box_refine(start, levels, weight=1e6, iterations=50)
   np.testing.assert_allclose(kept, start, atol=1e-3)
-  outside = baselines.box_refine(levels + 0.9, levels, weight=1e6, iterations=0,
+  outside = refine.box_refine(levels + 0.9, levels, weight=1e6, iterations=0,
                                  half_width_gray=0.25)
   np.testing.assert_allclose(outside, levels + 0.25, atol=1e-6)
 
@@ -56,14 +56,14 @@ def test_box_refine_keeps_invalid_pixels_and_refuses_bad_arguments():
   mask = np.ones(levels.shape, bool)
   mask[:, :5] = False
   start = np.where(mask, levels, np.nan)
-  out = baselines.box_refine(start, levels, mask, weight=0.1)
+  out = refine.box_refine(start, levels, mask, weight=0.1)
   assert np.array_equal(out[~mask], levels[~mask]) and np.isfinite(out).all()
   with pytest.raises(ValueError, match="restored has shape"):
-    baselines.box_refine(levels[:-1], levels)
+    refine.box_refine(levels[:-1], levels)
   with pytest.raises(ValueError, match="weight must be >= 0"):
-    baselines.box_refine(levels, levels, weight=-1.0)
+    refine.box_refine(levels, levels, weight=-1.0)
   with pytest.raises(ValueError, match="unknown box energy"):
-    baselines.box_refine(levels, levels, energy="membrane")
+    refine.box_refine(levels, levels, energy="membrane")
 
 
 def _untrained(tmp_path, bound=models.RESIDUAL_BOUND):

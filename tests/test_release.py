@@ -1,10 +1,13 @@
-"""The release recipe (gdc_jax.release, experiments/release.py) end to end on a micro config."""
+"""The release recipe (experiments.recipes.release, experiments/release.py) end to end on a micro config."""
 
 import numpy as np
 import pytest
 
 from experiments.configs import release as release_config
-from gdc_jax import checkpoint, data, io, release
+from gdc_jax.restoration import checkpoint
+from gdc_jax.files import datasets
+from gdc_jax.files import formats
+from experiments.recipes import release
 import tiny_dataset
 
 
@@ -33,7 +36,7 @@ def micro_release(tmp_path_factory):
                                       + ("test",) * 2)
   heightmaps = root / "heightmaps"
   heightmaps.mkdir()
-  io.write_height(heightmaps / "a.npy", tiny_dataset.relief(40, 3)[0] * 3.0 + 10.0)
+  formats.write_height(heightmaps / "a.npy", tiny_dataset.relief(40, 3)[0] * 3.0 + 10.0)
   config = micro_release_config(dataset)
   config.width, config.depth = 32, 8  # fine-tuned from the shipped weights
   export_dir = root / "weights" / "default"
@@ -51,14 +54,14 @@ def test_release_exports_the_model_and_its_reports(micro_release):
   assert metadata["loss"] == "normal" and metadata["height_weight"] == config.height_weight
   for name in release.EXPORTED_FILES + ("results.json",):
     assert (export_dir / name).is_file(), name
-  exported = io.read_json(export_dir / "results.json")
+  exported = formats.read_json(export_dir / "results.json")
   assert exported["step"] == 2 and sorted(exported["test"]) == ["heightmaps", "test"]
   for key in ("test", "heightmaps"):  # 'meshes' is not in this dataset: skipped
-    methods = [r["method"] for r in io.read_csv(export_dir / "test" / key / "summary.csv")]
+    methods = [r["method"] for r in formats.read_csv(export_dir / "test" / key / "summary.csv")]
     assert methods == ["8bit", "gaussian", "box", "gdcnet", "gdcnet_ensemble", "init"], key
     assert exported["test"][key]["images"] == (2 if key == "test" else 1)
   # the test split, never val: the report names the test images
-  rows = io.read_csv(export_dir / "test" / "test" / "per_image.csv")
+  rows = formats.read_csv(export_dir / "test" / "test" / "per_image.csv")
   assert {r["image"] for r in rows} == {"s00006_v00", "s00007_v00"}
   assert (root / "work" / release.EXPORTED_MARKER).read_text() == f"{export_dir}\n"
   assert not [p for p in export_dir.parent.iterdir() if p.name.startswith(".")]  # no staging left
@@ -71,19 +74,20 @@ def test_a_rerun_skips_training_and_replaces_the_export(micro_release):
   again = release.run_release(config, root / "work", export_dir, None, skip_train=True)
   assert again["training"] is None and list(again["reports"]) == ["test"]
   assert not (export_dir / "stale.txt").exists()
-  first = io.read_csv(root / "work" / "test" / "test" / "summary.csv")
+  first = formats.read_csv(root / "work" / "test" / "test" / "summary.csv")
   assert np.isfinite(float(first[-1]["psnr_db"]))
 
 
 def test_an_empty_dataset_dir_is_a_clear_error(tmp_path):
   config = micro_release_config("")
-  with pytest.raises(data.DatasetError, match="config.dataset_dir is empty"):
+  with pytest.raises(datasets.DatasetError, match="config.dataset_dir is empty"):
     release.run_release(config, tmp_path / "work", tmp_path / "export")
   assert not (tmp_path / "export").exists()
 
 
 def test_the_ablation_scores_on_the_release_sets_reusing_its_tunings_and_cache(micro_release):
-  from gdc_jax import ablation, evaluation  # pylint: disable=g-import-not-at-top
+  from experiments.recipes import ablation  # pylint: disable=g-import-not-at-top
+  from gdc_jax.evaluation import comparators  # pylint: disable=g-import-not-at-top
   import ml_collections  # pylint: disable=g-import-not-at-top
 
   _, root, config = micro_release
@@ -91,9 +95,9 @@ def test_the_ablation_scores_on_the_release_sets_reusing_its_tunings_and_cache(m
   cached = sorted(p.name for p in (work / release.BASELINE_CACHE_DIR).iterdir())
   config = ml_collections.ConfigDict(config.to_dict())
   config.ablation = ml_collections.ConfigDict({"ood_dir": "", "release_test_sets": True})
-  model = evaluation.checkpoint_method("normal", root / "weights" / "default")
+  model = comparators.checkpoint_method("normal", root / "weights" / "default")
   sets, rows, tuned = ablation.evaluate_release_sets(
-      config, [model], data.require_dataset_dir(config, "test"), work, {"normal": "N"})
+      config, [model], datasets.require_dataset_dir(config, "test"), work, {"normal": "N"})
   assert [s["key"] for s in sets] == ["test"] and sets[0]["dir"] == "eval/test"
   assert {r["method"] for r in rows} == {"8bit", "gaussian", "box", "normal"}
   assert {r["label"] for r in rows if r["method"] == "normal"} == {"N"}

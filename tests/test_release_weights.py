@@ -5,7 +5,12 @@ from pathlib import Path
 import numpy as np
 
 from data_gen import dataset as data_gen_dataset
-from gdc_jax import checkpoint, data, inference, io, metrics, models
+from gdc_jax.restoration import checkpoint
+from gdc_jax.files import datasets
+from gdc_jax.restoration import inference
+from gdc_jax.files import formats
+from gdc_jax.core import metrics
+from gdc_jax.core import models
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "gdc_jax" / "weights" / "default"
 
@@ -20,8 +25,8 @@ def test_shipped_weights_restore_a_generated_relief_better_than_8bit(tmp_path):
   gen = data_gen_dataset.GenConfig.from_preset("defaults", num_scenes=1, views=1, resolution=128,
                                                spp=4, test_scenes=0, seed=987)
   data_gen_dataset.generate_dataset(gen, tmp_path, progress=False)
-  (sample,) = data.load_manifest(tmp_path).samples
-  truth, mask = data.read_sample(sample)
+  (sample,) = datasets.load_manifest(tmp_path).samples
+  truth, mask = datasets.read_sample(sample)
   gray = np.round(truth)
   restored = inference.restore(gray.astype(np.uint8), params, config)
   assert np.array_equal(np.round(restored), gray), "bounded model must re-quantize to its input"
@@ -41,16 +46,16 @@ def test_shipped_weights_beat_8bit_and_the_box_smoother_on_a_held_out_mesh(tmp_p
   8-bit input (issue 13 notes).
   """
   import gdc_jax  # pylint: disable=g-import-not-at-top
-  from gdc_jax import baselines  # pylint: disable=g-import-not-at-top
+  from gdc_jax.evaluation import baselines  # pylint: disable=g-import-not-at-top
 
   gen = data_gen_dataset.GenConfig.from_preset(
       "defaults", num_scenes=1, views=1, resolution=128, spp=4, test_scenes=1, seed=1,
       mesh_dir=str(shared_meshes), skip_bad_meshes=True)
   data_gen_dataset.generate_dataset(gen, tmp_path, progress=False)
-  (sample,) = data.load_manifest(tmp_path).split("test")
-  files = [o for o in io.read_json(sample.record)["objects"] if o["spec"]["kind"] == "file"]
+  (sample,) = datasets.load_manifest(tmp_path).split("test")
+  files = [o for o in formats.read_json(sample.record)["objects"] if o["spec"]["kind"] == "file"]
   assert files and all(o["spec"]["held_out"] for o in files)
-  truth, mask = data.read_sample(sample)
+  truth, mask = datasets.read_sample(sample)
   gray = np.round(truth).astype(np.uint8)
   restored = gdc_jax.restore(gray, mask=mask)
   assert np.array_equal(np.round(restored), gray)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from gdc_jax import relief
+from gdc_jax.surfaces import relief
 
 
 @pytest.mark.parametrize("shape", [(2, 2), (5, 7), (13, 4)])

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gdc_jax import shading
+from gdc_jax.surfaces import shading
 
 
 def test_light_direction_is_unit_and_upper_left_by_default():

@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from data_gen import shapes
-from gdc_jax import io as gio
+from gdc_jax.files import formats
 
 # Golden values of the hash rule: they change only if HOLDOUT_SALT or
 # HOLDOUT_PERCENT change, which must never happen (test meshes would move into training).
@@ -20,7 +20,7 @@ def _write_boxes(folder, names):
   box = trimesh.creation.box(extents=(1.0, 0.6, 0.4))
   for name in names:
     (folder / name).parent.mkdir(parents=True, exist_ok=True)
-    gio.write_mesh(folder / name, box.vertices, box.faces)
+    formats.write_mesh(folder / name, box.vertices, box.faces)
 
 
 def test_holdout_split_is_a_fixed_function_of_the_path():

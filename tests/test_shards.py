@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from data_gen import dataset
-from gdc_jax import io as gio
+from gdc_jax.files import formats
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = dict(num_scenes=3, views=1, resolution=32, spp=1, test_scenes=1)
@@ -83,11 +83,11 @@ def test_missing_or_unfinished_shard_fails_the_merge_and_merging_twice_is_idempo
 
   # A part edited to another config, then parts of another sharding: errors, the manifest kept.
   path = dataset.part_path(out, 1, 2)
-  good = gio.read_json(path)
-  gio.write_json(path, dict(good, presets={**good["presets"], "name": "paper"}))
+  good = formats.read_json(path)
+  formats.write_json(path, dict(good, presets={**good["presets"], "name": "paper"}))
   with pytest.raises(dataset.ShardError, match=r"shard-00001-of-00002\.json: field 'presets' differs"):
     dataset.merge_manifest_parts(out)
-  gio.write_json(path, good)
+  formats.write_json(path, good)
   dataset.generate_dataset(config, out, shard_index=0, num_shards=3, progress=False)
   with pytest.raises(dataset.ShardError, match=r"different shardings \(num_shards \[2, 3\]\)"):
     dataset.merge_manifest_parts(out)
@@ -120,7 +120,7 @@ def test_sharded_run_without_an_index_is_refused_in_one_line(tmp_path):
 
 
 def test_training_refuses_unmerged_shards_with_the_merge_command(tmp_path):
-  from gdc_jax import data  # pylint: disable=g-import-not-at-top
+  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top
   (tmp_path / "manifest.parts").mkdir()
-  with pytest.raises(data.DatasetError, match="make_dataset --merge"):
-    data.load_manifest(tmp_path)
+  with pytest.raises(datasets.DatasetError, match="make_dataset --merge"):
+    datasets.load_manifest(tmp_path)

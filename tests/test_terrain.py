@@ -7,7 +7,7 @@ from data_gen import height_dataset
 from data_gen import noise
 from data_gen import terrain
 from data_gen import textures
-from gdc_jax import quantize
+from gdc_jax.core import quantize
 
 ALL_FAMILIES = sorted(height_dataset.FAMILIES)
 

@@ -13,11 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gdc_jax import checkpoint
-from gdc_jax import data
+from gdc_jax.restoration import checkpoint
+from gdc_jax.files import datasets
+from gdc_jax.training import data
 from gdc_jax import errors
-from gdc_jax import models
-from gdc_jax import train
+from gdc_jax.core import models
+from gdc_jax.training import train
 
 import tiny_dataset
 
@@ -34,7 +35,7 @@ def dataset_dir(tmp_path_factory):
 @pytest.fixture(scope="module")
 def fixed_batch(dataset_dir):
   config = tiny_dataset.micro_config(dataset_dir)
-  return next(data.train_batches(data.load_manifest(dataset_dir), config))
+  return next(data.train_batches(datasets.load_manifest(dataset_dir), config))
 
 
 @pytest.fixture(scope="module")
@@ -168,7 +169,7 @@ sys.path.insert(0, {tests!r})
 import jax
 assert jax.device_count() == 4, jax.devices()
 import tiny_dataset
-from gdc_jax import train
+from gdc_jax.training import train
 config = tiny_dataset.micro_config({dataset!r}, **json.loads({run!r}))
 results = train.train_and_evaluate(config, {workdir!r})
 print("RESULT", json.dumps(results["final"]))
@@ -249,7 +250,7 @@ def test_the_train_main_makes_its_dataset_then_trains(tmp_path):
 
 def test_an_empty_dataset_dir_is_a_clear_error(tmp_path):
   config = tiny_dataset.micro_config("")
-  with pytest.raises(data.DatasetError, match="config.dataset_dir is empty"):
+  with pytest.raises(datasets.DatasetError, match="config.dataset_dir is empty"):
     train.train_and_evaluate(config, str(tmp_path))
 
 

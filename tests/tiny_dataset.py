@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gdc_jax import io
-from gdc_jax import quantize
+from gdc_jax.files import formats
+from gdc_jax.core import quantize
 
 
 def relief(resolution: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -38,15 +38,15 @@ def make_dataset(root: Path, resolution: int = 64, splits=("train",) * 4 + ("val
     folder = root / "samples" / sid
     folder.mkdir(parents=True, exist_ok=True)
     height, mask = relief(resolution, seed + i)
-    io.write_exr(folder / "height.exr", height)
-    io.write_png(folder / "gray.png", quantize.to_uint(height))
-    io.write_png(folder / "mask.png", (mask * 255).astype(np.uint8))
-    io.write_json(folder / "record.json", {"id": sid})
+    formats.write_exr(folder / "height.exr", height)
+    formats.write_png(folder / "gray.png", quantize.to_uint(height))
+    formats.write_png(folder / "mask.png", (mask * 255).astype(np.uint8))
+    formats.write_json(folder / "record.json", {"id": sid})
     rel = f"samples/{sid}"
     samples.append({"id": sid, "scene": i, "view": 0, "split": split,
                     "height": f"{rel}/height.exr", "gray": f"{rel}/gray.png",
                     "mask": f"{rel}/mask.png", "record": f"{rel}/record.json"})
-  io.write_json(root / "manifest.json",
+  formats.write_json(root / "manifest.json",
                 {"format": "gdc_jax.dataset/1", "resolution": resolution, "samples": samples})
   return root
 

@@ -39,7 +39,7 @@ def get_config() -> ml_collections.ConfigDict:
 
   config.ablation = ml_collections.ConfigDict()
   config.ablation.baselines = ("tv", "nlm", "bm3d", "box")
-  config.ablation.tune_metric = "psnr"  # a key of gdc_jax.baselines.METRICS
+  config.ablation.tune_metric = "psnr"  # a key of gdc_jax.evaluation.baselines.METRICS
   config.ablation.tune_crop = 0        # val images used whole for tuning
   config.ablation.tune_max_images = 4
   config.ablation.test_split = "test"  # in-domain; falls back to 'val' if the dataset has none
@@ -50,5 +50,5 @@ def get_config() -> ml_collections.ConfigDict:
   config.ablation.ood_max_images = 8
   config.ablation.closeups = 3
   config.ablation.closeup_px = 64
-  config.ablation.tile = 0             # inference tile (0: gdc_jax.inference default)
+  config.ablation.tile = 0             # inference tile (0: gdc_jax.restoration.inference default)
   return config

@@ -1,10 +1,10 @@
 """The bit-depth fine-tune of the shipped GDCNet (gdc_jax/weights/bitdepth), in units of the step.
 
 The 8-bit default model, given 10- or 12-bit levels (window offsets of
-gdc_jax.inference, "Bit depth"), loses 2.5 / 5.4 dB against its input: a
+gdc_jax.restoration.inference, "Bit depth"), loses 2.5 / 5.4 dB against its input: a
 b-bit surface in units of its step is 2^(b − 8) times steeper than the 8-bit
 surfaces it was trained on. This config fine-tunes it on patches quantized at
-b ~ U{8..12} bits (gdc_jax.data.make_patch, config.bits_*), shifted by the
+b ~ U{8..12} bits (gdc_jax.training.data.make_patch, config.bits_*), shifted by the
 window offset that restore uses, so the network sees at training what it
 sees at restore time.
 
@@ -18,7 +18,7 @@ sees at restore time.
 
 on the release data (experiments/configs/release.py; `python -m
 experiments.release` makes it in <workdir>/data). Validation during
-training is on 8-bit rounded inputs (gdc_jax.data.eval_set): it shows that
+training is on 8-bit rounded inputs (gdc_jax.training.data.eval_set): it shows that
 8-bit restoration is kept, not how deeper data fares, so the run goes all
 its steps (patience 1000) and the last step is exported
 (gdc_jax/weights/bitdepth/README.md has how and the test numbers).

@@ -42,16 +42,16 @@ def get_config() -> ml_collections.ConfigDict:
   config.height_scale_min = 0.5        # h' = clip(s·h + o, 0, 255), s ~ U[min, max]
   config.height_scale_max = 1.0
   config.height_offset_max = 0.5       # o ~ U[−max, max] gray levels, before quantization
-  config.jpeg_quality_min = 0          # JPEG'd patches, quality ~ U{min..max} (gdc_jax.jpeg)
+  config.jpeg_quality_min = 0          # JPEG'd patches, quality ~ U{min..max} (gdc_jax.core.jpeg)
   config.jpeg_quality_max = 0          # 0: off (rounding only, the paper's setup)
   config.jpeg_projection = False       # JPEG: loss after the coefficient projection (train_step)
   config.bits_min = 0                  # patches at b ~ U{min..max} bits, in units of the step
-  config.bits_max = 0                  # 0: 8-bit only (gdc_jax.data.make_patch)
+  config.bits_max = 0                  # 0: 8-bit only (gdc_jax.training.data.make_patch)
   config.image_cache = 0               # decoded images kept in memory (0: all)
   config.data_threads = 4              # grain loader threads per process
   config.data_prefetch = 64            # patches buffered ahead
 
-  # Model (top-level: read by gdc_jax.models.ModelConfig.from_config).
+  # Model (top-level: read by gdc_jax.core.models.ModelConfig.from_config).
   config.init_from = ""                # fine-tune: shipped weights ('default') or a model dir; '': random init
   config.architecture = "gdcnet"       # 'gdcnet' (the paper's) | 'dilated' (more receptive field per FLOP)
   config.dilations = (1, 2, 4, 8)      # 'dilated': dilation of each residual block, cycled over depth
@@ -64,7 +64,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.input_scale = 1.0 / 32.0
 
   # Loss: 'normal' (the paper's), 'height', 'laplacian' or 'gradient', or a
-  # weighted sum of them such as 'normal+0.01*laplacian' (gdc_jax.losses.parse_loss_spec),
+  # weighted sum of them such as 'normal+0.01*laplacian' (gdc_jax.core.losses.parse_loss_spec),
   # plus height_weight · height loss (0: the pure loss). The normal loss does not
   # see a constant offset of Φ, which can drift into tanh saturation; a small
   # height term (e.g. 1e-3) pins the offset.

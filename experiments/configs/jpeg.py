@@ -1,19 +1,19 @@
 """The JPEG model shipped in gdc_jax/weights/jpeg: the release GDCNet fine-tuned on JPEG'd inputs.
 
 Same network as gdc_jax/weights/default (w32 d8 GDCNet, normal loss + 0.05 ×
-height loss), with a residual bound c = gdc_jax.jpeg.JPEG_RESIDUAL_BOUND
+height loss), with a residual bound c = gdc_jax.core.jpeg.JPEG_RESIDUAL_BOUND
 instead of 0.5 (the consistency clip does not hold for JPEG; why c: there),
 fine-tuned on 8-bit patches encoded as JPEG on the fly at quality
-q ~ U{60..98} (gdc_jax.data.make_patch, Pillow).
+q ~ U{60..98} (gdc_jax.training.data.make_patch, Pillow).
 
 Recipe (from the repository root):
   1. the starting point, the shipped weights with the wider bound
-     (gdc_jax.models.rebound_params: output layer scaled by 0.5 / c):
+     (gdc_jax.core.models.rebound_params: output layer scaled by 0.5 / c):
        python -m experiments.configs.jpeg runs/jpeg_init
   2. nice -n 5 python -m experiments.train --config experiments/configs/jpeg.py \
        --workdir runs/jpeg --config.init_from=runs/jpeg_init
   3. export the last step (validation during training is on 8-bit rounded
-     inputs, gdc_jax.data.eval_set, so it does not select a JPEG model):
+     inputs, gdc_jax.training.data.eval_set, so it does not select a JPEG model):
        see gdc_jax/weights/jpeg/README.md.
 """
 
@@ -27,7 +27,7 @@ DATASET = "/work/notes/candidates/data"  # 256² meshes + procedural + height ma
 
 
 def get_config() -> ml_collections.ConfigDict:
-  from gdc_jax import jpeg  # pylint: disable=g-import-not-at-top  (no JAX import)
+  from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (no JAX import)
 
   config = release.get_config()  # the shipped default's network, loss, patch, batch and lr
   config.dataset_dir = DATASET
@@ -48,7 +48,8 @@ def get_config() -> ml_collections.ConfigDict:
 def make_init(target: str) -> None:
   """Step 1 of the recipe: the shipped default weights with the JPEG bound, in `target`."""
   import dataclasses  # pylint: disable=g-import-not-at-top
-  from gdc_jax import checkpoint, jpeg, models  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import jpeg, models  # pylint: disable=g-import-not-at-top
+  from gdc_jax.restoration import checkpoint  # pylint: disable=g-import-not-at-top
   import gdc_jax  # pylint: disable=g-import-not-at-top
 
   params, config, metadata = checkpoint.load_model(gdc_jax.shipped_model_dir("default"))

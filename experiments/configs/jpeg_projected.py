@@ -1,18 +1,18 @@
 """Stage 2 of the shipped JPEG model: trained through the JPEG coefficient projection.
 
 `gdc restore` projects the JPEG model's output onto the quantization cells of
-the file's DCT coefficients (gdc_jax.jpeg.project_coefficients). Stage 1
+the file's DCT coefficients (gdc_jax.core.jpeg.project_coefficients). Stage 1
 (experiments/configs/jpeg.py) trained the network without it; this stage
 fine-tunes it with the loss taken after the projection
-(config.jpeg_projection: each patch carries its table, gdc_jax.train.train_step
-projects with gdc_jax.jpeg.project_coefficients_jax), so the network learns
+(config.jpeg_projection: each patch carries its table, gdc_jax.training.train.train_step
+projects with gdc_jax.core.jpeg.project_coefficients_jax), so the network learns
 what the projection cannot fix, on the release data.
 
   python -m experiments.train --config experiments/configs/jpeg_projected.py \
       --workdir runs/jpeg2 --config.dataset_dir=runs/release/data \
       --config.init_from=<stage-1 weights: gdc_jax/weights/jpeg of commit 9f3183d>
 
-Validation during training is on 8-bit rounded inputs (gdc_jax.data.eval_set),
+Validation during training is on 8-bit rounded inputs (gdc_jax.training.data.eval_set),
 so the run goes all its steps and the last step is exported
 (gdc_jax/weights/jpeg/README.md has the numbers).
 """

@@ -60,7 +60,7 @@ def get_config():
   # left alone (the previous weights, trained at 0.5–1×, hurt it: issue 13 notes).
   config.height_scale_max = 3.0
 
-  # Evaluation of the best model on the test split (gdc_jax.release.evaluate_model).
+  # Evaluation of the best model on the test split (experiments.recipes.release.evaluate_model).
   config.release = ml_collections.ConfigDict()
   config.release.baselines = ("gaussian", "nlm", "bm3d", "box")
   config.release.tune_metric = "psnr"

@@ -23,7 +23,7 @@ from typing import Callable, Sequence
 
 import jax.numpy as jnp
 
-from gdc_jax import geometry
+from gdc_jax.core import geometry
 
 LossFn = Callable[..., jnp.ndarray]
 

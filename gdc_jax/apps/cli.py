@@ -28,9 +28,9 @@ before any work. A single input file keeps `-o FILE`.
 
 Relief meshes are simplified to within --max-error (mesh z units, gray
 levels × --z-scale; default 0.1 gray level × --z-scale; 0 keeps the full
-grid), see gdc_jax.relief; solids stay closed.
+grid), see gdc_jax.surfaces.relief; solids stay closed.
 
-Input policy of `restore` (see :func:`gdc_jax.io.read_gray_input`): 8-bit
+Input policy of `restore` (see :func:`gdc_jax.files.input_policy.read_gray_input`): 8-bit
 gray is restored; RGB with three equal channels is read as gray (warning),
 other RGB is refused; an alpha channel is the validity mask. 16-bit data is
 read at its effective bit depth b, detected from the levels it uses
@@ -78,9 +78,11 @@ from typing import Callable, NamedTuple, Sequence
 import numpy as np
 
 import gdc_jax
-from gdc_jax import app as web_app  # imports neither gradio nor jax until `gdc app` runs
+from gdc_jax.apps import app as web_app  # imports neither gradio nor jax until `gdc app` runs
 from gdc_jax import errors
-from gdc_jax import io
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+from gdc_jax.files import input_policy
 
 # Modules that import jax (checkpoint, inference, relief, shading) load inside
 # the commands, so `gdc --help` answers at once.
@@ -89,7 +91,7 @@ PROG = "gdc"
 DEFAULT_MODEL = "default"  # a name of gdc_jax.SHIPPED_MODELS, or a model directory (tests)
 MODEL_CHOICES = ("auto", "default", "jpeg", "bitdepth")
 OUTPUT_FORMATS = ("png", "exr", "tif", "npy")  # of folder outputs: a batch, frames
-MESH_FORMATS = tuple(ext[1:] for ext in io.MESH_EXTENSIONS)
+MESH_FORMATS = tuple(ext[1:] for ext in formats.MESH_EXTENSIONS)
 TRAIN_HINT = ("train one with `python -m experiments.train --config experiments/configs/tiny.py "
               "--workdir runs/tiny` and pass --checkpoint runs/tiny")
 MAX_SUBDIVIDE = 8  # x4 faces per step: 65536 x the base mesh at most
@@ -117,8 +119,8 @@ def read_height_input(path: str | os.PathLike, units: str | None = None) -> np.n
 
   units: what a file that records none holds (--units); None: gray levels.
   """
-  height = io.read_height(path, units=units)
-  if units is None and Path(path).suffix.lower() != ".png" and io.height_record(path) is None:
+  height = formats.read_height(path, units=units)
+  if units is None and Path(path).suffix.lower() != ".png" and formats.height_record(path) is None:
     top = float(np.nanmax(height)) if np.isfinite(height).any() else 0.0
     if 0.0 < top <= 1.0:
       _warn(f"{path}: records no units and its values lie in 0..1; reading them as gray levels "
@@ -151,7 +153,7 @@ def load_checkpoint(path: str | None, name: str | None = None) -> "gdc_jax.Model
 
   Loaded once per process (gdc_jax.load_model caches), however many inputs.
   """
-  from gdc_jax import checkpoint  # pylint: disable=g-import-not-at-top
+  from gdc_jax.restoration import checkpoint  # pylint: disable=g-import-not-at-top
 
   if path is None:
     name = name or DEFAULT_MODEL
@@ -230,10 +232,10 @@ def _check_output_folder(path: Path, parent: Path) -> None:
 
 
 def _check_file_output(path: Path, allowed: tuple[str, ...] | None) -> Path:
-  io.check_output_path(path, allowed)
+  atomic.check_output_path(path, allowed)
   if path.is_dir():
     raise CliError(f"{path}: is a directory, not a file to write")
-  io.remove_stale_temporaries(path)
+  atomic.remove_stale_temporaries(path)
   return path
 
 
@@ -241,12 +243,12 @@ def _check_frames_folder(path: Path, source: Path, frames: int) -> None:
   if path.exists() and not path.is_dir():
     raise CliError(f"{path}: {source} has {frames} frames, which restore to a folder of frames, "
                    "but this is a file")
-  if not path.exists() and path.suffix.lower() in io.HEIGHT_EXTENSIONS + io.INPUT_EXTENSIONS:
+  if not path.exists() and path.suffix.lower() in formats.HEIGHT_EXTENSIONS + input_policy.INPUT_EXTENSIONS:
     raise CliError(f"{path}: {source} has {frames} frames, which restore to a folder of frames; "
                    f"give a folder name (such as {path.with_suffix('')}), not a file name")
   if path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
     raise CliError(f"{path}: output folder is not writable")
-  io.remove_stale_temporaries(path)
+  atomic.remove_stale_temporaries(path)
 
 
 def frame_names(stem: str, count: int, fmt: str) -> list[str]:
@@ -269,7 +271,7 @@ def max_error(args) -> float:
 def write_relief(path, height, args, *, name=None) -> None:
   """The relief mesh of `height` (per --z-scale, --base, --pixel-size, --max-error,
   --surface-only) to `path`."""
-  from gdc_jax import relief  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top
 
   try:
     vertices, faces = relief.relief_solid(height, z_scale=args.z_scale, base=args.base,
@@ -278,7 +280,7 @@ def write_relief(path, height, args, *, name=None) -> None:
                                           max_error=max_error(args))
   except ValueError as e:
     raise CliError(f"{name or path}: {e}") from e
-  io.write_mesh(path, vertices, faces)
+  formats.write_mesh(path, vertices, faces)
 
 
 def _shade_kwargs(args) -> dict:
@@ -321,11 +323,11 @@ def expand_inputs(patterns: Sequence[str]) -> tuple[list[Path], list[tuple[str, 
   for pattern in patterns:
     path = Path(pattern)
     if path.is_dir():
-      found = sorted(p for p in path.iterdir() if p.suffix.lower() in io.INPUT_EXTENSIONS
+      found = sorted(p for p in path.iterdir() if p.suffix.lower() in input_policy.INPUT_EXTENSIONS
                      and p.is_file() and not p.name.startswith("."))
       if not found:
         problems.append((pattern, f"{pattern}: folder has no image file "
-                                  f"({', '.join(io.INPUT_EXTENSIONS)})"))
+                                  f"({', '.join(input_policy.INPUT_EXTENSIONS)})"))
     elif _is_glob(pattern):
       found = sorted(Path(p) for p in glob.glob(pattern) if os.path.isfile(p))
       if not found:
@@ -359,14 +361,14 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
 
   The folder is -o OUTDIR/ when it does not exist yet (made once every check passed).
   """
-  header = io.image_header(source)
+  header = formats.image_header(source)
   out, new_folder = Path(args.output), None
   if header.frames == 1 and _is_folder_name(args.output):
     if not out.exists():
       new_folder = _check_new_folder(out)
     out = out / f"{source.stem}.{args.format or 'png'}"
   to_folder = header.frames > 1 or (header.format == "GIF"
-                                    and out.suffix.lower() not in io.HEIGHT_EXTENSIONS)
+                                    and out.suffix.lower() not in formats.HEIGHT_EXTENSIONS)
   if args.format and not to_folder and out.suffix.lower().replace("tiff", "tif") != f".{args.format}":
     raise CliError(f"{out}: --format {args.format} differs from the output's extension; drop one")
   mesh, preview = (Path(v) if v else None for v in (args.mesh, args.preview))
@@ -376,8 +378,8 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
                      "frames; restore the frames, then run `gdc mesh` / `gdc shade` on one")
     _check_frames_folder(out, source, header.frames)
   elif new_folder is None:
-    _check_file_output(out, io.HEIGHT_EXTENSIONS)
-  for path, allowed in ((mesh, io.MESH_EXTENSIONS), (preview, (".png",))):
+    _check_file_output(out, formats.HEIGHT_EXTENSIONS)
+  for path, allowed in ((mesh, formats.MESH_EXTENSIONS), (preview, (".png",))):
     if path is not None:
       _check_file_output(path, allowed)
   return RestoreJob(source, out, to_folder, mesh, preview), new_folder
@@ -391,7 +393,7 @@ def _check_new_folder(folder: Path) -> Path:
 
 def _batch_job(source: Path, outdir: Path, args, mesh_fmt: str | None) -> RestoreJob:
   """The job of one input of a batch: outputs named after its stem in OUTDIR."""
-  header = io.image_header(io.check_input_path(source))
+  header = formats.image_header(input_policy.check_input_path(source))
   stem = source.stem
   if header.frames > 1:
     if mesh_fmt or args.preview:
@@ -409,7 +411,7 @@ def _check_job_outputs(job: RestoreJob) -> None:
     if job.output.exists() and not job.output.is_dir():
       raise CliError(f"{job.output}: {job.source} has frames, which restore to a folder, "
                      "but this is a file")
-    io.remove_stale_temporaries(job.output)
+    atomic.remove_stale_temporaries(job.output)
     return
   for _, path in job.outputs():
     _check_file_output(path, None)  # names made of OUTDIR and a checked format
@@ -417,11 +419,11 @@ def _check_job_outputs(job: RestoreJob) -> None:
 
 def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: bool) -> None:
   """Reads, restores and writes one input (its outputs as one set); raises on failure."""
-  from gdc_jax import inference  # pylint: disable=g-import-not-at-top  (jax is slow to import)
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top  (jax is slow to import)
 
   source = job.source
   warn = lambda m: say(f"{PROG}: warning: {m}")  # noqa: E731
-  gray_inputs = io.read_gray_input(source, force=args.force, max_pixels=args.max_pixels,
+  gray_inputs = input_policy.read_gray_input(source, force=args.force, max_pixels=args.max_pixels,
                                    warn=warn, limit_name="--max-pixels", bits=args.bits)
   shape = gray_inputs[0].levels.shape
   if min(shape) < inference.MIN_SIDE:
@@ -460,23 +462,23 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
 
   if job.frames_folder:
     names = frame_names(source.stem, len(gray_inputs), args.format or "png")
-    with io.atomic_directory(job.output, merge=True) as staging:
+    with atomic.atomic_directory(job.output, merge=True) as staging:
       for name, frame in zip(names, restored_heights()):
-        io.write_height(staging / name, frame, units=args.units)
+        formats.write_height(staging / name, frame, units=args.units)
     return
   outputs = job.outputs()
-  with io.atomic_outputs([path for _, path in outputs]) as temps:
+  with atomic.atomic_outputs([path for _, path in outputs]) as temps:
     temp_of = {flag: temp for (flag, _), temp in zip(outputs, temps)}
     restored = restored_heights()[0]
-    io.write_height(temp_of["-o"], restored, units=args.units)
+    formats.write_height(temp_of["-o"], restored, units=args.units)
     if job.mesh:
       write_relief(temp_of["--mesh"], restored, args, name=job.mesh)
     if job.preview:
-      from gdc_jax import shading  # pylint: disable=g-import-not-at-top
+      from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top
 
       image = shading.before_after(first.to_gray(levels[0]), restored,
                                    mask=gray_inputs[0].mask, **_shade_kwargs(args))
-      io.write_png(temp_of["--preview"], image)
+      formats.write_png(temp_of["--preview"], image)
 
 
 def _stderr(message: str) -> None:
@@ -488,7 +490,7 @@ def cmd_restore(args) -> int:
   if args.bits is not None and not 1 <= args.bits <= 16:
     raise CliError(f"--bits {args.bits}: the effective bits of an image lie in 1..16")
   if len(args.inputs) == 1 and not _is_glob(args.inputs[0]) and not Path(args.inputs[0]).is_dir():
-    source = io.check_input_path(args.inputs[0])
+    source = input_policy.check_input_path(args.inputs[0])
     job, new_folder = _single_job(source, args)
     check_outputs([("IN", source)], job.outputs(), folders=new_folder is None)
     if new_folder is not None:
@@ -519,7 +521,7 @@ def restore_batch(args) -> int:
   for source in files:
     try:
       jobs.append(_batch_job(source, outdir, args, mesh_fmt))
-    except (CliError, io.FormatError) as e:
+    except (CliError, atomic.FormatError) as e:
       failed.append((str(source), error_message(e, str(source))))
   check_outputs([("IN " + str(f), f) for f in files],
                 [(f"the {_OUTPUT_NAMES[flag]} of {job.source}", path) for job in jobs
@@ -571,7 +573,7 @@ def _reason(message: str, name: str) -> str:
 
 def cmd_mesh(args) -> int:
   """gdc mesh HEIGHT -o M.stl: a closed printable relief solid, or the surface alone."""
-  out = _check_file_output(Path(args.output), io.MESH_EXTENSIONS)
+  out = _check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
   check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
   height = read_finite_height(args.height, args.units)
   _check_relief_base(args.height, float(height.min()), args)
@@ -581,10 +583,10 @@ def cmd_mesh(args) -> int:
 
 def cmd_displace(args) -> int:
   """gdc displace BASE HEIGHT -o OUT.obj: displaces a base mesh along its normals through its UVs."""
-  out = _check_file_output(Path(args.output), io.MESH_EXTENSIONS)
+  out = _check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
   check_outputs([("BASE", Path(args.base)), ("HEIGHT", Path(args.height))], [("-o", out)])
   height = read_finite_height(args.height, args.units)
-  mesh = io.read_mesh(args.base)
+  mesh = formats.read_mesh(args.base)
   uv = getattr(mesh.visual, "uv", None)
   if uv is None or len(uv) != len(mesh.vertices):
     raise CliError(f"{args.base}: mesh has no UV (texture) coordinates to map the height through")
@@ -595,20 +597,20 @@ def cmd_displace(args) -> int:
   amount = args.amount
   if amount is None:
     amount = 0.02 * float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
-  from gdc_jax import relief  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top
 
   vertices, faces, uv = relief.displace(mesh.vertices, mesh.faces, uv, height, amount=amount,
                                         subdivisions=args.subdivide)
   if out.suffix.lower() == ".obj":
-    io.write_obj_with_uv(out, vertices, faces, uv)
+    formats.write_obj_with_uv(out, vertices, faces, uv)
   else:
-    io.write_mesh(out, vertices, faces)
+    formats.write_mesh(out, vertices, faces)
   return 0
 
 
 def cmd_shade(args) -> int:
   """gdc shade HEIGHT -o P.png: the lit rendering of a height map."""
-  from gdc_jax import shading  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top
 
   out = _check_file_output(Path(args.output), (".png",))
   check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
@@ -618,7 +620,7 @@ def cmd_shade(args) -> int:
   finite = np.isfinite(height)
   mask = None if finite.all() else finite
   intensity = shading.shade(np.where(finite, height, 0.0), mask=mask, **_shade_kwargs(args))
-  io.write_png(out, shading.to_uint8(intensity))
+  formats.write_png(out, shading.to_uint8(intensity))
   return 0
 
 
@@ -694,7 +696,7 @@ def _add_mesh_options(parser) -> None:
 
 
 def _add_height_units_option(parser) -> None:
-  parser.add_argument("--units", choices=io.HEIGHT_UNITS, default=None,
+  parser.add_argument("--units", choices=formats.HEIGHT_UNITS, default=None,
                       help="what HEIGHT holds if the file records no units (.npy, other tools' "
                            "EXR/TIFF): gray levels (default) or fractions of full scale, as "
                            "`gdc restore` writes by default; recorded units are always used")
@@ -733,7 +735,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "of an animation")
   p.add_argument("--format", "--frame-format", dest="format", choices=OUTPUT_FORMATS,
                  default=None, help="file format of outputs in a folder (default png, 16-bit)")
-  p.add_argument("--units", choices=io.HEIGHT_UNITS, default="fraction",
+  p.add_argument("--units", choices=formats.HEIGHT_UNITS, default="fraction",
                  help="float outputs (.exr, .tif, .npy) in fractions 0..1 of the input's full "
                       "scale, as height-map tools read PNGs (default), or in gray levels; "
                       "EXR and TIFF record it, .npy cannot")
@@ -752,11 +754,11 @@ def build_parser() -> argparse.ArgumentParser:
                  help="shipped weights: 'jpeg' for JPEG inputs, 'default' for 8-bit data and "
                       "'bitdepth' for other depths (auto, the default), or one of them for every "
                       "input; --checkpoint overrides")
-  p.add_argument("--max-pixels", type=_number(1, integer=True), default=io.DEFAULT_MAX_PIXELS,
+  p.add_argument("--max-pixels", type=_number(1, integer=True), default=input_policy.DEFAULT_MAX_PIXELS,
                  help="refuse larger images (decompression bombs; default %(default)s)")
   p.add_argument("--tile", type=_number(1, integer=True), default=None,
                  help="network window side in pixels (default: 1024; 128 for data deeper "
-                      "than 8 bits, gdc_jax.inference.DEEP_TILE)")
+                      "than 8 bits, gdc_jax.restoration.inference.DEEP_TILE)")
   p.add_argument("--batch-size", type=_number(1, integer=True),
                  default=_LibraryDefault("inference", "DEFAULT_BATCH_SIZE"),
                  help="windows per network call, >= 1 (default %(default)s)")
@@ -792,7 +794,7 @@ def build_parser() -> argparse.ArgumentParser:
   _add_shade_options(p)
 
   p = sub.add_parser("app", help="a local web page: drop a height map, see it lit, download it",
-                     description="Starts a local page (gdc_jax.app) and prints its URL.",
+                     description="Starts a local page (gdc_jax.apps.app) and prints its URL.",
                      parents=[common])
   web_app.add_arguments(p)
   p.set_defaults(func=web_app.main)
@@ -817,7 +819,7 @@ def _height_command(sub, common, func, help_text: str, output: tuple[str, str],
 # Entry point: one error handler (gdc_jax.errors.handle)
 
 
-class _Reported(io.FormatError):
+class _Reported(atomic.FormatError):
   """A known error, carried to errors.handle as its final one-line message."""
 
 
@@ -840,8 +842,8 @@ def error_message(error: BaseException, subject: str) -> str:
 
 def _is_known(error: BaseException) -> bool:
   """Errors that are the user's to fix (or the machine's): one line, no traceback."""
-  checkpoint = sys.modules.get("gdc_jax.checkpoint")  # not loaded: no CheckpointError either
-  kinds = (CliError, io.FormatError, OSError, MemoryError)
+  checkpoint = sys.modules.get("gdc_jax.restoration.checkpoint")  # not loaded: no CheckpointError either
+  kinds = (CliError, atomic.FormatError, OSError, MemoryError)
   return isinstance(error, kinds + ((checkpoint.CheckpointError,) if checkpoint else ()))
 
 

@@ -27,7 +27,7 @@ convolution per block.
 
 Residual bound c: 0.5 for rounding (the paper's bounded model: |h_o − h_g| ≤
 0.5, so round(ĥ) == h_g); a wider bound for inputs whose error is not a
-rounding residual, such as decoded JPEG (gdc_jax.jpeg.JPEG_RESIDUAL_BOUND and
+rounding residual, such as decoded JPEG (gdc_jax.core.jpeg.JPEG_RESIDUAL_BOUND and
 why). A model.json without the field loads with c = 0.5.
 
 The output convolution starts at zero (kernel and bias), so an untrained
@@ -52,7 +52,7 @@ convolutions run dilated taps somewhat slower (restore of w32 d8 on the
 2-core CPU, interleaved calls: 1.15× GDCNet's time at 256², 1.26× at
 1024², minima; benchmarks.run --architectures). Both networks are
 translation-equivariant convolutions with zero padding at every layer, so
-gdc_jax.inference tiles both exactly with a halo of `radius` (63 px for the
+gdc_jax.restoration.inference tiles both exactly with a halo of `radius` (63 px for the
 w32 d8 above, 19 for GDCNet: more overlap on images larger than a tile).
 
 Architectures are selected by :class:`ModelConfig`'s ``architecture``

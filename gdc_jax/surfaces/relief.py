@@ -16,7 +16,7 @@ top without the base offset.
 
 The top surface is either
   * the full grid (``max_error = 0``): V = H·W, F = 2·(H − 1)·(W − 1), the
-    mesh of :func:`gdc_jax.geometry.heightfield_mesh`, B = 2·(H + W) − 4; or
+    mesh of :func:`gdc_jax.core.geometry.heightfield_mesh`, B = 2·(H + W) − 4; or
   * error-bounded (``max_error > 0``): pydelatin's greedy Delaunay
     triangulation of the height map (Garland and Heckbert 1995, the "hmm"
     tool), which inserts grid points until the surface, linearly
@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gdc_jax import geometry
+from gdc_jax.core import geometry
 
 # pydelatin works in float32: its bound is tightened by this fraction of the
 # largest |height| (about 8 float32 ulps) so the float64 surface honours it.

@@ -1,7 +1,7 @@
 """The release recipe: train on a given dataset, measure on the test split against tuned baselines, export.
 
 Steps of :func:`run_release` (each resumable: a rerun skips what is finished):
-  1. training: gdc_jax.train.train_and_evaluate(config, <workdir>/train) on
+  1. training: gdc_jax.training.train.train_and_evaluate(config, <workdir>/train) on
      config.dataset_dir (experiments.release makes it with data_gen); val
      chooses the step;
   2. evaluation of the best model on the TEST split, never val
@@ -20,7 +20,7 @@ Steps of :func:`run_release` (each resumable: a rerun skips what is finished):
   3. export (:func:`export`) to a target folder given by the caller: the
      model directory plus config.json, metrics.jsonl, results.json (training
      results and, under "test", each set's summary) and the test reports,
-     swapped in atomically (gdc_jax.io.atomic_directory).
+     swapped in atomically (gdc_jax.files.atomic.atomic_directory).
 
 Config fields: the training ones (experiments/configs/default.py) and
 config.release.{baselines, tune_metric, tune_crop, tune_max_images, test_sets,
@@ -38,11 +38,13 @@ from typing import Any
 import ml_collections
 
 import gdc_jax
-from gdc_jax import checkpoint
-from gdc_jax import data
-from gdc_jax import evaluation
-from gdc_jax import io
-from gdc_jax import train
+from gdc_jax.restoration import checkpoint
+from gdc_jax.files import datasets
+from gdc_jax.evaluation import comparators
+from gdc_jax.evaluation import testsets
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+from gdc_jax.training import train
 
 TRAIN_DIR = "train"
 TEST_DIR = "test"
@@ -55,19 +57,19 @@ EXPORTED_MARKER = "EXPORTED"
 
 def _parts_with(dataset_dir: Path, splits: tuple[str, ...]) -> list[set[str]]:
   """Per split, the parts of a combined dataset with samples in it ('' for a one-part dataset)."""
-  manifest = data.load_manifest(dataset_dir, check_files=False)
+  manifest = datasets.load_manifest(dataset_dir, check_files=False)
   return [{s.id.split("/", 1)[0] if "/" in s.id else "" for s in manifest.split(split)}
           for split in splits]
 
 
 def _baselines_tuned_on(config, dataset_dir: Path, part: str, workdir: Path,
-                        cache: dict) -> list[evaluation.Method]:
+                        cache: dict) -> list[comparators.Method]:
   """The baselines tuned on the val split of `part` (once per part; cached in tuned_<part>.json)."""
   if part not in cache:
     rel = config.release
-    val_images = evaluation.load_split(dataset_dir, "val", int(rel.tune_crop) or None, "center",
+    val_images = datasets.load_split(dataset_dir, "val", int(rel.tune_crop) or None, "center",
                                        int(rel.tune_max_images) or None, part=part)
-    methods = evaluation.baseline_methods(
+    methods = comparators.baseline_methods(
         list(rel.baselines), tune=True, val_images=val_images, metric=rel.tune_metric,
         cache_path=workdir / f"tuned_{part or 'all'}.json", source=f"{dataset_dir}:{part}:val")
     cache[part] = [dataclasses.replace(m, cache_dir=str(workdir / BASELINE_CACHE_DIR))
@@ -75,13 +77,13 @@ def _baselines_tuned_on(config, dataset_dir: Path, part: str, workdir: Path,
   return cache[part]
 
 
-def _models(config, model_dir: Path) -> list[evaluation.Method]:
+def _models(config, model_dir: Path) -> list[comparators.Method]:
   """The trained model, its self-ensemble (config.release.ensemble) and its init model."""
-  methods = [evaluation.checkpoint_method("gdcnet", model_dir)]
+  methods = [comparators.checkpoint_method("gdcnet", model_dir)]
   if config.release.ensemble:
-    methods.append(evaluation.checkpoint_method("gdcnet_ensemble", model_dir, ensemble=True))
+    methods.append(comparators.checkpoint_method("gdcnet_ensemble", model_dir, ensemble=True))
   if config.init_from:
-    methods.append(evaluation.checkpoint_method("init", gdc_jax.model_dir(config.init_from)))
+    methods.append(comparators.checkpoint_method("init", gdc_jax.model_dir(config.init_from)))
   return methods
 
 
@@ -97,11 +99,11 @@ def evaluate_model(config: ml_collections.ConfigDict, model_dir: Path | None, da
   reports, results = evaluate_methods(config, models, dataset_dir, workdir, out_dir,
                                       heightmaps_dir)
   if model_dir is not None:
-    io.write_json(workdir / TEST_RESULTS_JSON, results)
+    formats.write_json(workdir / TEST_RESULTS_JSON, results)
   return reports
 
 
-def evaluate_methods(config: ml_collections.ConfigDict, models: list[evaluation.Method],
+def evaluate_methods(config: ml_collections.ConfigDict, models: list[comparators.Method],
                      dataset_dir: Path, workdir: Path, out_dir: Path,
                      heightmaps_dir: Path | None = None,
                      labels: dict[str, str] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -120,20 +122,20 @@ def evaluate_methods(config: ml_collections.ConfigDict, models: list[evaluation.
       logging.warning("%s: no test samples of part %r or no val samples of %r to tune on: "
                       "test set skipped", dataset_dir, part, tuning)
       continue
-    images = evaluation.load_split(dataset_dir, "test", None, max_images=int(max_images) or None,
+    images = datasets.load_split(dataset_dir, "test", None, max_images=int(max_images) or None,
                                    part=part)
     sets.append((part or TEST_DIR, f"test split of {part or 'the dataset'}, whole images",
                  tuning, images))
   if heightmaps_dir is not None:
-    images = evaluation.load_folder(heightmaps_dir, None)
+    images = testsets.load_folder(heightmaps_dir, None)
     sets.append((HEIGHTMAPS_SET, f"full maps of {heightmaps_dir}", rel.heightmaps_tuning, images))
   reports, results = {}, {}
   for key, title, tuning, images in sets:
     methods = _baselines_tuned_on(config, dataset_dir, tuning, workdir, tuned) + models
     title = f"{title} ({len(images)} images; baselines tuned on the val split of {tuning or 'the dataset'})"
-    report = evaluation.run(images, methods, out_dir / key, title=title, labels=labels,
+    report = reports.run(images, methods, out_dir / key, title=title, labels=labels,
                             progress=bool(config.get("progress_bar", False)))
-    logging.info("%s\n%s", title, evaluation.summary_markdown(report["summary"], labels))
+    logging.info("%s\n%s", title, reports.summary_markdown(report["summary"], labels))
     reports[key] = report
     results[key] = {"title": title, "images": len(images), "tuned_on": f"{tuning}:val",
                     "summary": report["summary"]}
@@ -145,7 +147,7 @@ def tuned_params(workdir: Path) -> dict[str, dict[str, Any]]:
   out = {}
   for path in sorted(Path(workdir).glob("tuned_*.json")):
     part = path.stem[len("tuned_"):]
-    for name, entry in io.read_json(path).items():
+    for name, entry in formats.read_json(path).items():
       out[f"{name} ({part})"] = entry
   return out
 
@@ -154,18 +156,18 @@ def export(train_dir: Path, workdir: Path, target: str | Path) -> Path:
   """Step 3: the best model, its config, log and the evaluation reports, atomically in `target`."""
   target = Path(target)
   target.parent.mkdir(parents=True, exist_ok=True)
-  with io.atomic_directory(target) as staging:
+  with atomic.atomic_directory(target) as staging:
     shutil.copytree(train_dir / checkpoint.BEST_MODEL_DIR, staging, dirs_exist_ok=True)
     for name in EXPORTED_FILES:
       if (train_dir / name).is_file():
         shutil.copy2(train_dir / name, staging / name)
     results = {}
     if (train_dir / "results.json").is_file():  # once training has finished
-      results = io.read_json(train_dir / "results.json")
+      results = formats.read_json(train_dir / "results.json")
     if (workdir / TEST_RESULTS_JSON).is_file():
-      results["test"] = io.read_json(workdir / TEST_RESULTS_JSON)
+      results["test"] = formats.read_json(workdir / TEST_RESULTS_JSON)
     if results:
-      io.write_json(staging / "results.json", results)
+      formats.write_json(staging / "results.json", results)
     if (workdir / TEST_DIR).is_dir():
       shutil.copytree(workdir / TEST_DIR, staging / TEST_DIR)
   return target
@@ -187,7 +189,7 @@ def run_release(config: ml_collections.ConfigDict, workdir: str | Path, export_d
     {"training": train results (None when skipped), "reports": key → report,
      "export": the export folder}.
   """
-  dataset_dir = data.require_dataset_dir(config, "experiments.release")
+  dataset_dir = datasets.require_dataset_dir(config, "experiments.release")
   workdir = Path(workdir).absolute()
   workdir.mkdir(parents=True, exist_ok=True)
   train_dir = workdir / TRAIN_DIR
@@ -199,5 +201,5 @@ def run_release(config: ml_collections.ConfigDict, workdir: str | Path, export_d
   reports = evaluate_model(config, train_dir / checkpoint.BEST_MODEL_DIR, dataset_dir, workdir,
                            heightmaps)
   target = export(train_dir, workdir, export_dir)
-  io.write_text(workdir / EXPORTED_MARKER, f"{export_dir}\n")
+  formats.write_text(workdir / EXPORTED_MARKER, f"{export_dir}\n")
   return {"training": training, "reports": reports, "export": target}

@@ -28,15 +28,15 @@ Before anything in the workdir changes, the config is checked
 (:func:`check_config`: impossible values; :func:`check_resume`: a different
 architecture or dataset than the run already there is refused, a changed
 schedule is a warning), and the newest readable checkpoint is restored
-(gdc_jax.run_state). Only then is config.json written, and metrics.jsonl
+(gdc_jax.training.run_state). Only then is config.json written, and metrics.jsonl
 loses the rows after the restored step (a killed run wrote them; they are
 redone).
 
 Workdir layout (:func:`train_and_evaluate`):
   config.json          the config of the run
-  checkpoints/latest/  orbax CheckpointManager: train state + progress (resume; gdc_jax.run_state)
+  checkpoints/latest/  orbax CheckpointManager: train state + progress (resume; gdc_jax.training.run_state)
   checkpoints/best/    the same at the best validation
-  best_model/          gdc_jax.checkpoint.save_model export of the best params
+  best_model/          gdc_jax.restoration.checkpoint.save_model export of the best params
   tensorboard/         TensorBoard event files (train/*, val/*)
   metrics.jsonl        one JSON object per log or validation
   results.json         the return value of train_and_evaluate
@@ -66,17 +66,19 @@ import orbax.checkpoint as ocp
 from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from gdc_jax import checkpoint
-from gdc_jax import compile_options
-from gdc_jax import data
-from gdc_jax import early_stopping
+from gdc_jax.restoration import checkpoint
+from gdc_jax.core import compile_options
+from gdc_jax.files import datasets
+from gdc_jax.training import data
+from gdc_jax.training import early_stopping
 from gdc_jax import errors
-from gdc_jax import io
-from gdc_jax import jpeg
-from gdc_jax import losses
-from gdc_jax import metrics as metrics_lib
-from gdc_jax import models
-from gdc_jax import run_state
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+from gdc_jax.core import jpeg
+from gdc_jax.core import losses
+from gdc_jax.core import metrics as metrics_lib
+from gdc_jax.core import models
+from gdc_jax.training import run_state
 
 DATA_AXIS = "data"
 CONFIG_JSON = "config.json"
@@ -265,9 +267,9 @@ def check_resume(config, workdir: Path) -> None:
   path = workdir / CONFIG_JSON
   if not path.is_file():
     return
-  before, after = io.read_json(path), json.loads(json.dumps(_to_dict(config)))
+  before, after = formats.read_json(path), json.loads(json.dumps(_to_dict(config)))
   if not isinstance(before, dict):
-    raise io.FormatError(f"{path}: not a JSON object")
+    raise atomic.FormatError(f"{path}: not a JSON object")
   for record in (before, after):  # one folder however it is spelled
     if record.get("dataset_dir"):
       record["dataset_dir"] = os.path.realpath(record["dataset_dir"])
@@ -310,7 +312,7 @@ def train_step(state: TrainState, batch: dict, *, model: nn.Module,
     batch: 'gray', 'truth', 'mask' of [B, P, P, 1] float32; with 'jpeg_table'
       [B, 8, 8] (JPEG patches, config.jpeg_projection) the loss is of the
       restored patch projected onto its JPEG's coefficient cells, as restore
-      does (gdc_jax.jpeg.project_coefficients_jax).
+      does (gdc_jax.core.jpeg.project_coefficients_jax).
     model, optimizer, loss_fn, saturation_threshold: static pieces (bind them
       with functools.partial before jax.jit).
 
@@ -402,7 +404,7 @@ def evaluate(params, eval_data: dict, eval_fn: Callable, batch_size: int,
   """Validation metrics of `params` on a fixed set (see data.eval_set).
 
   The set is cut into batches of `batch_size` images (the last one padded by
-  repeating an image, not counted). Per image (gdc_jax.metrics.evaluate_pair,
+  repeating an image, not counted). Per image (gdc_jax.core.metrics.evaluate_pair,
   as in gdc_jax.evaluation): the loss, PSNR of ĥ = h_g + Φ against h_o on the
   mask (peak 255) and the normal-angle errors of Eq. 8–9; reported as means
   over images (max_deg: the largest).
@@ -469,7 +471,7 @@ def trim_metrics_log(path: Path, last_step: int) -> int:
       kept.append(line)
     dropped += not keep
   if dropped:
-    io.write_text(path, "".join(f"{line}\n" for line in kept))
+    formats.write_text(path, "".join(f"{line}\n" for line in kept))
   return dropped
 
 
@@ -710,12 +712,12 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
     checkpoint.CheckpointError: no checkpoint in checkpoints/latest (or best) restores.
   """
   check_config(config)
-  data.require_dataset_dir(config, "experiments.train")
+  datasets.require_dataset_dir(config, "experiments.train")
   workdir = Path(workdir).absolute()
   check_resume(config, workdir)
   is_chief = jax.process_index() == 0
   stopper = early_stopping.from_config(config)
-  manifest = data.load_manifest(config.dataset_dir)
+  manifest = datasets.load_manifest(config.dataset_dir)
   eval_data = data.eval_set(manifest, config.eval_split, config.eval_crop or None,
                             config.eval_max_images or None)
 
@@ -739,8 +741,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
     step, stop = int(progress["step"]), stopping_state(progress)
     if is_chief:  # Only now is the run known to fit the workdir.
       for name in (CONFIG_JSON, METRICS_JSONL, RESULTS_JSON, checkpoint.BEST_MODEL_DIR):
-        io.remove_stale_temporaries(workdir / name, older_than_s=0)  # a killed run's
-      io.write_json(workdir / CONFIG_JSON, _to_dict(config))
+        atomic.remove_stale_temporaries(workdir / name, older_than_s=0)  # a killed run's
+      formats.write_json(workdir / CONFIG_JSON, _to_dict(config))
     writer = stack.enter_context(MetricWriter(workdir, enabled=is_chief, start_step=step))
     done = step >= config.steps or stop.stopped_early
     if not done:
@@ -787,5 +789,5 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
              "final": progress["final_metrics"], "train": log.last,
              "best_model": str(workdir / checkpoint.BEST_MODEL_DIR)}
   if is_chief:
-    io.write_json(workdir / RESULTS_JSON, results)
+    formats.write_json(workdir / RESULTS_JSON, results)
   return results

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from typing import Callable, NamedTuple
 
-# Early-stopping metrics (keys of gdc_jax.train.evaluate) and whether lower or higher is better.
+# Early-stopping metrics (keys of gdc_jax.training.train.evaluate) and whether lower or higher is better.
 METRIC_MODES = {"loss": "min", "psnr_db": "max", "capped_mean_deg": "min", "mean_deg": "min"}
 
 

@@ -1,7 +1,7 @@
 """The loss ablation of the paper (its Tables 1–2): four losses, one config, one test set.
 
 For each loss of ``config.losses`` GDCNet is trained under the same config
-(:func:`gdc_jax.train.train_and_evaluate`), with the paper's choice of output:
+(:func:`gdc_jax.training.train.train_and_evaluate`), with the paper's choice of output:
 
     normal (Eq. 4)                  Φ = 0.5·tanh(·), bounded to [−0.5, 0.5]
     height (Eq. 5, "L1"), Laplacian (Eq. 6, "L2"), gradient (Eq. 7, "L3")
@@ -12,7 +12,7 @@ classical baselines are then evaluated with :mod:`gdc_jax.evaluation`,
 either (``config.ablation.release_test_sets``) on the release's test sets,
 one per part of a combined dataset with the baselines of
 ``config.release.baselines`` tuned on the val split of that part
-(gdc_jax.release.evaluate_methods; reports in eval/<part>/), or with the
+(experiments.recipes.release.evaluate_methods; reports in eval/<part>/), or with the
 baselines of ``config.ablation.baselines`` (tuned once on the validation
 split of the dataset, never on test images) on
 
@@ -45,10 +45,13 @@ from typing import Any, Mapping, Sequence
 import ml_collections
 import numpy as np
 
-from gdc_jax import data
-from gdc_jax import evaluation
-from gdc_jax import io
-from gdc_jax import train
+from gdc_jax.files import datasets
+from gdc_jax.evaluation import comparators
+from gdc_jax.evaluation import reports
+from gdc_jax.evaluation import scoring
+from gdc_jax.evaluation import testsets
+from gdc_jax.files import formats
+from gdc_jax.training import train
 
 LOSSES = ("height", "laplacian", "gradient", "normal")
 # The paper's names for the loss columns of Table 1 and their equations.
@@ -112,10 +115,10 @@ def plot_training_curves(path: str | Path, run_dirs: Mapping[str, Path],
                          labels: Mapping[str, str] | None = None) -> None:
   """Train loss (log scale), val PSNR and val capped-mean normal error against steps.
 
-  Read from each run's metrics.jsonl (gdc_jax.train.MetricWriter). The dashed
+  Read from each run's metrics.jsonl (gdc_jax.training.train.MetricWriter). The dashed
   line in the PSNR panel is the 8-bit input's val PSNR.
   """
-  plt = evaluation.pyplot()
+  plt = reports.pyplot()
   labels = labels or {}
   fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
   input_psnr = None
@@ -123,7 +126,7 @@ def plot_training_curves(path: str | Path, run_dirs: Mapping[str, Path],
     log_path = Path(run_dir) / "metrics.jsonl"
     if not log_path.is_file():
       continue
-    records = io.read_jsonl(log_path)
+    records = formats.read_jsonl(log_path)
     train_rec = [r for r in records if r.get("split") == "train"]
     val_rec = [r for r in records if r.get("split") == "val"]
     label = labels.get(loss, loss)
@@ -143,7 +146,7 @@ def plot_training_curves(path: str | Path, run_dirs: Mapping[str, Path],
     ax.set_title(title, fontsize=10)
   axes[1].legend(fontsize=7)
   fig.tight_layout()
-  io.write_figure(path, fig)
+  formats.write_figure(path, fig)
   plt.close(fig)
 
 
@@ -154,25 +157,25 @@ def method_labels(losses: Sequence[str], bound_all: bool) -> dict[str, str]:
 
 
 def test_sets(config: ml_collections.ConfigDict, dataset_dir: Path
-              ) -> list[tuple[str, str, list[evaluation.TestImage]]]:
+              ) -> list[tuple[str, str, list[datasets.TestImage]]]:
   """[(key, title, images)]: the in-domain split and, if there is one, the out-of-domain folder."""
   ab = config.ablation
   split = ab.test_split
-  if not evaluation.split_exists(dataset_dir, split):
+  if not datasets.split_exists(dataset_dir, split):
     logging.warning("dataset %s has no %r split; testing in-domain on 'val' (which also "
                     "early-stopped training)", dataset_dir, split)
     split = "val"
   crop = int(ab.test_crop) or None
   sets = [("in_domain", f"in-domain: {split} split of {dataset_dir.name}"
            + (f", {crop}² crops centred on the relief" if crop else ""),
-           evaluation.load_split(dataset_dir, split, crop, "center",
+           datasets.load_split(dataset_dir, split, crop, "center",
                                  int(ab.test_max_images) or None))]
   ood = resolve_ood_dir(ab.ood_dir)
   if ood is not None:
     ood_crop = int(ab.ood_crop) or None
     sets.append(("out_of_domain", f"out-of-domain: {ood}"
                  + (f", top-left {ood_crop}² crops" if ood_crop else ""),
-                 evaluation.load_folder(ood, ood_crop, "top-left",
+                 testsets.load_folder(ood, ood_crop, "top-left",
                                         int(ab.ood_max_images) or None)))
   return sets
 
@@ -181,10 +184,10 @@ def _comparison_line(summary: Sequence[Mapping[str, Any]], losses: Sequence[str]
                      labels: Mapping[str, str]) -> str:
   """'Best loss … dB (+x over 8-bit); best baseline … dB' for one test set."""
   by_name = {row["method"]: row for row in summary}
-  base = by_name[evaluation.INPUT_METHOD]
-  best_loss = evaluation.best_method([by_name[k] for k in losses if k in by_name])
-  best_baseline = evaluation.best_method(
-      [row for row in summary if row["method"] not in losses], exclude=[evaluation.INPUT_METHOD])
+  base = by_name[scoring.INPUT_METHOD]
+  best_loss = scoring.best_method([by_name[k] for k in losses if k in by_name])
+  best_baseline = scoring.best_method(
+      [row for row in summary if row["method"] not in losses], exclude=[scoring.INPUT_METHOD])
   parts = []
   for kind, row in (("best loss", best_loss), ("best baseline", best_baseline)):
     if row is not None:
@@ -219,11 +222,11 @@ def report_markdown(config: ml_collections.ConfigDict, training: Mapping[str, Ma
     best = res.get("best") or {}
     rows.append([labels.get(loss, loss), str(res["bounded"]), str(res["step"]),
                  str(res["best_step"]), str(res["stopped_early"]),
-                 evaluation.format_cell(best.get("psnr_db", float("nan")), "psnr_db"),
-                 evaluation.format_cell(best.get("capped_mean_deg", float("nan")),
+                 reports.format_cell(best.get("psnr_db", float("nan")), "psnr_db"),
+                 reports.format_cell(best.get("capped_mean_deg", float("nan")),
                                         "capped_mean_deg"),
                  f"{res['seconds']:.0f}"])
-  lines.append(evaluation.markdown_table(header, rows))
+  lines.append(reports.markdown_table(header, rows))
   lines.append("![training curves](training_curves.png)")
   lines.append("")
   for entry in sets:
@@ -232,7 +235,7 @@ def report_markdown(config: ml_collections.ConfigDict, training: Mapping[str, Ma
     lines.append(f"{entry['images']} images. Averages over images; normal errors of the meshes "
                  "(Eq. 8–9): capped mean counts a face at 90° when its angle is ≥ 10°.")
     lines.append("")
-    lines.append(evaluation.summary_markdown(entry["summary"], labels))
+    lines.append(reports.summary_markdown(entry["summary"], labels))
     lines.append(_comparison_line(entry["summary"], training, labels))
     lines.append("")
     lines.append(f"Per image: [{entry['dir']}/per_image.md]({entry['dir']}/per_image.md). "
@@ -254,7 +257,7 @@ def report_markdown(config: ml_collections.ConfigDict, training: Mapping[str, Ma
   lines.append("")
   lines.append("## The paper, for reference")
   lines.append("")
-  lines.append(evaluation.markdown_table(
+  lines.append(reports.markdown_table(
       ["loss", "PSNR (dB)", "mean normal error (°)"],
       [[LOSS_LABELS[k], f"{PAPER_PSNR_DB[k]:.2f}", f"{PAPER_MEAN_NORMAL_DEG[k]:.3f}"]
        for k in LOSSES]))
@@ -277,12 +280,12 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
   unknown = set(config.losses) - set(LOSSES)
   if unknown:
     raise ValueError(f"unknown loss(es) {sorted(unknown)} in config.losses; use {LOSSES}")
-  dataset_dir = data.require_dataset_dir(config, "experiments.ablate_losses")
+  dataset_dir = datasets.require_dataset_dir(config, "experiments.ablate_losses")
   ab = config.ablation
   training = train_losses(config, workdir, dataset_dir)
   labels = method_labels(config.losses, config.bound_all)
 
-  model_methods = [evaluation.checkpoint_method(loss, res["best_model"], tile=int(ab.tile) or None)
+  model_methods = [comparators.checkpoint_method(loss, res["best_model"], tile=int(ab.tile) or None)
                    for loss, res in training.items()]
   if ab.get("release_test_sets", False):
     sets, csv_rows, tuned = evaluate_release_sets(config, model_methods, dataset_dir, workdir, labels)
@@ -292,9 +295,9 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
 
   plot_training_curves(workdir / "training_curves.png",
                        {loss: Path(res["workdir"]) for loss, res in training.items()}, labels)
-  io.write_csv(workdir / "ablation.csv", csv_rows,
-               ["test_set", "method", "label", "images", *evaluation.METRIC_KEYS])
-  io.write_csv(workdir / "training.csv",
+  formats.write_csv(workdir / "ablation.csv", csv_rows,
+               ["test_set", "method", "label", "images", *scoring.METRIC_KEYS])
+  formats.write_csv(workdir / "training.csv",
                [{"loss": loss, "bounded": res["bounded"], "steps": res["step"],
                  "best_step": res["best_step"], "stopped_early": res["stopped_early"],
                  "seconds": res["seconds"],
@@ -303,11 +306,11 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
                 for loss, res in training.items()])
   seconds = time.perf_counter() - start
   report_text = report_markdown(config, training, sets, labels, tuned, seconds)
-  io.write_text(workdir / "report.md", report_text)
+  formats.write_text(workdir / "report.md", report_text)
   results = {"training": training, "sets": sets, "tuned": tuned, "seconds": seconds,
              "report": str(workdir / "report.md"), "report_text": report_text,
              "dataset_dir": str(dataset_dir)}
-  io.write_json(workdir / "results.json", _jsonable(results))
+  formats.write_json(workdir / "results.json", _jsonable(results))
   return results
 
 
@@ -325,18 +328,18 @@ def _closeups(report) -> list[str]:
 def _evaluate_one_tuning(config, model_methods, dataset_dir: Path, workdir: Path, labels):
   """(sets, csv rows, tuned): baselines tuned once on val; the in-domain and out-of-domain sets."""
   ab = config.ablation
-  val_images = evaluation.load_split(dataset_dir, "val", int(ab.tune_crop) or None, "center",
+  val_images = datasets.load_split(dataset_dir, "val", int(ab.tune_crop) or None, "center",
                                      int(ab.tune_max_images) or None)
-  baseline_methods = evaluation.baseline_methods(
+  baseline_methods = comparators.baseline_methods(
       list(ab.baselines), tune=True, val_images=val_images, metric=ab.tune_metric,
-      cache_path=workdir / evaluation.TUNED_PARAMS_JSON, source=f"{dataset_dir}:val")
-  tuned = io.read_json(workdir / evaluation.TUNED_PARAMS_JSON) if ab.baselines else {}
+      cache_path=workdir / comparators.TUNED_PARAMS_JSON, source=f"{dataset_dir}:val")
+  tuned = formats.read_json(workdir / comparators.TUNED_PARAMS_JSON) if ab.baselines else {}
   tuned = {m.name: tuned[m.name] for m in baseline_methods if m.name in tuned}
   methods = baseline_methods + model_methods
   sets, csv_rows = [], []
   for key, title, images in test_sets(config, dataset_dir):
     out_dir = workdir / f"eval_{key}"
-    report = evaluation.run(images, methods, out_dir, num_closeups=int(ab.closeups),
+    report = reports.run(images, methods, out_dir, num_closeups=int(ab.closeups),
                             closeup_px=int(ab.closeup_px), labels=labels, title=title)
     sets.append({"key": key, "title": title, "dir": out_dir.name, "images": len(images),
                  "summary": report["summary"], "closeups": _closeups(report)})
@@ -348,11 +351,11 @@ def evaluate_release_sets(config, model_methods, dataset_dir: Path, workdir: Pat
   """(sets, csv rows, tuned) on the release's test sets (config.release.test_sets, one per part).
 
   Baselines are tuned on the val split of each set's part and their outputs
-  cached as the release does (gdc_jax.release.evaluate_methods:
+  cached as the release does (experiments.recipes.release.evaluate_methods:
   <workdir>/tuned_<part>.json and baseline_cache/), so a release workdir's
   tunings and outputs can be reused.
   """
-  from gdc_jax import release  # pylint: disable=g-import-not-at-top
+  from experiments.recipes import release  # pylint: disable=g-import-not-at-top
 
   ood = resolve_ood_dir(config.ablation.ood_dir)
   reports, results = release.evaluate_methods(config, model_methods, dataset_dir, workdir,

@@ -19,7 +19,7 @@ Image k of a chunk is ``height[offset : offset + H·W].reshape(H, W)``, so
 images of different sides (256², 512², 1024²) share a chunk; a chunk is
 closed once it holds ``chunk_bytes`` of heights.
 
-:class:`PackedSource` has the interface of :class:`gdc_jax.data.ImageSource`
+:class:`PackedSource` has the interface of :class:`gdc_jax.training.data.ImageSource`
 and gives the same arrays, so ``data.make_patch`` cuts the same patches from
 it. Each access maps only that image's byte ranges (``np.memmap`` with an
 offset) and the map is released when the patch is cut, so a patch reads
@@ -38,8 +38,9 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from gdc_jax import data
-from gdc_jax import io
+from gdc_jax.files import datasets
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
 
 PACKED_DIR = "packed"
 INDEX_JSON = "index.json"
@@ -50,7 +51,7 @@ DEFAULT_CHUNK_BYTES = 128 << 20
 
 def manifest_sha256(dataset_dir: str | os.PathLike) -> str:
   """sha256 (hex) of <dataset_dir>/manifest.json: what a packed form was made from."""
-  return hashlib.sha256((Path(dataset_dir) / data.MANIFEST).read_bytes()).hexdigest()
+  return hashlib.sha256((Path(dataset_dir) / datasets.MANIFEST).read_bytes()).hexdigest()
 
 
 def has_packed(dataset_dir: str | os.PathLike) -> bool:
@@ -90,12 +91,12 @@ class _ChunkWriter:
 
   def add(self, sample_id: str, height: np.ndarray, mask: np.ndarray) -> None:
     if sample_id in self.samples:
-      raise data.DatasetError(f"{self.named_as}: sample {sample_id!r} is packed twice")
+      raise datasets.DatasetError(f"{self.named_as}: sample {sample_id!r} is packed twice")
     if height.ndim != 2 or mask.shape != height.shape:
-      raise data.DatasetError(f"{self.named_as}: sample {sample_id!r}: height {height.shape} and "
+      raise datasets.DatasetError(f"{self.named_as}: sample {sample_id!r}: height {height.shape} and "
                               f"mask {mask.shape} must be the same [H, W]")
     if height.size >= 2**31:
-      raise data.DatasetError(f"{self.named_as}: sample {sample_id!r} has over 2^31 pixels")
+      raise datasets.DatasetError(f"{self.named_as}: sample {sample_id!r} has over 2^31 pixels")
     mask = np.asarray(mask, bool)
     pixels = np.flatnonzero(mask).astype(np.int32)
     h, w = height.shape
@@ -138,14 +139,14 @@ def write_packed(dataset_dir: str | os.PathLike,
   root = Path(dataset_dir).absolute()
   digest = manifest_sha256(root)
   final = root / PACKED_DIR
-  io.remove_stale_temporaries(final)
-  with io.atomic_directory(final) as staging:
+  atomic.remove_stale_temporaries(final)
+  with atomic.atomic_directory(final) as staging:
     writer = _ChunkWriter(staging, chunk_bytes, named_as=final)
     for sample_id, height, mask in images:
       writer.add(sample_id, height, mask)
     writer.flush()
     try:
-      io.write_json(staging / INDEX_JSON, {"format": PACKED_FORMAT, "manifest_sha256": digest,
+      formats.write_json(staging / INDEX_JSON, {"format": PACKED_FORMAT, "manifest_sha256": digest,
                                            "chunks": writer.chunks, "samples": writer.samples})
     except OSError as e:
       raise OSError(e.errno, e.strerror or str(e), str(final / INDEX_JSON)) from e
@@ -154,8 +155,8 @@ def write_packed(dataset_dir: str | os.PathLike,
 
 def pack_dataset(dataset_dir: str | os.PathLike, chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> Path:
   """The packed form of every sample of a dataset's manifest (read with data.read_sample)."""
-  manifest = data.load_manifest(dataset_dir)
-  images = ((s.id, *data.read_sample(s)) for s in manifest.samples)
+  manifest = datasets.load_manifest(dataset_dir)
+  images = ((s.id, *datasets.read_sample(s)) for s in manifest.samples)
   return write_packed(manifest.root, images, chunk_bytes)
 
 
@@ -167,14 +168,14 @@ def read_index(packed_dir: str | os.PathLike) -> dict:
   """The checked index.json of a packed folder (fields: module docstring)."""
   path = Path(packed_dir) / INDEX_JSON
   try:
-    index = io.read_json(path)
-  except io.FormatError as e:
-    raise data.DatasetError(str(e)) from e
+    index = formats.read_json(path)
+  except atomic.FormatError as e:
+    raise datasets.DatasetError(str(e)) from e
   if not isinstance(index, dict) or index.get("format") != PACKED_FORMAT:
-    raise data.DatasetError(f"{path}: field 'format' is not {PACKED_FORMAT!r}")
+    raise datasets.DatasetError(f"{path}: field 'format' is not {PACKED_FORMAT!r}")
   for field, kind in (("manifest_sha256", str), ("chunks", list), ("samples", dict)):
     if not isinstance(index.get(field), kind):
-      raise data.DatasetError(f"{path}: field {field!r} must be a {kind.__name__}")
+      raise datasets.DatasetError(f"{path}: field {field!r} must be a {kind.__name__}")
   return index
 
 
@@ -188,12 +189,12 @@ def _header(path: Path) -> tuple[int, np.dtype, int]:
       shape, fortran, dtype = read(f)
       offset = f.tell()
   except (OSError, ValueError) as e:
-    raise data.DatasetError(f"{path}: not a readable .npy chunk ({e})") from e
+    raise datasets.DatasetError(f"{path}: not a readable .npy chunk ({e})") from e
   if len(shape) != 1 or fortran:
-    raise data.DatasetError(f"{path}: expected a 1-D array, got shape {shape}")
+    raise datasets.DatasetError(f"{path}: expected a 1-D array, got shape {shape}")
   size, need = path.stat().st_size, offset + shape[0] * dtype.itemsize
   if size < need:
-    raise data.DatasetError(f"{path}: truncated ({size} bytes, its header says {need}); pack again")
+    raise datasets.DatasetError(f"{path}: truncated ({size} bytes, its header says {need}); pack again")
   return offset, dtype, shape[0]
 
 
@@ -209,17 +210,17 @@ class PackedSource:
       missing or shorter than its index says.
   """
 
-  def __init__(self, dataset_dir: str | os.PathLike, samples: Sequence[data.Sample]):
+  def __init__(self, dataset_dir: str | os.PathLike, samples: Sequence[datasets.Sample]):
     if not samples:
-      raise data.DatasetError("no samples to read")
+      raise datasets.DatasetError("no samples to read")
     self.dataset_dir = Path(dataset_dir).absolute()
     self.samples = tuple(samples)
     folder = self.dataset_dir / PACKED_DIR
     index_path = folder / INDEX_JSON
     index = read_index(folder)
     if index["manifest_sha256"] != manifest_sha256(self.dataset_dir):
-      raise data.DatasetError(
-          f"{index_path}: packed from another {data.MANIFEST} (stale); pack it again: "
+      raise datasets.DatasetError(
+          f"{index_path}: packed from another {datasets.MANIFEST} (stale); pack it again: "
           f"python -m data_gen.pack {self.dataset_dir}")
     chunks, entries = index["chunks"], index["samples"]
     self._entries = []
@@ -228,7 +229,7 @@ class PackedSource:
       entry = entries.get(sample.id)
       if not (isinstance(entry, list) and len(entry) == 6 and
               all(isinstance(v, int) and v >= 0 for v in entry) and entry[0] < len(chunks)):
-        raise data.DatasetError(f"{index_path}: samples[{sample.id!r}] is missing or malformed "
+        raise datasets.DatasetError(f"{index_path}: samples[{sample.id!r}] is missing or malformed "
                                 f"({entry!r}); pack again: python -m data_gen.pack {self.dataset_dir}")
       self._entries.append(tuple(entry))
       used.add(entry[0])
@@ -238,13 +239,13 @@ class PackedSource:
         path = folder / chunk_file(chunks[k], field)
         offset, dtype, length = _header(path)
         if dtype != FIELDS[field]:
-          raise data.DatasetError(f"{path}: dtype {dtype}, expected {np.dtype(FIELDS[field])}")
+          raise datasets.DatasetError(f"{path}: dtype {dtype}, expected {np.dtype(FIELDS[field])}")
         self._files[k, field] = (path, offset, dtype, length)
     for sample, (k, start, h, w, mask_start, count) in zip(self.samples, self._entries):
       for field, end in (("height", start + h * w), ("mask", start + h * w),
                          ("mask_pixels", mask_start + count)):
         if end > self._files[k, field][3]:
-          raise data.DatasetError(f"{self._files[k, field][0]}: shorter than the index says "
+          raise datasets.DatasetError(f"{self._files[k, field][0]}: shorter than the index says "
                                   f"(sample {sample.id!r} ends at {end}); pack again")
 
   def __len__(self) -> int:

@@ -3,7 +3,7 @@
 Each checkpoint holds two items: 'state' (the train state pytree, restored
 with the shardings of a template) and 'progress' (a JSON object: step,
 best_metrics, final_metrics and the early-stopping state; see
-gdc_jax.train.train_and_evaluate). 'latest' is saved after every validation
+gdc_jax.training.train.train_and_evaluate). 'latest' is saved after every validation
 and is what a rerun resumes from; 'best' at the best validation so far.
 
 A rerun resumes from the newest checkpoint that restores, latest or best: a
@@ -28,7 +28,7 @@ from typing import Any, Iterator
 import jax
 import orbax.checkpoint as ocp
 
-from gdc_jax import checkpoint
+from gdc_jax.restoration import checkpoint
 
 LATEST = "latest"
 BEST = "best"

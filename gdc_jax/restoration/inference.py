@@ -2,7 +2,7 @@
 
     ĥ = h_g + clip(Φ(h_g), −c, c)      c = residual_bound − 1e-3 (0.499 for rounding)
 
-Φ is any architecture of gdc_jax.models (GDCNet or its dilated variant).
+Φ is any architecture of gdc_jax.core.models (GDCNet or its dilated variant).
 
 Tiling. An output pixel depends on the input within ``radius =
 ModelConfig.radius = 3 + 2·Σ_i r_i`` pixels (r_i the dilation of block i;
@@ -47,7 +47,7 @@ fewest that keep the number of network calls (:func:`plan_windows`; a
 single-window image runs alone), the last batch padded by repeating a
 window. So the jitted apply (one per architecture, cached) compiles once per
 window shape and batch size. It is compiled with
-:func:`gdc_jax.compile_options.compiler_options` (XLA's Eigen convolutions on
+:func:`gdc_jax.core.compile_options.compiler_options` (XLA's Eigen convolutions on
 CPU, which are faster here than its YNNPACK default).
 
 Self-ensemble (``ensemble=True``). The residual is averaged over the 8
@@ -80,13 +80,13 @@ steeper than the 8-bit training data).
 Refinement (low bit depths). A b-bit terrace on a 256² relief is 2^(8 − b)
 times as wide as an 8-bit one: at 4 bits wider than the network's receptive
 field, whose output stays flat inside it. `refine_weight` λ > 0 then smooths
-the network's ĥ₀ inside the cell (gdc_jax.baselines.box_refine):
+the network's ĥ₀ inside the cell (gdc_jax.restoration.refine.box_refine):
 ĥ = argmin E_thin-plate(h) + (λ/2)‖h − ĥ₀‖² subject to |h − h_g| ≤ the clip
 below, so consistency holds. λ per depth is tuned on val images per model
 (experiments.tune_refine → <model>/refine.json, gdc_jax.refine_weight).
 
 JPEG. A decoded JPEG's consistency is not a cell around each pixel but a
-cell around each DCT coefficient of each 8×8 block (gdc_jax.jpeg). With the
+cell around each DCT coefficient of each 8×8 block (gdc_jax.core.jpeg). With the
 file's quantization table (`jpeg_table`), ĥ is projected onto it after the
 network: the JPEG model's Φ is bounded by its c = 8 levels, the projection
 then keeps only what re-encodes to the same file.
@@ -104,12 +104,11 @@ import functools
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from gdc_jax import compile_options
-from gdc_jax import models
-from gdc_jax import quantize
+from gdc_jax.core import compile_options
+from gdc_jax.core import models
+from gdc_jax.core import quantize
 
 # Largest window side the network sees, and most windows per call. Measured
 # with width 64, depth 16 on 2 CPU cores (python -m benchmarks.run, medians):
@@ -357,11 +356,11 @@ def restore(gray, params, config, *, tile: int | None = None,
     bits: the bit depth b of gray, whose levels are 0..2^b − 1 with a step
       of 1 (module doc, "Bit depth"); sets the float32 margin of the clip.
     refine_weight: λ > 0 smooths ĥ inside the cell after the network
-      (module doc, "Refinement"; gdc_jax.baselines.box_refine); 0: none.
+      (module doc, "Refinement"; gdc_jax.restoration.refine.box_refine); 0: none.
       Rounding models only (residual bound 0.5).
     jpeg_table: gray is a decoded JPEG with this luma quantization table
       [8, 8]: ĥ is projected onto the maps that encode to the same DCT
-      coefficients (gdc_jax.jpeg.project_coefficients, module doc "JPEG");
+      coefficients (gdc_jax.core.jpeg.project_coefficients, module doc "JPEG");
       None: no projection.
 
   Returns:
@@ -416,14 +415,14 @@ def restore(gray, params, config, *, tile: int | None = None,
     residual = np.where(mask, residual, np.float32(0.0))
   restored = images + residual
   if refine_weight:
-    from gdc_jax import baselines  # pylint: disable=g-import-not-at-top  (scipy, skimage)
+    from gdc_jax.restoration import refine  # pylint: disable=g-import-not-at-top  (scipy, skimage)
     clip = residual_clip(config, bits)
     restored = np.stack([
-        baselines.box_refine(restored[i], images[i], None if mask is None else mask[i],
+        refine.box_refine(restored[i], images[i], None if mask is None else mask[i],
                              weight=float(refine_weight), half_width_gray=clip)
         for i in range(n)])
   if jpeg_table is not None:
-    from gdc_jax import jpeg  # pylint: disable=g-import-not-at-top  (Pillow, scipy)
+    from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (Pillow, scipy)
     if bits != 8:
       raise ValueError(f"a JPEG is 8-bit; bits={bits} does not apply to it")
     restored = np.stack([jpeg.project_coefficients(restored[i], images[i], jpeg_table)

@@ -169,7 +169,7 @@ def face_area_normals(vertices, faces) -> np.ndarray:
 
   ‖n‖ = 2·area of the triangle; the direction follows the winding (counter-
   clockwise seen from the tip of n). Vertex normals average these, so large
-  faces weigh more (gdc_jax.relief).
+  faces weigh more (gdc_jax.surfaces.relief).
   """
   vertices = np.asarray(vertices, np.float64)
   tri = vertices[np.asarray(faces)]

@@ -6,7 +6,7 @@ straight above (orthographic view v = (0, 0, 1)) under one distant light:
     I = ambient + diffuse · max(0, n·l) + specular · max(0, n·b)^shininess
     b = (l + v) / ‖l + v‖                               (Blinn half vector)
 
-with n the unit normal of :func:`gdc_jax.geometry.normals` (Eq. 3, forward
+with n the unit normal of :func:`gdc_jax.core.geometry.normals` (Eq. 3, forward
 differences). Frame as in geometry: x along columns, y along rows (down the
 image), z up. The light direction is given by its azimuth (degrees from +x
 towards −y, i.e. counter-clockwise on screen; 135° = from the upper left)
@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gdc_jax import geometry
+from gdc_jax.core import geometry
 
 DEFAULT_AZIMUTH_DEG = 135.0
 DEFAULT_ELEVATION_DEG = 25.0

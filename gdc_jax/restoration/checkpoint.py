@@ -1,7 +1,7 @@
 """Saving and loading trained models for inference (params + architecture).
 
 A *model directory* holds
-  * ``model.json``  the :class:`gdc_jax.models.ModelConfig` fields plus
+  * ``model.json``  the :class:`gdc_jax.core.models.ModelConfig` fields plus
     free-form metadata (loss, steps, metrics), and
   * ``params/``     the Flax params pytree, written by orbax's
     ``StandardCheckpointer``.
@@ -10,7 +10,7 @@ best model to ``<workdir>/best_model``; :func:`load_model` accepts either a
 model directory or a workdir that has one.
 
 Training state (optimizer, rng, data position) is checkpointed separately by
-``gdc_jax.train`` with an orbax ``CheckpointManager``.
+``gdc_jax.training.train`` with an orbax ``CheckpointManager``.
 """
 
 from __future__ import annotations
@@ -26,8 +26,9 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-from gdc_jax import io
-from gdc_jax import models
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+from gdc_jax.core import models
 
 MODEL_JSON = "model.json"
 PARAMS_DIR = "params"
@@ -48,14 +49,14 @@ def save_model(path: str | os.PathLike, params, model_config: models.ModelConfig
   path = Path(path).absolute()
   if not path.parent.is_dir():
     raise CheckpointError(f"{path}: folder {path.parent} does not exist")
-  with io.atomic_directory(path) as staging:
+  with atomic.atomic_directory(path) as staging:
     try:
       checkpointer = ocp.StandardCheckpointer(multiprocessing_options=_this_process_only())
       try:
         checkpointer.save(staging / PARAMS_DIR, jax.device_get(params))
       finally:  # close() waits for orbax's writer threads, also when interrupted, so they
         checkpointer.close()  # are done before atomic_directory removes a failed staging folder
-      io.write_json(staging / MODEL_JSON, {"model": model_config.to_dict(),
+      formats.write_json(staging / MODEL_JSON, {"model": model_config.to_dict(),
                                            "metadata": metadata or {}})
     except Exception as e:  # pylint: disable=broad-except  (orbax raises many kinds)
       raise _write_failed(path, e) from e
@@ -114,8 +115,8 @@ def load_model_config(path: str | os.PathLike) -> tuple[models.ModelConfig, dict
   model_dir = resolve_model_dir(path)
   json_path = model_dir / MODEL_JSON
   try:
-    record = io.read_json(json_path)
-  except io.FormatError as e:
+    record = formats.read_json(json_path)
+  except atomic.FormatError as e:
     raise CheckpointError(str(e)) from e
   if not isinstance(record, dict) or not isinstance(record.get("model"), dict):
     raise CheckpointError(f"{json_path}: malformed model record (no \"model\" object)")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import jax.numpy as jnp
 
-from gdc_jax import geometry
+from gdc_jax.core import geometry
 
 PEAK_GRAY = 255.0
 BAD_ANGLE_DEG = 10.0

@@ -10,7 +10,7 @@ maps that encode to the same DCT coefficients (the JPEG analogue of the
 clip: "JPEG consistency" below, :func:`project_coefficients`).
 
 Training draws q ~ U{quality_min..quality_max} per patch and encodes the
-quantized patch on the fly (gdc_jax.data.make_patch, config.jpeg_quality_*).
+quantized patch on the fly (gdc_jax.training.data.make_patch, config.jpeg_quality_*).
 """
 
 from __future__ import annotations
@@ -197,7 +197,7 @@ def project_coefficients(estimate: np.ndarray, decoded: np.ndarray,
 
 
 def project_coefficients_jax(estimate, decoded, tables):
-  """:func:`project_coefficients` in JAX, batched and differentiable (training, gdc_jax.train).
+  """:func:`project_coefficients` in JAX, batched and differentiable (training, gdc_jax.training.train).
 
   estimate, decoded: [B, H, W, 1] float32; tables: [B, 8, 8]. The gradient
   passes where a coefficient is inside its cell and is 0 where it is clipped.

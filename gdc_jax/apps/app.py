@@ -5,14 +5,14 @@
 Drop a picture (8/16-bit PNG, TIFF, JPEG, GIF, BMP); the page says what it
 found (size, bit depth, JPEG or not), restores it with gdc_jax.restore and
 shows the lit 8-bit input beside the lit restored surface (a before/after
-slider, lit by gdc_jax.shading.shade), a zoomed crop where the terraces
+slider, lit by gdc_jax.surfaces.shading.shade), a zoomed crop where the terraces
 show most, and downloads: float EXR and TIFF (fractions 0..1 of full scale,
 recorded, as `gdc restore` writes them), 16-bit PNG, and a simplified STL
-relief (gdc_jax.relief).
+relief (gdc_jax.surfaces.relief).
 
 Built with Gradio, an optional extra (`pip install 'gdc_jax[app]'`):
 nothing imports gradio but the functions here that build or serve the page,
-so `import gdc_jax.app` and the core install stay without it.
+so `import gdc_jax.apps.app` and the core install stay without it.
 
 What the server promises:
   * it binds 127.0.0.1 unless a host is given; no share link, no analytics;
@@ -42,7 +42,9 @@ import numpy as np
 
 import gdc_jax
 from gdc_jax import errors
-from gdc_jax import io
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+from gdc_jax.files import input_policy
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 7860
@@ -65,7 +67,7 @@ class Upload(NamedTuple):
   """An uploaded picture read by the input policy (io.read_gray_input), first frame only."""
 
   name: str  # the file name as uploaded, for messages
-  gray: io.GrayInput  # levels, mask, bits, jpeg, ... (see io.GrayInput)
+  gray: input_policy.GrayInput  # levels, mask, bits, jpeg, ... (see io.GrayInput)
   format: str  # as decoded: 'PNG', 'JPEG', ...
   warnings: tuple[str, ...]
 
@@ -89,12 +91,12 @@ def read_upload(path: str | os.PathLike, *, bits: int | None = None,
   path = Path(path)
   notes: list[str] = []
   try:
-    header = io.image_header(path)
+    header = formats.image_header(path)
     if header.frames > 1:
-      raise io.InputError(f"{path}: has {header.frames} frames; the page takes one picture "
+      raise input_policy.InputError(f"{path}: has {header.frames} frames; the page takes one picture "
                           "(restore animations with `gdc restore`)")
-    gray = io.read_gray_input(path, max_pixels=max_pixels, bits=bits, warn=notes.append)[0]
-  except io.FormatError as e:
+    gray = input_policy.read_gray_input(path, max_pixels=max_pixels, bits=bits, warn=notes.append)[0]
+  except atomic.FormatError as e:
     raise type(e)(_named(str(e), path)) from e
   return Upload(path.name, gray, header.format, tuple(_named(n, path) for n in notes))
 
@@ -151,8 +153,8 @@ def restore_upload(upload: Upload, *, model: str = "auto", ensemble: bool = Fals
 
 def lit(height_gray, mask=None, *, exaggeration: float = 1.0, azimuth_deg: float | None = None,
         elevation_deg: float | None = None) -> np.ndarray:
-  """uint8 [H, W] lit rendering of heights (gdc_jax.shading.shade, display gamma)."""
-  from gdc_jax import shading  # pylint: disable=g-import-not-at-top  (imports jax)
+  """uint8 [H, W] lit rendering of heights (gdc_jax.surfaces.shading.shade, display gamma)."""
+  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (imports jax)
 
   light = {}
   if azimuth_deg is not None:
@@ -180,7 +182,7 @@ def terrace_window(before: np.ndarray, after: np.ndarray, side: int) -> tuple[in
 def zoomed_crop(before: np.ndarray, after: np.ndarray, side: int = CROP_SIDE,
                 display: int = CROP_DISPLAY) -> np.ndarray:
   """uint8 [k·s, 2·k·s + gap]: the terrace window of both renderings, enlarged k× (nearest)."""
-  from gdc_jax import shading  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top
 
   row, col, s = terrace_window(before, after, side)
   k = max(1, display // s)
@@ -198,17 +200,17 @@ def write_heights(folder: Path, stem: str, restored: np.ndarray) -> dict[str, Pa
   paths = {"exr": folder / f"{stem}_restored.exr", "png": folder / f"{stem}_restored_16bit.png",
            "tif": folder / f"{stem}_restored.tif"}
   for path in paths.values():  # a 16-bit PNG is gray·257 whatever the units
-    io.write_height(path, restored, units="fraction")
+    formats.write_height(path, restored, units="fraction")
   return paths
 
 
 def write_stl(path: Path, restored: np.ndarray, *, z_scale: float = 1.0, base: float = 10.0,
               max_error: float | None = None) -> Path:
-  """A closed, simplified relief solid of the heights (gdc_jax.relief) as STL.
+  """A closed, simplified relief solid of the heights (gdc_jax.surfaces.relief) as STL.
 
   max_error: mesh z units (gray levels × z_scale); None: gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS × z_scale.
   """
-  from gdc_jax import relief  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top
 
   if max_error is None:
     max_error = gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS * z_scale
@@ -218,7 +220,7 @@ def write_stl(path: Path, restored: np.ndarray, *, z_scale: float = 1.0, base: f
                      f"(z = {base + z_scale * lowest:g}); raise the base")
   vertices, faces = relief.relief_solid(restored, z_scale=z_scale, base=base,
                                         max_error=max_error)
-  io.write_mesh(path, vertices, faces)
+  formats.write_mesh(path, vertices, faces)
   return path
 
 
@@ -244,10 +246,10 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
   exaggeration re-light without restoring; the mesh settings remake the STL.
   """
   import gradio as gr  # pylint: disable=g-import-not-at-top  (the app extra)
-  from gdc_jax import shading  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top
 
   root = Path(root)
-  formats = ", ".join(e.lstrip(".").upper() for e in io.INPUT_EXTENSIONS)
+  formats = ", ".join(e.lstrip(".").upper() for e in input_policy.INPUT_EXTENSIONS)
 
   def on_restore(path, model, bits, ensemble, azimuth, elevation, exaggeration, state,
                  progress=gr.Progress(track_tqdm=True)):
@@ -321,7 +323,7 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
     state = gr.State(None)
     with gr.Row():
       with gr.Column(scale=1, min_width=300):
-        upload = gr.File(label="Height map", file_types=list(io.INPUT_EXTENSIONS),
+        upload = gr.File(label="Height map", file_types=list(input_policy.INPUT_EXTENSIONS),
                          type="filepath", elem_id=ELEM["upload"])
         info = gr.Markdown(elem_id=ELEM["info"])
         status = gr.Markdown(elem_id=ELEM["status"])
@@ -488,20 +490,20 @@ def main(args: argparse.Namespace) -> int:
   try:
     import gradio  # noqa: F401  pylint: disable=g-import-not-at-top,unused-import
   except ImportError as e:
-    raise io.FormatError("gdc app: the web page needs the app extra: "
+    raise atomic.FormatError("gdc app: the web page needs the app extra: "
                          "pip install 'gdc_jax[app]'") from e
   if not 0 < args.port < 65536:
-    raise io.FormatError(f"gdc app: --port {args.port} is not a port (1..65535)")
+    raise atomic.FormatError(f"gdc app: --port {args.port} is not a port (1..65535)")
   if not args.max_upload_mb > 0 or not args.max_pixels > 0:
-    raise io.FormatError("gdc app: --max-upload-mb and --max-pixels must be > 0")
+    raise atomic.FormatError("gdc app: --max-upload-mb and --max-pixels must be > 0")
   serve(args.host, args.port, max_upload_mb=args.max_upload_mb, max_pixels=args.max_pixels,
         warm_up=args.warm_up)
   return 0
 
 
-if __name__ == "__main__":  # python -m gdc_jax.app [flags]: `gdc app` without the gdc command
+if __name__ == "__main__":  # python -m gdc_jax.apps.app [flags]: `gdc app` without the gdc command
   _parser = argparse.ArgumentParser(prog="gdc app", description="A local web page to restore "
-                                    "height maps (gdc_jax.app).")
+                                    "height maps (gdc_jax.apps.app).")
   add_arguments(_parser)
   _args = _parser.parse_args()
   sys.exit(errors.handle(lambda: main(_args), "gdc app"))

@@ -1,0 +1,184 @@
+"""Evaluation of restored height maps on a test set: tables, histograms, lit close-ups. (split from evaluation.py; TODO docstring)."""
+
+from __future__ import annotations
+import dataclasses
+import functools
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+import numpy as np
+import gdc_jax
+from gdc_jax.evaluation import baselines
+from gdc_jax.files import formats
+from gdc_jax.files import datasets
+
+TUNED_PARAMS_JSON = "tuned_params.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+  """A restoration method: restore(h_g [H, W], mask [H, W] bool) -> ĥ float32 [H, W].
+
+  Deeper test images (:func:`degrade`, bits b ≠ 8) call restore(h_g, mask,
+  bits=b) with h_g in b-bit levels, and ĥ is expected in the same levels.
+
+  jitted: the method compiles per input shape, so :func:`evaluate` runs it
+  once on the first image before timing. info: what it is (params, path),
+  for the report.
+  """
+
+  name: str
+  restore: datasets.RestoreFn
+  jitted: bool = False
+  info: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+  cache_dir: str | None = None  # keep each ĥ (and its seconds) here: see :func:`_restore_timed`
+
+
+def parse_named_path(spec: str) -> tuple[str, str]:
+  """'name=path' → (name, path); a bare path is named by its last component."""
+  if "=" in spec:
+    name, path = spec.split("=", 1)
+    if not name or not path:
+      raise ValueError(f"checkpoint {spec!r}: expected name=path")
+    return name, path
+  return Path(spec.rstrip("/")).name, spec
+
+
+def checkpoint_method(name: str, path: str | os.PathLike, tile: int | None = None,
+                      batch_size: int | None = None, ensemble: bool = False,
+                      refine: bool = False, jpeg_projection: bool = True) -> Method:
+  """A trained GDCNet (model dir or training workdir) as a method: ĥ = h_g + Φ(h_g), tiled.
+
+  ensemble: Φ averaged over the 8 flips and rotations (inference.restore).
+  refine: then the cell refinement at the weight of the model's table for
+  the image's bits (gdc_jax.refine_weight; none where it has no entry).
+  jpeg_projection: on a JPEG condition, project onto the quantization table
+  of its quality (gdc_jax.core.jpeg.quantization_table), as `gdc restore` does
+  with the file's table.
+  """
+  from gdc_jax.restoration import checkpoint  # pylint: disable=g-import-not-at-top
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
+
+  params, config, metadata = checkpoint.load_model(path)
+  kwargs = {"ensemble": True} if ensemble else {}
+  if tile:
+    kwargs["tile"] = int(tile)
+  if batch_size:
+    kwargs["batch_size"] = int(batch_size)
+
+  refine_weight = functools.cache(lambda bits: gdc_jax.refine_weight(path, bits))  # read once
+
+  def restore(gray, mask, bits=8, jpeg_quality=0):
+    weight = refine_weight(bits) if refine else 0.0
+    table = None
+    if jpeg_quality and jpeg_projection:
+      from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (Pillow)
+      table = jpeg.quantization_table(jpeg_quality)
+    return np.asarray(inference.restore(gray, params, config, mask=mask, bits=bits,
+                                        refine_weight=weight, jpeg_table=table, **kwargs),
+                      np.float32)
+
+  info = {"checkpoint": str(path), "width": config.width, "depth": config.depth,
+          "architecture": config.architecture, "bounded": config.bounded, "ensemble": ensemble,
+          "refine": refine, "jpeg_projection": jpeg_projection,
+          **{k: v for k, v in metadata.items() if k == "loss"}}
+  return Method(name=name, restore=restore, jitted=True, info=info)
+
+
+def baseline_method(name: str, params: Mapping[str, Any] | None = None) -> Method:
+  """A registered baseline with fixed parameters (tuned ones, see :func:`tune_baselines`)."""
+  baseline = baselines.get_baseline(name)
+  params = dict(params or {})
+
+  def restore(gray, mask, bits=8, jpeg_quality=0):  # pylint: disable=unused-argument
+    return baselines.run_baseline(name, gray, mask, **params)  # levels of any step, any input
+
+  jitted = baseline.fn in (baselines.box_smoother, baselines.box_tv)
+  return Method(name=name, restore=restore, jitted=jitted, info={"params": params})
+
+
+def _tuning_source(images: Sequence[datasets.TestImage], source: str) -> dict[str, Any]:
+  """What a tuning was done on (cache key): source description, image names and shapes."""
+  return {"source": source, "images": [im.name for im in images],
+          "shapes": [list(im.truth.shape) for im in images]}
+
+
+def tune_baselines(names: Sequence[str], val_images: Sequence[datasets.TestImage], metric: str = "psnr",
+                   cache_path: str | os.PathLike | None = None, source: str = "",
+                   grids: Mapping[str, Mapping[str, Sequence[Any]]] | None = None
+                   ) -> dict[str, dict[str, Any]]:
+  """Tuned parameters per baseline, by :func:`gdc_jax.evaluation.baselines.tune` on VALIDATION images.
+
+  Args:
+    names: registered baselines.
+    val_images: validation images (a dataset's val split; never the test set).
+    metric: the tuning metric, a key of baselines.METRICS ('psnr', 'normal', ...).
+    cache_path: JSON file of earlier tunings; an entry is reused when its
+      metric and validation images (names, shapes, source) are the same, and
+      new tunings are written back.
+    source: a description of the validation set (dataset dir and split).
+    grids: per baseline, a grid to search instead of its registry grid (e.g.
+      baselines.JPEG_GRIDS for JPEG'd inputs, whose errors exceed a level).
+
+  Returns:
+    name -> {"params": dict, "metric": str, "val_score": float, "tuned_on": dict,
+             "grid_size": int}.
+  """
+  cache = {}
+  if cache_path is not None and Path(cache_path).is_file():
+    cache = formats.read_json(cache_path)
+  pairs = [(im.gray, im.truth, im.mask) for im in val_images]
+  grids = dict(grids or {})
+  out = {}
+  for name in names:
+    baseline = baselines.get_baseline(name)
+    grid = grids.get(name)
+    tuned_on = dict(_tuning_source(val_images, source),
+                    **({"grid": {k: list(v) for k, v in grid.items()}} if grid else {}))
+    entry = cache.get(name)
+    if entry and entry.get("metric") == metric and entry.get("tuned_on") == tuned_on:
+      out[name] = entry
+      continue
+    if not baseline.grid:
+      out[name] = {"params": dict(baseline.defaults), "metric": metric, "val_score": None,
+                   "tuned_on": tuned_on, "grid_size": 1}
+      continue
+    if not pairs:
+      raise ValueError(f"baseline {name!r} needs validation images to be tuned")
+    start = time.perf_counter()
+    best, table = baselines.tune(name, pairs, metric, grid=grid)
+    score = next(row["score"] for row in table if row["params"] == best)
+    logging.info("tuned %s on %d val images in %.1f s: %s (%s %.4g)", name, len(pairs),
+                 time.perf_counter() - start, best, metric, score)
+    out[name] = {"params": best, "metric": metric, "val_score": float(score),
+                 "tuned_on": tuned_on, "grid_size": len(table)}
+  if cache_path is not None:
+    formats.write_json(cache_path, {**cache, **out})
+  return out
+
+
+def baseline_methods(names: Sequence[str], *, tune: bool = True,
+                     val_images: Sequence[datasets.TestImage] = (), metric: str = "psnr",
+                     cache_path: str | os.PathLike | None = None,
+                     source: str = "",
+                     grids: Mapping[str, Mapping[str, Sequence[Any]]] | None = None
+                     ) -> list[Method]:
+  """Baseline methods with parameters tuned on validation images (or registry defaults).
+
+  grids: per baseline, a grid to search instead of its own (tune_baselines).
+
+  Baselines that cannot run here (BM3D without its package) are skipped with
+  a warning.
+  """
+  runnable = []
+  for name in names:
+    if baselines.get_baseline(name).available():
+      runnable.append(name)
+    else:
+      logging.warning("baseline %s is not available here; skipped", name)
+  if tune:
+    tuned = tune_baselines(runnable, val_images, metric, cache_path, source, grids)
+    return [baseline_method(n, tuned[n]["params"]) for n in runnable]
+  return [baseline_method(n, baselines.get_baseline(n).defaults) for n in runnable]

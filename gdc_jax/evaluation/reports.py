@@ -1,0 +1,207 @@
+"""Evaluation of restored height maps on a test set: tables, histograms, lit close-ups. (split from evaluation.py; TODO docstring)."""
+
+from __future__ import annotations
+import math
+import os
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+import numpy as np
+from gdc_jax.files import formats
+from gdc_jax.surfaces import shading
+from gdc_jax.evaluation import comparators
+from gdc_jax.evaluation import scoring
+from gdc_jax.files import datasets
+
+CLOSEUP_COLUMNS = 5  # panels per row of a close-up figure
+
+
+# ----------------------------------------------------------------------------
+# Tables
+
+
+def format_cell(value: float, key: str) -> str:
+  """A table cell: 2 decimals (3 significant digits for seconds, 1 decimal for max angles)."""
+  if value is None or (isinstance(value, float) and math.isnan(value)):
+    return "–"
+  if math.isinf(value):
+    return "inf"
+  if key == "seconds":
+    return f"{value:.4f}"
+  return f"{value:.1f}" if key == "max_deg" else f"{value:.2f}"
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+  """A GitHub Markdown table from a header and rows of cell strings."""
+  lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+  lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+  return "\n".join(lines) + "\n"
+
+
+def summary_markdown(summary: Sequence[Mapping[str, Any]],
+                     labels: Mapping[str, str] | None = None) -> str:
+  """Average table: rows = methods, columns PSNR / capped mean / mean / max / bad % / s."""
+  labels = labels or {}
+  header = ["method"] + [scoring.METRIC_TITLES[k] for k in scoring.METRIC_KEYS]
+  rows = [[labels.get(r["method"], r["method"])] + [format_cell(r[k], k) for k in scoring.METRIC_KEYS]
+          for r in summary]
+  return markdown_table(header, rows)
+
+
+def per_image_markdown(evaluation: scoring.Evaluation, labels: Mapping[str, str] | None = None) -> str:
+  """The paper's Tables 1–2 layout: rows = images, columns = methods.
+
+  Table 1: PSNR (dB), with an average PSNR and an average time row.
+  Table 2: max / capped-mean normal error (degrees).
+  """
+  labels = labels or {}
+  cell = {(r["image"], r["method"]): r for r in evaluation.rows}
+  header = ["image"] + [labels.get(m, m) for m in evaluation.methods]
+  means = {m: {k: np.mean([cell[(i, m)][k] for i in evaluation.images]) for k in scoring.METRIC_KEYS}
+           for m in evaluation.methods}
+  psnr_rows = [[i] + [format_cell(cell[(i, m)]["psnr_db"], "psnr_db") for m in evaluation.methods]
+               for i in evaluation.images]
+  psnr_rows.append(["**Avg PSNR**"] + [format_cell(means[m]["psnr_db"], "psnr_db")
+                                       for m in evaluation.methods])
+  psnr_rows.append(["**Avg time (s)**"] + [format_cell(means[m]["seconds"], "seconds")
+                                           for m in evaluation.methods])
+  normal_rows = [[i] + [f"{cell[(i, m)]['max_deg']:.0f}/{cell[(i, m)]['capped_mean_deg']:.1f}"
+                        for m in evaluation.methods] for i in evaluation.images]
+  normal_rows.append(["**Avg**"] + [f"{means[m]['max_deg']:.0f}/{means[m]['capped_mean_deg']:.1f}"
+                                    for m in evaluation.methods])
+  return ("PSNR of each method (dB; Table 1 layout)\n\n" + markdown_table(header, psnr_rows)
+          + "\nNormal errors of each method, maximum/capped mean (degrees; Table 2 layout)\n\n"
+          + markdown_table(header, normal_rows))
+
+
+# ----------------------------------------------------------------------------
+# Figures
+
+
+def pyplot():
+  import matplotlib  # pylint: disable=g-import-not-at-top
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  return plt
+
+
+def plot_psnr_histogram(path: str | os.PathLike, evaluation: scoring.Evaluation,
+                        labels: Mapping[str, str] | None = None, title: str = "") -> None:
+  """The paper's Fig. 7: PSNR of each method on each test image (grouped bars),
+  above the distribution of per-image PSNR per method (step histograms)."""
+  plt = pyplot()
+  labels = labels or {}
+  cell = {(r["image"], r["method"]): r["psnr_db"] for r in evaluation.rows}
+  n_img, n_met = len(evaluation.images), len(evaluation.methods)
+  values = np.array([[cell[(i, m)] for i in evaluation.images] for m in evaluation.methods])
+  finite = values[np.isfinite(values)]
+  lo = float(finite.min()) - 1.0 if finite.size else 0.0
+  hi = float(finite.max()) + 1.0 if finite.size else 1.0
+  width_in = max(6.0, 0.25 * n_img * max(n_met, 2))
+  fig, (ax_bar, ax_hist) = plt.subplots(2, 1, figsize=(width_in, 7))
+  bar_w = 0.8 / n_met
+  x = np.arange(n_img)
+  for k, name in enumerate(evaluation.methods):
+    ax_bar.bar(x + (k - (n_met - 1) / 2) * bar_w, np.minimum(values[k], hi) - lo, bar_w,
+               bottom=lo, label=labels.get(name, name))
+    ax_hist.hist(np.clip(values[k], lo, hi), bins=max(5, min(20, n_img)), range=(lo, hi),
+                 histtype="step", linewidth=1.5, label=labels.get(name, name))
+  ax_bar.set_xticks(x)
+  ax_bar.set_xticklabels([str(k + 1) for k in range(n_img)])
+  ax_bar.set_xlabel("test image")
+  ax_bar.set_ylabel("PSNR (dB)")
+  ax_bar.set_ylim(lo, hi)
+  ax_bar.set_title(title or "PSNR over the test set of each method")
+  ax_hist.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+  ax_hist.set_xlabel("PSNR (dB)")
+  ax_hist.set_ylabel("images")
+  fig.tight_layout()
+  formats.write_figure(path, fig)
+  plt.close(fig)
+
+
+def render_closeup(path: str | os.PathLike, closeup: Mapping[str, Any], image_name: str,
+                   labels: Mapping[str, str] | None = None, row_metrics=None) -> None:
+  """Lit renderings (gdc_jax.surfaces.shading) of one close-up: truth, then each method."""
+  plt = pyplot()
+  labels = labels or {}
+  panels = [("truth", closeup["truth"])] + list(closeup["methods"].items())
+  ncols = min(len(panels), CLOSEUP_COLUMNS)
+  nrows = -(-len(panels) // ncols)
+  fig, axes = plt.subplots(nrows, ncols, figsize=(2.6 * ncols, 3.2 * nrows), squeeze=False)
+  for ax in axes.flat[len(panels):]:
+    ax.set_axis_off()
+  for ax, (name, height) in zip(axes.flat, panels):
+    lit = shading.to_uint8(shading.shade(height, mask=closeup["mask"]))
+    ax.imshow(lit, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+    title = labels.get(name, name)
+    if row_metrics and name in row_metrics:
+      row = row_metrics[name]
+      title += f"\n{row['psnr_db']:.2f} dB, {row['capped_mean_deg']:.1f}°"
+    ax.set_title(title, fontsize=8)
+    ax.set_axis_off()
+  top, left = closeup["origin"]
+  side = closeup["truth"].shape[0]
+  fig.suptitle(f"{image_name}: close-up {side}×{closeup['truth'].shape[1]} px at (row {top}, "
+               f"col {left}), lit at {shading.DEFAULT_ELEVATION_DEG:.0f}° elevation; "
+               "PSNR / capped-mean error of the whole image", fontsize=9)
+  fig.tight_layout()
+  formats.write_figure(path, fig)
+  plt.close(fig)
+
+
+
+# ----------------------------------------------------------------------------
+# Report
+
+
+def write_report(evaluation: scoring.Evaluation, out_dir: str | os.PathLike,
+                 labels: Mapping[str, str] | None = None, title: str = "",
+                 methods_info: Mapping[str, Any] | None = None) -> dict[str, Any]:
+  """Writes the tables and figures of one evaluation under `out_dir`.
+
+  Files: summary.md / summary.csv (averages), per_image.md (Tables 1–2
+  layout) / per_image.csv (one row per image and method), psnr_histogram.png
+  (Fig. 7), closeups/<image>.png (lit renderings), methods.json.
+
+  Returns {"summary": rows, "files": [paths]}.
+  """
+  out_dir = Path(out_dir)
+  out_dir.mkdir(parents=True, exist_ok=True)
+  summary = scoring.summarize(evaluation)
+  files = []
+
+  def put(name, writer, *args, **kwargs):
+    path = out_dir / name
+    writer(path, *args, **kwargs)
+    files.append(path)
+
+  put("summary.csv", formats.write_csv, summary, ["method", "images", *scoring.METRIC_KEYS])
+  put("per_image.csv", formats.write_csv, evaluation.rows, ["image", "method", *scoring.METRIC_KEYS])
+  heading = f"# {title}\n\n" if title else ""
+  put("summary.md", formats.write_text,
+      heading + f"Averages over {len(evaluation.images)} test images.\n\n"
+      + summary_markdown(summary, labels))
+  put("per_image.md", formats.write_text, heading + per_image_markdown(evaluation, labels))
+  put("psnr_histogram.png", plot_psnr_histogram, evaluation, labels=labels, title=title)
+  if methods_info is not None:
+    put("methods.json", formats.write_json, dict(methods_info))
+  cell = {(r["image"], r["method"]): r for r in evaluation.rows}
+  if evaluation.closeups:
+    (out_dir / "closeups").mkdir(exist_ok=True)
+  for image_name, closeup in evaluation.closeups.items():
+    row_metrics = {m: cell[(image_name, m)] for m in evaluation.methods}
+    put(f"closeups/{scoring.safe_name(image_name)}.png", render_closeup, closeup, image_name,
+        labels=labels, row_metrics=row_metrics)
+  return {"summary": summary, "files": files}
+
+
+def run(images: Sequence[datasets.TestImage], methods: Sequence[comparators.Method], out_dir: str | os.PathLike,
+        num_closeups: int = 4, closeup_px: int = 96, labels: Mapping[str, str] | None = None,
+        title: str = "", progress: bool = False) -> dict[str, Any]:
+  """:func:`evaluate` then :func:`write_report`; returns the report dict plus 'evaluation'."""
+  evaluation = scoring.evaluate(images, methods, num_closeups=num_closeups, closeup_px=closeup_px,
+                        progress=progress)
+  info = {m.name: dict(m.info) for m in methods}
+  report = write_report(evaluation, out_dir, labels=labels, title=title, methods_info=info)
+  report["evaluation"] = evaluation
+  return report

@@ -1,0 +1,585 @@
+"""File formats, read and written in one place. (split from io.py; TODO docstring)."""
+
+from __future__ import annotations
+import contextlib
+import errno
+import json
+import os
+import shutil
+import threading
+from pathlib import Path
+from typing import Any, Iterator, NamedTuple
+import numpy as np
+from gdc_jax.files import atomic
+
+HEIGHT_EXTENSIONS = (".exr", ".tif", ".tiff", ".npy", ".png")
+# Units of float height files (module docstring), recorded under these keys in EXR and TIFF.
+HEIGHT_UNITS = ("fraction", "levels")
+UNITS_KEY, FULL_SCALE_KEY = "gdc_units", "gdc_full_scale"
+FULL_SCALE_GRAY = 255.0  # gray levels at fraction 1.0 (8-bit 255; 16-bit 65535 = 255·257)
+MESH_EXTENSIONS = (".stl", ".ply", ".obj", ".off")
+
+# 8-bit data in 16 bits: v = g·257 = g·65535/255, so level 255 is 65535 (16-bit PNG heights).
+LEVELS_PER_16BIT = 257
+
+
+# ----------------------------------------------------------------------------
+# OpenEXR
+
+
+def write_exr(path: str | os.PathLike, image: np.ndarray, channel: str = "Y",
+              attributes: dict[str, str | float] | None = None) -> None:
+  """Writes a float32 [H, W] array (or [H, W, C] with channels R, G, B[, A]).
+
+  attributes: extra header attributes (strings or floats), e.g. the units.
+  """
+  import OpenEXR  # pylint: disable=g-import-not-at-top
+
+  image = np.ascontiguousarray(image, dtype=np.float32)
+  if image.ndim == 2:
+    channels = {channel: image}
+  elif image.ndim == 3 and image.shape[-1] in (3, 4):
+    names = "RGBA"[: image.shape[-1]]
+    channels = {n: np.ascontiguousarray(image[..., i]) for i, n in enumerate(names)}
+  else:
+    raise atomic.FormatError(f"{path}: cannot write array of shape {image.shape} as EXR")
+  header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+            **(attributes or {})}
+  with atomic.atomic_output(path) as tmp:
+    try:
+      OpenEXR.File(header, channels).write(str(tmp))
+    except RuntimeError as e:  # OpenEXR's own text names the temporary, not `path`
+      raise _write_error(path, e, image.nbytes) from e
+
+
+def _write_error(path: str | os.PathLike, error: Exception, nbytes: int) -> OSError:
+  """An OSError naming the file a library failed to write: ENOSPC when its disk is full."""
+  free = shutil.disk_usage(Path(path).absolute().parent).free
+  if free < nbytes:
+    return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+  return OSError(errno.EIO, f"could not write ({error})", str(path))
+
+
+def read_exr(path: str | os.PathLike) -> np.ndarray:
+  """Reads an EXR file: [H, W] for one channel, else [H, W, C] (R, G, B[, A])."""
+  import OpenEXR  # pylint: disable=g-import-not-at-top
+
+  try:
+    with OpenEXR.File(str(path)) as f:
+      channels = {k: np.array(v.pixels, dtype=np.float32) for k, v in f.channels().items()}
+  except Exception as e:  # OpenEXR raises RuntimeError with its own text.
+    raise atomic.FormatError(f"{path}: not a readable OpenEXR file ({e})") from e
+  if len(channels) == 1:
+    (only,) = channels.values()
+    return only if only.ndim == 2 else only[..., 0] if only.shape[-1] == 1 else only
+  ordered = [channels[k] for k in "RGBA" if k in channels]
+  if not ordered:
+    ordered = [channels[k] for k in sorted(channels)]
+  if len(ordered) == 1 and ordered[0].ndim == 3:
+    return ordered[0]
+  return np.stack(ordered, axis=-1)
+
+
+# ----------------------------------------------------------------------------
+# Raster images (PNG, TIFF, BMP, JPEG, GIF)
+
+
+def write_png(path: str | os.PathLike, image: np.ndarray) -> None:
+  """Writes a uint8 (L, RGB, RGBA) or uint16 (grayscale) array as PNG."""
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+
+  image = np.asarray(image)
+  if image.dtype == np.uint16 and image.ndim == 2:
+    pil = Image.fromarray(image)  # mode I;16
+  elif image.dtype == np.uint8 and image.ndim in (2, 3):
+    pil = Image.fromarray(image)
+  else:
+    raise atomic.FormatError(f"{path}: cannot write {image.dtype} array of shape {image.shape} as PNG")
+  with atomic.atomic_output(path) as tmp:
+    pil.save(tmp, format="PNG")
+
+
+def write_tiff(path: str | os.PathLike, image: np.ndarray,
+               metadata: dict[str, str | float] | None = None) -> None:
+  """Writes an array (float32 heights, typically) as TIFF.
+
+  metadata: keys stored in the JSON ImageDescription (tifffile's shaped
+  format, beside "shape"), e.g. the units.
+  """
+  import tifffile  # pylint: disable=g-import-not-at-top
+
+  with atomic.atomic_output(path) as tmp:
+    tifffile.imwrite(tmp, np.asarray(image), metadata=dict(metadata or {}))
+
+
+def read_tiff(path: str | os.PathLike) -> np.ndarray:
+  import tifffile  # pylint: disable=g-import-not-at-top
+
+  try:
+    return np.asarray(tifffile.imread(path))
+  except Exception as e:
+    raise atomic.FormatError(f"{path}: not a readable TIFF file ({e})") from e
+
+
+def read_raster(path: str | os.PathLike, max_pixels: int | None = None) -> np.ndarray:
+  """Reads a raster image with its native dtype: [H, W] or [H, W, C].
+
+  Args:
+    path: PNG, TIFF, BMP or JPEG file (the first frame of a GIF).
+    max_pixels: refuse images with more pixels than this (decompression bombs).
+
+  Raises:
+    FormatError: unreadable, truncated, zero-size or too large.
+  """
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+
+  path = Path(path)
+  atomic.check_input_file(path)
+  if atomic._ext(path) in (".tif", ".tiff"):
+    array = read_tiff(path)
+    _check_size(path, array.shape[:2], max_pixels)
+    return array
+  try:
+    with _pillow_limit_replaced(max_pixels is not None), Image.open(path) as pil:
+      _check_size(path, (pil.height, pil.width), max_pixels)
+      pil.load()
+      array = _pil_to_array(pil)
+  except atomic.FormatError:
+    raise
+  except Exception as e:  # PIL raises many kinds (OSError, SyntaxError, ...).
+    raise atomic.FormatError(f"{path}: not a readable image ({e})") from e
+  return array
+
+
+def read_frames(path: str | os.PathLike, max_pixels: int | None = None) -> list[np.ndarray]:
+  """Every frame of a raster image as arrays [H, W] or [H, W, C] (one for a still image).
+
+  Animated GIF and APNG frames come composed as shown; a TIFF gives each of
+  its pages (and planes of a stack), samples last: a planar RGB TIFF [3, H, W]
+  is one [H, W, 3] frame.
+  """
+  from PIL import Image, ImageSequence  # pylint: disable=g-import-not-at-top
+
+  path = atomic.check_input_file(path)
+  if atomic._ext(path) in (".tif", ".tiff"):
+    frames = _read_tiff_frames(path)
+    for frame in frames:
+      _check_size(path, frame.shape[:2], max_pixels)
+    return frames
+  frames = []
+  try:
+    with _pillow_limit_replaced(max_pixels is not None), Image.open(path) as pil:
+      for frame in ImageSequence.Iterator(pil):  # a GIF frame may grow the canvas
+        _check_size(path, (frame.height, frame.width), max_pixels)
+        array = _pil_to_array(frame.copy())
+        if pil.format == "GIF":  # Pillow gives GIF frames after the first as RGB(A)
+          array = _gray_if_channels_equal(array)
+        frames.append(array)
+  except atomic.FormatError:
+    raise
+  except Exception as e:  # PIL raises many kinds (OSError, SyntaxError, EOFError, ...).
+    raise atomic.FormatError(f"{path}: not a readable image ({e})") from e
+  return frames
+
+
+def _read_tiff_frames(path: Path) -> list[np.ndarray]:
+  import tifffile  # pylint: disable=g-import-not-at-top
+
+  try:
+    with tifffile.TiffFile(path) as tif:
+      return [frame for series in tif.series
+              for frame in _tiff_frames(path, series.axes, series.asarray())]
+  except atomic.FormatError:
+    raise
+  except Exception as e:
+    raise atomic.FormatError(f"{path}: not a readable TIFF file ({e})") from e
+
+
+def _tiff_frames(path: Path, axes: str, array: np.ndarray) -> list[np.ndarray]:
+  """A tifffile series (axes such as 'YX', 'YXS', 'SYX', 'QYX', 'IYXS') as frames [Y, X(, S)]."""
+  if "Y" not in axes or "X" not in axes:
+    raise atomic.FormatError(f"{path}: unsupported TIFF layout (axes {axes!r}, shape {array.shape})")
+  tail = [axes.index("Y"), axes.index("X")] + ([axes.index("S")] if "S" in axes else [])
+  lead = [i for i in range(len(axes)) if i not in tail]
+  array = np.transpose(array, lead + tail)
+  return list(array.reshape((-1,) + array.shape[len(lead):]))
+
+
+_PILLOW_LIMIT_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _pillow_limit_replaced(replaced: bool = True) -> Iterator[None]:
+  """Turns Pillow's own decompression-bomb check off where the caller checks sizes itself.
+
+  Pillow's limit (PIL.Image.MAX_IMAGE_PIXELS) is a process-wide setting that
+  warns at 89 Mpx and refuses at twice that inside Image.open, before the
+  caller's own limit (which may be lower or higher) can speak. It is switched
+  off only inside this block, under a lock, and put back on exit.
+  """
+  if not replaced:
+    yield
+    return
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+
+  with _PILLOW_LIMIT_LOCK:
+    saved = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None
+    try:
+      yield
+    finally:
+      Image.MAX_IMAGE_PIXELS = saved
+
+
+def _gray_palette(pil) -> bool:
+  """Whether every colour of a palette image's palette is a gray (as GIFs store gray)."""
+  colors = np.frombuffer(bytes(pil.getpalette("RGB") or b""), np.uint8).reshape(-1, 3)
+  return bool(len(colors)) and bool(np.all(colors == colors[:, :1]))
+
+
+def _gray_if_channels_equal(array: np.ndarray) -> np.ndarray:
+  """[H, W, 3|4] with R = G = B as [H, W] or [H, W, 2] (gray, alpha); others unchanged."""
+  if array.ndim != 3 or array.shape[-1] not in (3, 4) or np.any(array[..., 1:3] != array[..., :1]):
+    return array
+  return array[..., 0] if array.shape[-1] == 3 else array[..., [0, 3]]
+
+
+def _check_size(path: Path, shape_hw: tuple[int, int], max_pixels: int | None) -> None:
+  h, w = int(shape_hw[0]), int(shape_hw[1])
+  if h == 0 or w == 0:
+    raise atomic.FormatError(f"{path}: zero-size image ({w}x{h})")
+  if max_pixels is not None and h * w > max_pixels:
+    raise atomic.FormatError(
+        f"{path}: image of {w}x{h} = {h * w} pixels exceeds the limit of {max_pixels} pixels")
+
+
+def _pil_to_array(pil) -> np.ndarray:
+  mode = pil.mode
+  if mode == "P" and _gray_palette(pil):
+    pil = pil.convert("LA" if "transparency" in pil.info else "L")
+  elif mode == "P":
+    pil = pil.convert("RGBA" if "transparency" in pil.info else "RGB")
+  elif mode in ("1", "CMYK", "YCbCr", "LAB", "HSV"):
+    pil = pil.convert("L" if mode == "1" else "RGB")
+  elif mode == "I;16B":
+    pil = pil.convert("I;16")
+  array = np.asarray(pil)
+  if pil.mode == "I":  # 32-bit int container, typically 16-bit data.
+    array = array.astype(np.uint16) if array.max(initial=0) < 65536 else array
+  if pil.mode in ("I;16", "I;16L"):
+    array = array.astype(np.uint16)
+  return array
+
+
+# ----------------------------------------------------------------------------
+# Height maps (float32, gray levels)
+
+
+class HeightRecord(NamedTuple):
+  """The units a height file records: 'fraction' or 'levels', and gray levels at 1.0."""
+
+  units: str
+  full_scale: float
+
+
+def height_record(path: str | os.PathLike) -> HeightRecord | None:
+  """The units recorded in an EXR or TIFF height file (module docstring), or None.
+
+  Reads the header only. None for other formats and for files written
+  without a record (older gdc_jax, other tools).
+
+  Raises:
+    FormatError: an unreadable file, or a record with an unknown unit or scale.
+  """
+  path = atomic.check_input_file(path)
+  ext = atomic._ext(path)
+  try:
+    if ext == ".exr":
+      import OpenEXR  # pylint: disable=g-import-not-at-top
+
+      with OpenEXR.File(str(path), header_only=True) as f:
+        fields = dict(f.header())  # the File clears its header when closed
+    elif ext in (".tif", ".tiff"):
+      import tifffile  # pylint: disable=g-import-not-at-top
+
+      with tifffile.TiffFile(path) as tif:
+        fields = (tif.shaped_metadata or ({},))[0] or {}
+    else:
+      return None
+  except Exception as e:  # OpenEXR / tifffile raise many kinds
+    raise atomic.FormatError(f"{path}: not a readable {ext[1:].upper()} file ({e})") from e
+  if UNITS_KEY not in fields:
+    return None
+  units, full_scale = fields[UNITS_KEY], fields.get(FULL_SCALE_KEY, FULL_SCALE_GRAY)
+  if units not in HEIGHT_UNITS:
+    raise atomic.FormatError(f"{path}: unknown {UNITS_KEY} {units!r}; expected one of "
+                      f"{', '.join(HEIGHT_UNITS)}")
+  if not (isinstance(full_scale, (int, float)) and np.isfinite(full_scale) and full_scale > 0):
+    raise atomic.FormatError(f"{path}: {FULL_SCALE_KEY} must be a positive number, got {full_scale!r}")
+  return HeightRecord(str(units), float(full_scale))
+
+
+def _check_units(units: str | None) -> None:
+  if units is not None and units not in HEIGHT_UNITS:
+    raise ValueError(f"units must be one of {', '.join(HEIGHT_UNITS)}, got {units!r}")
+
+
+def read_height(path: str | os.PathLike, *, units: str | None = None) -> np.ndarray:
+  """Reads a height map as float32 [H, W] in gray levels, by extension (module docstring).
+
+  A 16-bit PNG is returned in gray levels (value / 257); an 8-bit PNG as is.
+  EXR and TIFF files that record fraction units are multiplied by their
+  recorded full scale. NaN values (no data) are preserved.
+
+  Args:
+    units: what a file without a record holds (.npy, other tools' EXR or
+      TIFF): 'levels' (None: the default) or 'fraction'. A recorded unit
+      that differs from an explicit `units` is an error. PNGs ignore it.
+  """
+  _check_units(units)
+  path = Path(path)
+  ext = atomic._ext(path)
+  atomic.check_input_file(path)
+  record = height_record(path) if ext in (".exr", ".tif", ".tiff") else None
+  if record is not None and units is not None and record.units != units:
+    raise atomic.FormatError(f"{path}: file records {UNITS_KEY} {record.units!r}, not the {units!r} "
+                      "asked for")
+  if record is None:
+    record = HeightRecord(units or "levels", FULL_SCALE_GRAY)
+  if ext == ".npy":
+    try:
+      array = np.load(path, allow_pickle=False)
+    except Exception as e:
+      raise atomic.FormatError(f"{path}: not a readable .npy file ({e})") from e
+  elif ext == ".exr":
+    array = read_exr(path)
+  elif ext in (".tif", ".tiff"):
+    array = read_tiff(path)
+  elif ext == ".png":
+    raw = read_raster(path)
+    array = raw.astype(np.float32) / LEVELS_PER_16BIT if raw.dtype == np.uint16 else raw
+  else:
+    raise atomic.FormatError(
+        f"{path}: unsupported height format {ext!r}; use one of {', '.join(HEIGHT_EXTENSIONS)}")
+  array = np.asarray(array)
+  if array.ndim == 3 and array.shape[-1] == 1:
+    array = array[..., 0]
+  if array.ndim != 2:
+    raise atomic.FormatError(f"{path}: expected a single-channel height map, got shape {array.shape}")
+  if array.size == 0:
+    raise atomic.FormatError(f"{path}: zero-size height map")
+  if ext != ".png" and record.units == "fraction":
+    return (array.astype(np.float64) * record.full_scale).astype(np.float32)
+  return array.astype(np.float32)
+
+
+def write_height(path: str | os.PathLike, height_gray: np.ndarray, *,
+                 units: str = "levels") -> None:
+  """Writes a float [H, W] height map given in gray levels, by extension.
+
+  Args:
+    units: how EXR, TIFF and .npy store it (module docstring): 'levels'
+      (gray levels, the library's unit) or 'fraction' (height_gray / 255,
+      0..1 of full scale, as height-map tools read PNGs). EXR and TIFF
+      record it; 16-bit PNG is gray·257 either way.
+  """
+  _check_units(units)
+  path = atomic.check_output_path(path, HEIGHT_EXTENSIONS)
+  height_gray = np.asarray(height_gray, dtype=np.float32)
+  if height_gray.ndim != 2:
+    raise atomic.FormatError(f"{path}: expected [H, W] heights, got shape {height_gray.shape}")
+  ext = atomic._ext(path)
+  stored = height_gray
+  if units == "fraction" and ext != ".png":
+    stored = (height_gray.astype(np.float64) / FULL_SCALE_GRAY).astype(np.float32)
+  record = {UNITS_KEY: units, FULL_SCALE_KEY: FULL_SCALE_GRAY}
+  if ext == ".exr":
+    write_exr(path, stored, attributes=record)
+  elif ext in (".tif", ".tiff"):
+    write_tiff(path, stored, metadata=record)
+  elif ext == ".npy":
+    with atomic.atomic_output(path) as tmp:
+      with open(tmp, "wb") as f:
+        np.save(f, stored, allow_pickle=False)
+  else:  # .png
+    scaled = np.clip(np.round(np.nan_to_num(height_gray) * LEVELS_PER_16BIT), 0, 65535)
+    write_png(path, scaled.astype(np.uint16))
+
+
+# ----------------------------------------------------------------------------
+# JSON and meshes
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> None:
+  with atomic.atomic_output(path) as tmp:
+    with open(tmp, "w", encoding="utf-8") as f:
+      json.dump(obj, f, indent=1, sort_keys=True)
+      f.write("\n")
+
+
+def read_json(path: str | os.PathLike) -> Any:
+  try:
+    with open(path, encoding="utf-8") as f:
+      return json.load(f)
+  except FileNotFoundError as e:
+    raise atomic.FormatError(f"{path}: no such file") from e
+  except json.JSONDecodeError as e:
+    raise atomic.FormatError(f"{path}: invalid JSON ({e})") from e
+
+
+def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray, **trimesh_kwargs) -> None:
+  """Writes a triangle mesh (.stl, .ply, .obj, .off) through trimesh."""
+  import trimesh  # pylint: disable=g-import-not-at-top
+
+  path = atomic.check_output_path(path, MESH_EXTENSIONS)
+  mesh = trimesh.Trimesh(vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces),
+                         process=False, **trimesh_kwargs)
+  with atomic.atomic_output(path) as tmp:
+    mesh.export(tmp)
+
+
+def read_mesh(path: str | os.PathLike):
+  """Reads a mesh file as one trimesh.Trimesh (scenes are concatenated).
+
+  Raises:
+    FormatError: unreadable file, or a mesh with no faces.
+  """
+  import trimesh  # pylint: disable=g-import-not-at-top
+
+  path = Path(path)
+  atomic.check_input_file(path)
+  try:
+    loaded = trimesh.load(path, force="mesh", process=False)
+  except Exception as e:
+    raise atomic.FormatError(f"{path}: not a readable mesh ({type(e).__name__}: {e})") from e
+  if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+    raise atomic.FormatError(f"{path}: mesh has no triangles")
+  if not np.all(np.isfinite(loaded.vertices)):
+    raise atomic.FormatError(f"{path}: mesh has non-finite vertex coordinates")
+  return loaded
+
+
+# ----------------------------------------------------------------------------
+# Reports: text, CSV tables, matplotlib figures
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+  """Writes a UTF-8 text file (Markdown reports)."""
+  with atomic.atomic_output(path) as tmp:
+    with open(tmp, "w", encoding="utf-8") as f:
+      f.write(text)
+
+
+def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]],
+              fieldnames: list[str] | None = None) -> None:
+  """Writes dict rows as CSV with a header (columns: `fieldnames`, else the first row's keys)."""
+  import csv  # pylint: disable=g-import-not-at-top
+
+  if fieldnames is None:
+    fieldnames = list(rows[0]) if rows else []
+  with atomic.atomic_output(path) as tmp:
+    with open(tmp, "w", encoding="utf-8", newline="") as f:
+      writer = csv.DictWriter(f, fieldnames=fieldnames, extrasaction="ignore")
+      writer.writeheader()
+      writer.writerows(rows)
+
+
+def read_csv(path: str | os.PathLike) -> list[dict[str, str]]:
+  """Reads a CSV file with a header as a list of dict rows (values as strings)."""
+  import csv  # pylint: disable=g-import-not-at-top
+
+  try:
+    with open(path, encoding="utf-8", newline="") as f:
+      return list(csv.DictReader(f))
+  except FileNotFoundError as e:
+    raise atomic.FormatError(f"{path}: no such file") from e
+
+
+def write_figure(path: str | os.PathLike, figure, dpi: int = 120) -> None:
+  """Saves a matplotlib figure (format by extension: .png, .pdf, .svg)."""
+  path = atomic.check_output_path(path, (".png", ".pdf", ".svg"))
+  with atomic.atomic_output(path) as tmp:
+    figure.savefig(tmp, dpi=dpi, bbox_inches="tight", format=atomic._ext(path)[1:])
+
+
+# ----------------------------------------------------------------------------
+# Image headers (sizes before decoding) and textured meshes
+
+
+class ImageHeader(NamedTuple):
+  """What a raster file's header says: frame size (the largest, for TIFF), frames, format."""
+
+  height: int
+  width: int
+  frames: int
+  format: str  # as decoded, not by extension: 'PNG', 'JPEG', 'GIF', 'TIFF', 'BMP', 'MPO', ...
+
+
+def image_header(path: str | os.PathLike) -> ImageHeader:
+  """The header of a raster image, without decoding pixels.
+
+  Lets callers refuse decompression bombs before reading; TIFFs are
+  inspected with tifffile (frames = pages, and planes of stacks), others
+  with Pillow (frames of GIF and APNG animations).
+
+  Raises:
+    FormatError: missing or unreadable file.
+  """
+  path = atomic.check_input_file(path)
+  try:
+    if atomic._ext(path) in (".tif", ".tiff"):
+      import tifffile  # pylint: disable=g-import-not-at-top
+
+      with tifffile.TiffFile(path) as tif:
+        sizes = [(int(np.prod([n for n, a in zip(s.shape, s.axes) if a not in "YXS"])),
+                  s.shape[s.axes.index("Y")], s.shape[s.axes.index("X")])
+                 for s in tif.series if "Y" in s.axes and "X" in s.axes]
+        if not sizes and tif.pages:  # an odd layout (a zero-size image, ...): the first page
+          page = tif.pages[0]
+          sizes = [(len(tif.pages), int(page.imagelength), int(page.imagewidth))]
+      if not sizes:
+        raise atomic.FormatError(f"{path}: TIFF file has no image")
+      return ImageHeader(max(h for _, h, _ in sizes), max(w for _, _, w in sizes),
+                         sum(n for n, _, _ in sizes), "TIFF")
+    from PIL import Image  # pylint: disable=g-import-not-at-top
+
+    with _pillow_limit_replaced(), Image.open(path) as pil:  # the header only: no bomb to fear
+      return ImageHeader(int(pil.height), int(pil.width), int(getattr(pil, "n_frames", 1)),
+                         str(pil.format))
+  except atomic.FormatError:
+    raise
+  except Exception as e:  # PIL / tifffile raise many kinds.
+    raise atomic.FormatError(f"{path}: not a readable image ({e})") from e
+
+
+def write_obj_with_uv(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
+                      uv: np.ndarray) -> None:
+  """Writes a triangle mesh with per-vertex texture coordinates as Wavefront OBJ (v, vt, f).
+
+  No material file is written (and none is referenced), so the .obj stands alone.
+  """
+  import trimesh  # pylint: disable=g-import-not-at-top
+
+  path = atomic.check_output_path(path, (".obj",))
+  mesh = trimesh.Trimesh(vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces),
+                         visual=trimesh.visual.TextureVisuals(uv=np.asarray(uv, np.float64)),
+                         process=False)
+  text = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=True,
+                                         return_texture=False, write_texture=False)
+  text = "\n".join(line for line in text.splitlines()
+                   if not line.startswith(("mtllib ", "usemtl "))) + "\n"
+  with atomic.atomic_output(path) as tmp:
+    tmp.write_text(text, encoding="utf-8")
+
+
+def read_jsonl(path: str | os.PathLike) -> list[Any]:
+  """Reads a JSON-lines file (one JSON value per line; blank lines skipped)."""
+  try:
+    with open(path, encoding="utf-8") as f:
+      lines = [line for line in f if line.strip()]
+  except FileNotFoundError as e:
+    raise atomic.FormatError(f"{path}: no such file") from e
+  try:
+    return [json.loads(line) for line in lines]
+  except json.JSONDecodeError as e:
+    raise atomic.FormatError(f"{path}: invalid JSON line ({e})") from e

@@ -1,0 +1,392 @@
+"""File formats, read and written in one place. (split from io.py; TODO docstring)."""
+
+from __future__ import annotations
+import os
+import warnings
+from pathlib import Path
+from typing import Callable, NamedTuple
+import numpy as np
+from gdc_jax.files import atomic
+from gdc_jax.files import formats
+
+# ----------------------------------------------------------------------------
+# Input policy: how a picture becomes gray levels to restore (used by `gdc restore`)
+
+INPUT_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".gif")
+DEFAULT_MAX_PIXELS = 50_000_000
+MAX_FRAMES_PIXELS_FACTOR = 10  # all frames of an animation together: at most 10 x max_pixels
+
+
+class InputError(atomic.FormatError):
+  """An image that the restorer does not take as it is (color, no valid pixel, too large)."""
+
+
+class GrayInput(NamedTuple):
+  """An input image as the restorer needs it.
+
+  levels: [H, W] b-bit levels to restore (uint8 for b <= 8, else uint16;
+    0..2^b − 1, a step of 1), or float32 heights (gray levels) to write
+    through when `passthrough`.
+  mask: [H, W] bool validity from an alpha channel, or None (all valid).
+  bits: the effective bit depth b of `levels` (detect_bits, or --bits); 16
+    for 16-bit data written through, 0 for float data written through.
+  jpeg: the file is a JPEG (decoded 8-bit; the JPEG model restores it).
+  jpeg_table: its luma quantization table [8, 8] (gdc_jax.core.jpeg.read_luma_table;
+    restore projects onto it), None otherwise or for a multi-frame file.
+  gray_per_level, gray_offset: heights in the file's full-scale gray levels
+    (0..255 = 0..1 of full scale, what write_height takes) are
+    levels · gray_per_level + gray_offset; 1 and 0 for 8-bit data.
+  """
+
+  levels: np.ndarray
+  mask: np.ndarray | None
+  passthrough: bool
+  bits: int = 8
+  jpeg: bool = False
+  gray_per_level: float = 1.0
+  gray_offset: float = 0.0
+  jpeg_table: np.ndarray | None = None
+
+  def to_gray(self, heights) -> np.ndarray:
+    """Restored heights in levels (float [.., H, W]) as full-scale gray levels, float32."""
+    heights = np.asarray(heights, np.float64)
+    if self.passthrough or (self.gray_per_level == 1.0 and self.gray_offset == 0.0):
+      return heights.astype(np.float32)
+    return (heights * self.gray_per_level + self.gray_offset).astype(np.float32)
+
+
+class BitDepth(NamedTuple):
+  """Effective bits b of integer data in a container of `container` bits: v = step·level + offset.
+
+  step and offset are in container values (step 64, offset 0 for 10-bit data
+  stored as multiples of 64 in 16 bits; step 65535/1023 for 10-bit data
+  scaled to the full 16-bit range, whose values are then rounded).
+  """
+
+  bits: int
+  container: int
+  step: float
+  offset: float
+
+
+def _container_bits(values: np.ndarray) -> int:
+  return 8 if values.dtype == np.uint8 or (values.size and int(values.max()) <= 255
+                                           and values.dtype != np.uint16) else 16
+
+
+def _fits_scaled(unique: np.ndarray, bits: int, container: int) -> bool:
+  """Whether every value is round(level · (2^C − 1)/(2^b − 1)) for whole levels (full-range scaling)."""
+  step = (2**container - 1) / (2**bits - 1)
+  return bool(np.all(np.round(np.round(unique / step) * step) == unique))
+
+
+def detect_depth(values: np.ndarray, container: int | None = None) -> BitDepth:
+  """The effective bit depth of integer image data from the levels it uses (see BitDepth).
+
+  With the distinct values u (n of them), g = the largest power of two that
+  divides every difference of them, and b >= ceil(log2 n):
+  * shifted data v = level·2^(C − b) + offset (b-bit data in the high bits,
+    as most exporters write it): b = C − log2 g (g = 64 in 16 bits: 10),
+    however few levels are used;
+  * full-range scaled data v = round(level·(2^C − 1)/(2^b − 1)) (8-bit data
+    as multiples of 257, or b bits stretched to 0..65535): the smallest b
+    that reproduces every value;
+  the smaller b of the two that fits, else b = C. A map that uses only every
+  k-th level (k odd) is read at the depth of its step, not coarser.
+
+  Args:
+    values: integer array (uint8, uint16 or whole numbers 0..65535).
+    container: the container's bits, default 8 for uint8 data, else 16.
+  """
+  values = np.asarray(values)
+  container = int(container or _container_bits(values))
+  unique = np.unique(values.astype(np.int64))
+  if unique.size <= 1:  # a flat map: any depth explains it; keep its values as they are
+    return BitDepth(container, container, 1.0, 0.0)
+  g = int(np.gcd.reduce(np.diff(unique)))
+  g &= -g  # its largest power-of-two factor
+  shifted = BitDepth(max(1, container - g.bit_length() + 1), container, float(g),
+                     float(unique[0] % g))
+  for bits in range(max(1, int(np.ceil(np.log2(unique.size)))), shifted.bits):
+    if _fits_scaled(unique, bits, container):
+      return BitDepth(bits, container, (2**container - 1) / (2**bits - 1), 0.0)
+  return shifted
+
+
+def detect_bits(levels: np.ndarray) -> int:
+  """Effective bits of integer image data: detect_depth(levels).bits (uint8: of 8, else of 16)."""
+  return detect_depth(levels).bits
+
+
+def depth_for_bits(values: np.ndarray, bits: int, container: int) -> BitDepth:
+  """The BitDepth of data that the caller says holds `bits` bits (--bits), in `container` bits.
+
+  Shifted (v = level · 2^(C − b)) when every value is a multiple of
+  2^(C − b), the detected depth when it has these bits, else full-range
+  scaling (values between levels are rounded to the nearest).
+  """
+  detected = detect_depth(values, container)
+  if detected.bits == bits:
+    return detected
+  shift = 2**(container - bits)
+  if np.all(np.asarray(values).astype(np.int64) % shift == 0):
+    return BitDepth(bits, container, float(shift), 0.0)
+  return BitDepth(bits, container, (2**container - 1) / (2**bits - 1), 0.0)
+
+
+def _to_levels(values: np.ndarray, depth: BitDepth) -> np.ndarray:
+  """Container values → b-bit levels round((v − offset)/step), uint8 (b <= 8) or uint16."""
+  levels = np.round((values.astype(np.float64) - depth.offset) / depth.step)
+  levels = np.clip(levels, 0, 2**depth.bits - 1)
+  return levels.astype(np.uint8 if depth.bits <= 8 else np.uint16)
+
+
+def _gray_input(values: np.ndarray, depth: BitDepth, mask, jpeg: bool = False) -> GrayInput:
+  full_scale = formats.FULL_SCALE_GRAY / (2**depth.container - 1)  # gray levels per container value
+  return GrayInput(_to_levels(values, depth), mask, False, depth.bits, jpeg,
+                   depth.step * full_scale, depth.offset * full_scale)
+
+
+def check_bits(bits: int | None, container: int, name: str) -> None:
+  """Refuses --bits below 1 or above the container's depth (InputError naming the file)."""
+  if bits is not None and not 1 <= int(bits) <= container:
+    raise InputError(f"{name}: --bits {bits} is outside 1..{container}, the depth of this "
+                     f"{container}-bit image")
+
+
+def _warn(message: str) -> None:
+  warnings.warn(message, stacklevel=3)
+
+
+def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
+                    bits: int | None = None, warn: Callable[[str], None] = _warn) -> GrayInput:
+  """Turns a decoded image [H, W] or [H, W, C] into gray levels, mask and a mode.
+
+  * 1 channel: gray. 2 (LA) or 4 (RGBA) channels: the last is alpha, and
+    alpha > 0 is the validity mask.
+  * RGB(A) with three equal channels: gray (warning); differing channels:
+    refused (a color picture is not a height map).
+  * uint8: restored as 8-bit (as `bits`-bit levels if given).
+  * uint16: the effective bits b of the levels used (detect_depth, or
+    `bits`); b < 16 (e.g. 8-bit data as multiples of 257, 10-bit data as
+    multiples of 64): restored as b-bit levels. Data using all 16 bits, or
+    float with non-integer values: written through as gray levels (v/257
+    for uint16) unless force, which rounds to 8 bits first.
+  * float of whole numbers: 8-bit levels when in 0..255 (b-bit levels when
+    `bits` is given and they lie in 0..2^b − 1), else as above.
+
+  Args:
+    name: the file name, for messages.
+    image: the decoded array (see read_input_frames).
+    force: round data above 8-bit precision to 8 bits and restore it.
+    bits: the effective bits the caller says the data has (--bits), 1..the
+      container's depth (8 for uint8, 16 otherwise); None: detected.
+    warn: called with each warning (default: warnings.warn).
+
+  Raises:
+    InputError: a color image, no valid pixel, an unsupported layout or
+      dtype, or bits outside 1..the container's depth.
+  """
+  image = np.asarray(image)
+  if image.ndim == 3 and image.shape[-1] == 1:
+    image = image[..., 0]
+  alpha = None
+  if image.ndim == 3 and image.shape[-1] in (2, 4):
+    alpha, image = image[..., -1], image[..., :-1]
+  mask = None
+  if alpha is not None:
+    mask = np.asarray(alpha) > 0
+    if not mask.any():
+      raise InputError(f"{name}: alpha channel is zero everywhere, no valid pixel to restore")
+    if mask.all():
+      mask = None
+  if image.ndim == 3:
+    channels = image.shape[-1] + (alpha is not None)
+    if image.shape[-1] == 3:
+      spread = int(np.max(np.ptp(image.astype(np.float64), axis=-1), initial=0))
+      if spread:
+        raise InputError(
+            f"{name}: color image (RGB channels differ by up to {spread} levels); a height map "
+            "must be grayscale: convert it if its luminance really encodes height")
+      warn(f"{name}: RGB image with three equal channels, read as grayscale")
+      image = image[..., 0]
+    elif image.shape[-1] != 1 or image.ndim != 3:
+      raise InputError(f"{name}: unsupported image with {channels} channels")
+    else:
+      image = image[..., 0]
+  if image.ndim != 2:
+    raise InputError(f"{name}: unsupported image of shape {image.shape}")
+
+  if image.dtype == np.bool_:
+    image = image.astype(np.uint8) * 255
+  if image.dtype == np.uint8:
+    check_bits(bits, 8, name)
+    if bits is None or bits == 8:
+      return GrayInput(image, mask, False)
+    return _gray_input(image, depth_for_bits(image, bits, 8), mask)
+  if image.dtype == np.uint16 or (np.issubdtype(image.dtype, np.integer)
+                                  and image.min() >= 0 and image.max() <= 65535):
+    check_bits(bits, 16, name)
+    values = image.astype(np.int64)
+    depth = detect_depth(values, 16) if bits is None else depth_for_bits(values, bits, 16)
+    if depth.bits < 16:
+      if depth == BitDepth(8, 16, formats.LEVELS_PER_16BIT, 0.0):
+        warn(f"{name}: 16-bit image holds 8-bit data (all values multiples of 257), restoring it")
+      elif bits is None:
+        warn(f"{name}: 16-bit image holds {depth.bits}-bit data ({_depth_evidence(depth)}), "
+             f"restoring it as {depth.bits}-bit (--bits N to say otherwise)")
+      return _gray_input(values, depth, mask)
+    heights = values.astype(np.float32) / formats.LEVELS_PER_16BIT
+    kind = "16-bit"
+  elif np.issubdtype(image.dtype, np.floating):
+    check_bits(bits, 16, name)
+    heights = image.astype(np.float32)
+    if not np.all(np.isfinite(heights)):
+      raise InputError(f"{name}: image contains NaN or Inf values")
+    whole = bool(np.all(heights == np.round(heights)))
+    top = 255 if bits is None else 2**bits - 1
+    if whole and heights.min() >= 0 and heights.max() <= top:
+      if bits is None or bits == 8:
+        return GrayInput(heights.astype(np.uint8), mask, False)
+      return GrayInput(heights.astype(np.uint16 if bits > 8 else np.uint8), mask, False, bits,
+                       False, formats.FULL_SCALE_GRAY / top, 0.0)
+    kind = "floating-point"
+  else:
+    raise InputError(f"{name}: unsupported sample type {image.dtype}")
+  if kind == "floating-point" and whole:  # whole numbers, but not 8-bit levels
+    what = (f"floating-point image of whole numbers {heights.min():g}..{heights.max():g} is "
+            "outside the 8-bit range 0..255")
+    to_8bit = ("clip", "clipping", "to 0..255")
+  else:
+    what = f"{kind} image is already above 8-bit precision"
+    to_8bit = ("round", "rounding", "to 8 bits")
+  if not force:
+    warn(f"{name}: {what}; writing it through unchanged (use --force to {to_8bit[0]} it "
+         f"{to_8bit[2]} and restore)")
+    return GrayInput(heights, mask, True, 16 if kind == "16-bit" else 0)
+  warn(f"{name}: --force: {to_8bit[1]} the {kind} image {to_8bit[2]} before restoring")
+  from gdc_jax.core import quantize  # pylint: disable=g-import-not-at-top  (imports jax)
+
+  return GrayInput(quantize.to_uint(heights), mask, False)
+
+
+def _depth_evidence(depth: BitDepth) -> str:
+  if depth.step == round(depth.step) and depth.step > 1:
+    return f"all values {f'{depth.offset:g} + ' if depth.offset else ''}multiples of {depth.step:g}"
+  return f"at most {2**depth.bits} levels spread over the {depth.container}-bit range"
+
+
+def check_jpeg_input(path: str | os.PathLike, bits: int | None = None) -> None:
+  """Refuses what the JPEG path cannot restore, from the file's frame header (gdc_jax.core.jpeg).
+
+  A 12-bit (or other non-8-bit) JPEG, a CMYK JPEG, and a JPEG given
+  `bits` other than 8 are InputErrors naming the file; non-JPEG files pass.
+  """
+  from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (numpy only)
+
+  path = check_input_path(path)
+  with open(path, "rb") as f:
+    header = jpeg.frame_header(f.read(1 << 20))
+  if header is None:
+    return
+  precision, components = header
+  if precision != 8:
+    raise InputError(f"{path}: {precision}-bit JPEG is not supported (only 8-bit JPEG); save "
+                     "it as a 16-bit PNG or TIFF")
+  if components == 4:
+    raise InputError(f"{path}: CMYK JPEG is not a height map; save it as grayscale")
+  if bits is not None and bits != 8:
+    raise InputError(f"{path}: --bits {bits} does not apply to a JPEG, which is always 8-bit")
+
+
+def check_input_path(path: str | os.PathLike) -> Path:
+  """`path` as a Path after checking it is a file with one of INPUT_EXTENSIONS."""
+  path = atomic.check_input_file(path)
+  if atomic._ext(path) not in INPUT_EXTENSIONS:
+    raise atomic.FormatError(f"{path}: unsupported input format {atomic._ext(path) or '(none)'!r}; "
+                      f"use one of {', '.join(INPUT_EXTENSIONS)}")
+  return path
+
+
+class InputFrames(NamedTuple):
+  """A decoded input picture: its frames [H, W] or [H, W, C] (native dtype) and format."""
+
+  frames: list[np.ndarray]
+  format: str  # decoded, e.g. 'PNG', 'JPEG', 'GIF', 'TIFF' (see ImageHeader)
+
+
+def read_input_frames(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIXELS, *,
+                      limit_name: str = "max_pixels") -> InputFrames:
+  """Decoded frames of an input picture (one for still images), size-checked before decoding.
+
+  Multi-frame files (animated GIF and APNG, multi-page TIFF) give every frame.
+
+  Args:
+    path: a file with one of INPUT_EXTENSIONS.
+    max_pixels: refuse a larger frame (a decompression bomb?), from the header;
+      all frames together may have MAX_FRAMES_PIXELS_FACTOR times as many.
+    limit_name: how messages name `max_pixels` (the CLI says --max-pixels).
+
+  Raises:
+    FormatError: a missing, unreadable or unsupported file; InputError: too large.
+  """
+  path = check_input_path(path)
+  header = formats.image_header(path)
+  height, width, frames = header.height, header.width, header.frames
+  if height == 0 or width == 0:
+    raise atomic.FormatError(f"{path}: zero-size image ({width}x{height})")
+  if height * width > max_pixels:
+    raise InputError(f"{path}: image of {width}x{height} = {height * width} pixels exceeds "
+                     f"{limit_name} {max_pixels} (raise it if the file is trusted)")
+  if frames * height * width > MAX_FRAMES_PIXELS_FACTOR * max_pixels:
+    raise InputError(f"{path}: {frames} frames of {width}x{height} exceed "
+                     f"{MAX_FRAMES_PIXELS_FACTOR} x {limit_name} {max_pixels}")
+  return InputFrames(formats.read_frames(path, max_pixels=max_pixels), header.format)
+
+
+def read_gray_input(path: str | os.PathLike, *, force: bool = False,
+                    max_pixels: int = DEFAULT_MAX_PIXELS, warn: Callable[[str], None] = _warn,
+                    limit_name: str = "max_pixels", bits: int | None = None) -> list[GrayInput]:
+  """The whole input policy: a picture file read as gray levels to restore, per frame.
+
+  Reads the frames (read_input_frames), interprets each (interpret_image)
+  and checks that all frames have one size and one mode (restored, or
+  written through). A TIFF that records fraction units (a float output of
+  `gdc restore`) is taken back to gray levels first. Each distinct warning is given once. JPEG
+  content (by the decoded format, not the name) is marked ``jpeg`` (the JPEG
+  model restores it); a 12-bit or CMYK JPEG, or `bits` other than 8 for a
+  JPEG, is refused.
+
+  Args:
+    bits: the effective bits of the data (--bits); None: detected (interpret_image).
+
+  Returns:
+    One GrayInput per frame, all of one shape [H, W].
+
+  Raises:
+    FormatError, InputError: see read_input_frames and interpret_image.
+  """
+  check_jpeg_input(path, bits)
+  frames, fmt = read_input_frames(path, max_pixels, limit_name=limit_name)
+  record = formats.height_record(path) if fmt == "TIFF" else None
+  if record is not None and record.units == "fraction":  # our own float output, back in levels
+    frames = [np.asarray(f, np.float64) * record.full_scale for f in frames]
+  is_jpeg = fmt in ("JPEG", "MPO")
+  given = set()
+  def warn_once(message):
+    if message not in given:
+      given.add(message)
+      warn(message)
+  gray_inputs = [interpret_image(str(path), f, force=force, bits=bits, warn=warn_once)
+                 for f in frames]
+  if is_jpeg:
+    from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (numpy, Pillow)
+    table = jpeg.read_luma_table(path) if len(gray_inputs) == 1 else None
+    gray_inputs = [g._replace(jpeg=True, jpeg_table=table) for g in gray_inputs]
+  shapes = {g.levels.shape for g in gray_inputs}
+  if len(shapes) != 1:
+    raise InputError(f"{path}: frames differ in size: {sorted(shapes)}")
+  if len({g.passthrough for g in gray_inputs}) != 1:
+    raise InputError(f"{path}: frames mix 8-bit data with data above 8-bit precision; "
+                     "use --force to round them all to 8 bits")
+  return gray_inputs

@@ -1,0 +1,1 @@
+"""gdc_jax.restoration."""
