@@ -4,7 +4,7 @@ Entry point: ``python -m benchmarks.run`` (see benchmarks/run.py); modules:
 flops (hand-counted FLOPs), timing (medians, spread, peak resident memory),
 torch_peer (the same network in PyTorch, weights copied from Flax), suite
 (the measurements), report (ratios, table, JSON). The PyTorch peer runs
-exactly the windows and batches of gdc_jax.restoration.inference.restore
+exactly the windows and batches of gdc_jax.restoration.inference.tiled_restore
 (inference.plan_windows), so the time ratio compares the two networks on the
 same work.
 

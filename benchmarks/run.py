@@ -9,7 +9,7 @@ Usage:
 
 Parts (--parts, comma-separated):
   matmul     (e) float32 n × n matmul with jax, numpy, torch: the limit
-  inference  (a) gdc_jax.restoration.inference.restore, megapixels/s, per architecture
+  inference  (a) gdc_jax.restoration.inference.tiled_restore, megapixels/s, per architecture
              (--architectures), width and size; 'vs gdcnet' is the time
              ratio of another architecture to GDCNet of the same width,
              depth and size (the restore cost per pixel)

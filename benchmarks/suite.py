@@ -87,7 +87,7 @@ def bench_params(config, seed: int = 0):
 
 
 def tiling_plan(height: int, width_px: int, config, tile: int, batch_size: int) -> dict:
-  """Windows gdc_jax.restoration.inference.restore runs for one image, and the pixels it computes."""
+  """Windows gdc_jax.restoration.inference.tiled_restore runs for one image, and the pixels it computes."""
   from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
 
   plan = inference.plan_windows(height, width_px, config, tile, batch_size)
@@ -98,9 +98,9 @@ def tiling_plan(height: int, width_px: int, config, tile: int, batch_size: int) 
 
 
 def torch_restore(model, gray: np.ndarray, config, tile: int, batch_size: int) -> np.ndarray:
-  """gdc_jax.restoration.inference.restore (its windows, batches and clip) with the torch peer as Φ."""
+  """gdc_jax.restoration.inference.tiled_restore (its windows, batches and clip) with the torch peer as Φ."""
   from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
-  return inference.restore(gray, None, config, tile=tile, batch_size=batch_size,
+  return inference.tiled_restore(gray, None, config, tile=tile, batch_size=batch_size,
                            apply_fn=lambda _, windows: torch_peer.apply_nhwc(model, windows))
 
 
@@ -114,7 +114,7 @@ def inference_configs(widths, depth: int, architectures=("gdcnet",), dilations=(
 
 def bench_inference(sizes, configs, tile: int, batch_size: int, repeats: int,
                     big_repeats: int, torch=None, big_px: int = 4_000_000) -> list[dict]:
-  """Megapixels/s of gdc_jax.restoration.inference.restore (and of the torch peer on the same windows).
+  """Megapixels/s of gdc_jax.restoration.inference.tiled_restore (and of the torch peer on the same windows).
 
   configs: ModelConfigs (see inference_configs). Images of more than
   `big_px` pixels are timed `big_repeats` times; every measurement is warmed
@@ -148,8 +148,8 @@ def bench_inference(sizes, configs, tile: int, batch_size: int, repeats: int,
                     width=width, depth=depth, size=[height, width_px], tile=tile,
                     batch_size=plan["batch_size"], windows=plan["windows"],
                     window=[plan["win_h"], plan["win_w"]], executed_flops=executed)
-      run = lambda: inference.restore(gray, params, config, tile=tile, batch_size=batch_size)  # pylint: disable=cell-var-from-loop
-      inference.restore(warm, params, config, tile=tile, batch_size=batch_size)
+      run = lambda: inference.tiled_restore(gray, params, config, tile=tile, batch_size=batch_size)  # pylint: disable=cell-var-from-loop
+      inference.tiled_restore(warm, params, config, tile=tile, batch_size=batch_size)
       with PeakRss() as rss:
         timing = time_calls(run, count, warmup=0)  # the warm call compiled the window shape
       rows.append(_row("inference", name, "jax", timing, useful,

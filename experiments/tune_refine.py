@@ -1,7 +1,7 @@
 """Tunes the cell refinement weight λ of a model per bit depth, on val images.
 
 The refinement (gdc_jax.restoration.refine.box_refine, after the network in
-gdc_jax.restoration.inference.restore) smooths the network's surface inside the
+gdc_jax.restoration.inference.tiled_restore) smooths the network's surface inside the
 quantization cell: ĥ = argmin E_thin-plate(h) + (λ/2)‖h − ĥ_net‖², |h − h_g| ≤ ½.
 For each bit depth b this restores the val images at b bits once with the
 network, refines them with every λ of --grid, and keeps
@@ -11,8 +11,8 @@ network, refines them with every λ of --grid, and keeps
         and whose capped mean is below it (none: 0, no refinement),
 
 so the refinement costs at most a tenth of a dB of PSNR on val and buys
-what it can of the normals. The table goes to <--out>/refine.json (gdc_jax.REFINE_JSON, read by
-gdc_jax.refine_weight for `gdc restore --refine auto`), written to a
+what it can of the normals. The table goes to <--out>/refine.json (model_folder.REFINE_JSON, read by
+model_folder.table_refine_weight for `gdc restore --refine auto`), written to a
 temporary name and renamed; every λ's val numbers are in it.
 
   python -m experiments.tune_refine --checkpoint gdc_jax/weights/default \
@@ -30,7 +30,7 @@ from absl import app
 from absl import flags
 import numpy as np
 
-import gdc_jax
+from gdc_jax.restoration import model_folder
 from gdc_jax.restoration import refine
 from gdc_jax.restoration import checkpoint
 from gdc_jax import errors
@@ -70,7 +70,7 @@ def tune_depth(images, params, config, bits: int, grid, iterations: int) -> list
   for image in images:
     image = testsets.degrade(image, bits=bits)
     truth = image.in_gray_levels(image.truth)
-    net = inference.restore(image.gray, params, config, mask=image.mask, bits=bits)
+    net = inference.tiled_restore(image.gray, params, config, mask=image.mask, bits=bits)
     for weight in sums:
       out = net if weight is None else refine.box_refine(
           net, image.gray, image.mask, weight=weight, iterations=iterations,
@@ -90,7 +90,7 @@ def main(argv):
   bits_list = [int(b) for b in _BITS.value]
   if any(not 1 <= b <= 16 for b in bits_list):
     raise app.UsageError(f"--bits must lie in 1..16, got {bits_list}")
-  params, config, _ = checkpoint.load_model(_CHECKPOINT.value)
+  params, config, _ = checkpoint.read_model(_CHECKPOINT.value)
   images = []
   for part in _PARTS.value or [None]:
     images += datasets.load_split(_DATASET.value, "val", max_images=_MAX_IMAGES.value or None,
@@ -108,7 +108,7 @@ def main(argv):
     best = next((r for r in rows if r["weight"] == weight), net)
     print(f"{bits} bits: network {net['psnr_db']:.2f} dB / {net['capped_mean_deg']:.2f}°, "
           f"λ = {weight:g}: {best['psnr_db']:.2f} dB / {best['capped_mean_deg']:.2f}°", flush=True)
-  out = Path(_OUT.value) / gdc_jax.REFINE_JSON
+  out = Path(_OUT.value) / model_folder.REFINE_JSON
   out.parent.mkdir(parents=True, exist_ok=True)
   tmp = out.with_name(out.name + ".tmp")
   tmp.write_text(json.dumps(table, indent=1) + "\n")

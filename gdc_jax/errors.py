@@ -7,7 +7,7 @@ run through :func:`run`:
       errors.run(main, "experiments.train")
 
 which is absl's ``app.run(main)`` with, around ``main``:
-  * a known error (:data:`KNOWN_ERRORS`: a bad config field, dataset,
+  * a user error (:func:`is_user_error`: a bad config field, dataset,
     checkpoint, mesh or file, an OSError, out of memory) printed as one line
     ``<prog>: error: <file or field>: <reason>``, exit status 1;
   * Ctrl-C: ``<prog>: interrupted``, exit 130; SIGTERM: ``<prog>: terminated``,
@@ -30,8 +30,6 @@ import threading
 import traceback
 from typing import Callable, Iterator, Mapping
 
-from gdc_jax.files import atomic
-
 EXIT_ERROR, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 130, 143
 DEBUG_ENV = "GDC_DEBUG"
 # Installed packages whose INFO logs are noise in a run. Some log through
@@ -39,7 +37,17 @@ DEBUG_ENV = "GDC_DEBUG"
 THIRD_PARTY = ("orbax", "jax", "jaxlib", "flax", "tensorboardX", "grain", "etils", "mitsuba", "drjit")
 
 
-class ConfigError(ValueError):
+class UserError(Exception):
+  """The base of every error that is the user's to fix: str() is '<file or field>: <reason>'.
+
+  Subclassed by each layer's own kinds (files.atomic.FormatError,
+  files.datasets.DatasetError, restoration.model_folder.CheckpointError,
+  training.train.NonFiniteError, ConfigError, the CLI's and the page's), so
+  one rule, :func:`is_user_error`, tells a front end what to print as one line.
+  """
+
+
+class ConfigError(UserError, ValueError):
   """A config field or flag with an impossible value; str() names the field and the value."""
 
 
@@ -47,18 +55,13 @@ class Terminated(KeyboardInterrupt):
   """SIGTERM, raised like Ctrl-C so `with` blocks clean up on the way out."""
 
 
-def known_errors() -> tuple[type[BaseException], ...]:
-  """The exception types that are the user's (or the machine's) to fix: one line, no traceback.
+def is_user_error(error: BaseException) -> bool:
+  """Whether `error` is the user's (or the machine's) to fix: one line, no traceback.
 
-  Types of modules that are not loaded cannot have been raised, so they are
-  looked up in sys.modules (an entry point that does not train never imports jax).
+  A UserError, an OSError (a missing file, a full disk, a permission) or
+  MemoryError; anything else is a bug and keeps its traceback.
   """
-  kinds = [ConfigError, atomic.FormatError, OSError, MemoryError]
-  for module, name in (("gdc_jax.data", "DatasetError"), ("gdc_jax.restoration.checkpoint", "CheckpointError"),
-                       ("gdc_jax.training.train", "NonFiniteError")):
-    if module in sys.modules:
-      kinds.append(getattr(sys.modules[module], name))
-  return tuple(kinds)
+  return isinstance(error, (UserError, OSError, MemoryError))
 
 
 def one_line(error: BaseException, prog: str) -> str:
@@ -105,7 +108,7 @@ def handle(fn: Callable[[], int | None], prog: str, debug: bool = False) -> int:
     print(f"{prog}: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
     return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
   except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
-    if not isinstance(e, known_errors()):
+    if not is_user_error(e):
       raise
     if debug:
       traceback.print_exc()

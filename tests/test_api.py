@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import gdc_jax
+from gdc_jax.restoration import registry
 
 
 def _relief(side: int = 48) -> tuple[np.ndarray, np.ndarray]:
@@ -41,7 +42,7 @@ def test_restore_batch_equals_single_images():
 
 def test_load_model_is_cached_and_named():
   model = gdc_jax.load_model("default")
-  assert model is gdc_jax.load_model(gdc_jax.shipped_model_dir("default"))
+  assert model is gdc_jax.load_model(registry.model_dir("default"))
   assert model.config.depth >= 1
   assert gdc_jax.restore(_relief(32)[1], model=model).shape == (32, 32)
 

@@ -309,6 +309,7 @@ def test_files_are_served_only_from_the_app_folder(server, path):
 
 def test_gdc_app_is_a_subcommand_of_the_cli():
   from gdc_jax.apps import cli  # pylint: disable=g-import-not-at-top
+  from gdc_jax.apps import main  # pylint: disable=g-import-not-at-top
 
-  args = cli.build_parser().parse_args(["app", "--port", "7999"])
+  args = cli.build_parser([main.APP_COMMAND]).parse_args(["app", "--port", "7999"])
   assert args.func is app.main and args.port == 7999 and args.host == "127.0.0.1"

@@ -147,7 +147,7 @@ def test_torch_tiled_restore_matches_gdc_jax_restore():
   gray = np.random.default_rng(1).integers(0, 256, (70, 50)).astype(np.float32)
   peer = torch_peer.to_channels_last(torch_peer.make_model(4, 1).eval())
   torch_peer.load_flax_params(peer, params, depth=1)
-  expected = inference.restore(gray, params, config, tile=48, batch_size=3)
+  expected = inference.tiled_restore(gray, params, config, tile=48, batch_size=3)
   np.testing.assert_allclose(suite.torch_restore(peer, gray, config, 48, 3), expected, atol=1e-4)
 
 
@@ -159,7 +159,7 @@ def test_torch_restore_runs_restores_loop_with_the_peer_as_phi(monkeypatch):
   monkeypatch.setattr(torch_peer, "apply_nhwc",
                       lambda peer, x: np.asarray(model.apply({"params": params}, x)))
   gray = np.random.default_rng(1).integers(0, 256, (70, 50)).astype(np.float32)
-  expected = inference.restore(gray, params, config, tile=48, batch_size=3)
+  expected = inference.tiled_restore(gray, params, config, tile=48, batch_size=3)
   np.testing.assert_allclose(suite.torch_restore(None, gray, config, 48, 3), expected, atol=1e-5)
 
 

@@ -87,8 +87,8 @@ def test_whole_level_shifts_of_deep_windows_shift_the_result(tiny_params):
   """Outside [0, 255], the network sees each window minus its whole-level offset: so adding
   256·m levels adds exactly 256·m to ĥ, for any window layout (the offsets move with it)."""
   levels = quantize.quantize_bits(_surface((40, 40)), 10)
-  base = inference.restore(levels, tiny_params, TINY, bits=10, tile=24)
-  shifted = inference.restore(levels + 2048.0, tiny_params, TINY, bits=12, tile=24)
+  base = inference.tiled_restore(levels, tiny_params, TINY, bits=10, tile=24)
+  shifted = inference.tiled_restore(levels + 2048.0, tiny_params, TINY, bits=12, tile=24)
   np.testing.assert_allclose(shifted - 2048.0, base, atol=1e-3)
   assert np.abs(base - levels).max() > 0.05  # the network does something
   assert np.all(np.round(base) == levels)  # the consistency clip holds at b bits
@@ -110,7 +110,7 @@ def _tiny_model(tmp_path):
   path = tmp_path / "tiny"
   if not path.exists():
     checkpoint.save_model(path, _perturbed(1), TINY)
-  params, config, metadata = checkpoint.load_model(path)
+  params, config, metadata = checkpoint.read_model(path)
   return params, config, metadata
 
 

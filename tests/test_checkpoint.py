@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from gdc_jax.restoration import checkpoint
+from gdc_jax.restoration import model_folder
 from gdc_jax.core import models
 
 
@@ -20,7 +21,7 @@ def test_round_trip_and_overwrite(tmp_path):
   cfg = models.ModelConfig(width=4, depth=1)
   _save(tmp_path / "m", cfg, seed=0)
   params = _save(tmp_path / "m", cfg, seed=1)  # overwrite in place
-  loaded, loaded_cfg, meta = checkpoint.load_model(tmp_path / "m")
+  loaded, loaded_cfg, meta = checkpoint.read_model(tmp_path / "m")
   assert loaded_cfg == cfg and meta == {"loss": "normal"}
   for a, b in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(loaded)):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -29,23 +30,23 @@ def test_round_trip_and_overwrite(tmp_path):
 
 def test_workdir_with_best_model(tmp_path):
   cfg = models.ModelConfig(width=4, depth=1)
-  _save(tmp_path / checkpoint.BEST_MODEL_DIR, cfg)
-  _, loaded_cfg, _ = checkpoint.load_model(tmp_path)
+  _save(tmp_path / model_folder.BEST_MODEL_DIR, cfg)
+  _, loaded_cfg, _ = checkpoint.read_model(tmp_path)
   assert loaded_cfg == cfg
 
 
 def test_missing_and_mismatched(tmp_path):
-  with pytest.raises(checkpoint.CheckpointError, match="not a gdc_jax model directory"):
-    checkpoint.load_model(tmp_path)
+  with pytest.raises(model_folder.CheckpointError, match="not a gdc_jax model directory"):
+    checkpoint.read_model(tmp_path)
   cfg = models.ModelConfig(width=4, depth=1)
   _save(tmp_path / "m", cfg)
-  with pytest.raises(checkpoint.CheckpointError, match="differs from the expected"):
-    checkpoint.load_model(tmp_path / "m", expect=models.ModelConfig(width=8, depth=1))
+  with pytest.raises(model_folder.CheckpointError, match="differs from the expected"):
+    checkpoint.read_model(tmp_path / "m", expect=models.ModelConfig(width=8, depth=1))
   record = json.loads((tmp_path / "m" / "model.json").read_text())
   record["model"]["width"] = 8
   (tmp_path / "m" / "model.json").write_text(json.dumps(record))
-  with pytest.raises(checkpoint.CheckpointError, match="do not fit|do not match"):
-    checkpoint.load_model(tmp_path / "m")
+  with pytest.raises(model_folder.CheckpointError, match="do not fit|do not match"):
+    checkpoint.read_model(tmp_path / "m")
 
 
 @pytest.mark.parametrize("field,value,reason", [
@@ -59,8 +60,8 @@ def test_bad_model_json_fields_are_named(tmp_path, field, value, reason):
   record = json.loads((tmp_path / "m" / "model.json").read_text())
   record["model"][field] = value
   (tmp_path / "m" / "model.json").write_text(json.dumps(record))
-  with pytest.raises(checkpoint.CheckpointError) as info:
-    checkpoint.load_model(tmp_path / "m")
+  with pytest.raises(model_folder.CheckpointError) as info:
+    checkpoint.read_model(tmp_path / "m")
   assert str(info.value).startswith(f"{tmp_path / 'm' / 'model.json'}: ") and reason in str(info.value)
 
 
@@ -72,8 +73,8 @@ def test_corrupt_params_are_not_an_architecture_mismatch(tmp_path, damage):
     metadata.write_bytes(metadata.read_bytes()[:100])
   else:
     metadata.unlink()
-  with pytest.raises(checkpoint.CheckpointError, match="missing or corrupt") as info:
-    checkpoint.load_model(tmp_path / "m")
+  with pytest.raises(model_folder.CheckpointError, match="missing or corrupt") as info:
+    checkpoint.read_model(tmp_path / "m")
   assert "do not fit" not in str(info.value)
 
 
@@ -82,5 +83,5 @@ def test_non_finite_params_are_refused(tmp_path):
   params = models.init_params(models.make_model(cfg), jax.random.key(0))
   params = jax.tree_util.tree_map(lambda x: x * np.nan, params)
   checkpoint.save_model(tmp_path / "m", params, cfg)
-  with pytest.raises(checkpoint.CheckpointError, match="NaN or Inf"):
-    checkpoint.load_model(tmp_path / "m")
+  with pytest.raises(model_folder.CheckpointError, match="NaN or Inf"):
+    checkpoint.read_model(tmp_path / "m")

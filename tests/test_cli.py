@@ -19,6 +19,7 @@ import tifffile
 import trimesh
 from PIL import Image
 
+from gdc_jax.restoration import registry
 from gdc_jax.restoration import checkpoint
 from gdc_jax.apps import cli
 from gdc_jax.restoration import inference
@@ -58,7 +59,7 @@ def model_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def params(model_dir):
-  return checkpoint.load_model(model_dir)[0]
+  return checkpoint.read_model(model_dir)[0]
 
 
 @pytest.fixture
@@ -87,7 +88,7 @@ def test_restore_round_trips_every_output_format(tmp_path, gray_png, model_dir, 
   src, gray = gray_png
   out = tmp_path / f"out{ext}"
   assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q", "--units", "levels"]) == 0
-  want = inference.restore(gray, params, TINY)
+  want = inference.tiled_restore(gray, params, TINY)
   got = formats.read_height(out)
   assert got.shape == gray.shape and got.dtype == np.float32
   np.testing.assert_allclose(got, want, rtol=0, atol=atol)
@@ -101,7 +102,7 @@ def test_restore_ensemble_flag_matches_library(tmp_path, gray_png, model_dir, pa
   out = tmp_path / "ens.exr"
   assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q", "--units", "levels",
                "--ensemble"]) == 0
-  want = inference.restore(gray, params, TINY, ensemble=True)
+  want = inference.tiled_restore(gray, params, TINY, ensemble=True)
   np.testing.assert_allclose(formats.read_height(out), want, rtol=0, atol=1e-6)
   np.testing.assert_array_equal(np.round(formats.read_height(out)), gray)
 
@@ -131,7 +132,7 @@ def test_gif_of_five_frames_gives_five_outputs(tmp_path, model_dir, params):
   names = _listing(out)
   assert names == [f"anim_{k:04d}.exr" for k in range(5)]
   np.testing.assert_allclose(formats.read_height(out / names[3]),
-                             inference.restore(frames[3], params, TINY), atol=1e-6)
+                             inference.tiled_restore(frames[3], params, TINY), atol=1e-6)
   assert not [p for p in _listing(tmp_path) if p.startswith(".")]  # no staging left
 
 
@@ -184,7 +185,7 @@ def test_rgb_with_equal_channels_is_read_as_gray(tmp_path, gray_png, model_dir, 
   assert _run(["restore", src, "-o", tmp_path / "o.npy", "--checkpoint", model_dir,
                "--units", "levels"]) == 0
   assert "equal channels" in capsys.readouterr().err
-  np.testing.assert_allclose(np.load(tmp_path / "o.npy"), inference.restore(gray, params, TINY))
+  np.testing.assert_allclose(np.load(tmp_path / "o.npy"), inference.tiled_restore(gray, params, TINY))
 
 
 def test_alpha_channel_is_the_validity_mask(tmp_path, gray_png, model_dir):
@@ -328,7 +329,7 @@ def test_checkpoint_of_another_architecture_is_refused(tmp_path, gray_png, capsy
 
 
 def test_missing_default_weights_say_how_to_train(tmp_path, gray_png, capsys, monkeypatch):
-  monkeypatch.setattr(cli, "DEFAULT_MODEL", str(tmp_path / "no_weights"))
+  monkeypatch.setattr(registry, "WEIGHTS_DIR", tmp_path / "no_weights")
   src, _ = gray_png
   assert _run(["restore", src, "-o", tmp_path / "out.exr"]) == 1
   err = capsys.readouterr().err.strip()
@@ -581,7 +582,7 @@ def test_multi_frame_inputs_restore_frame_by_frame(tmp_path, model_dir, params, 
                "--units", "levels"]) == 0
   assert _listing(out) == [f"{src.stem}_{k:04d}.npy" for k in range(3)]
   np.testing.assert_allclose(np.load(out / f"{src.stem}_0002.npy"),
-                             inference.restore(frames[2], params, TINY), atol=1e-6)
+                             inference.tiled_restore(frames[2], params, TINY), atol=1e-6)
 
 
 def test_animated_input_to_a_file_name_is_refused(tmp_path, model_dir, capsys):
@@ -758,7 +759,7 @@ def test_batch_restores_files_folders_and_globs_with_one_compilation(tmp_path, m
   assert _listing(outdir) == ["extra0.exr", "extra1.exr", "map0.exr", "map1.exr", "map2.exr"]
   assert apply._cache_size() - compiled_before <= 1  # pylint: disable=protected-access
   np.testing.assert_allclose(formats.read_height(outdir / "map1.exr"),
-                             inference.restore(_relief((20, 24), seed=1), params, TINY), atol=3e-5)
+                             inference.tiled_restore(_relief((20, 24), seed=1), params, TINY), atol=3e-5)
 
 
 def test_batch_with_a_corrupt_file_writes_the_others_and_exits_1(tmp_path, model_dir, capsys):
@@ -826,7 +827,7 @@ def test_default_exr_is_in_fractions_and_meshes_as_before(tmp_path, gray_png, mo
   with OpenEXR.File(str(tmp_path / "f.exr")) as f:
     raw, header = np.array(f.channels()["Y"].pixels), dict(f.header())
   assert header["gdc_units"] == "fraction" and header["gdc_full_scale"] == 255.0
-  want = inference.restore(gray, params, TINY)
+  want = inference.tiled_restore(gray, params, TINY)
   np.testing.assert_allclose(raw, want / 255.0, rtol=1e-6)
   assert 0 <= raw.min() and raw.max() <= 1
   levels = tmp_path / "l.exr"

@@ -107,8 +107,8 @@ def test_two_processes_match_one_process_with_two_devices(tmp_path):
   rows = [(r["step"], r["split"]) for r in formats.read_jsonl(workdir / train.METRICS_JSONL)]
   assert rows == [(2, "train"), (2, "val"), (4, "train"), (4, "val")]
   assert not [p for p in workdir.rglob(".*") if p.name.endswith((".tmp", ".old"))]
-  params, model_config, metadata = checkpoint.load_model(workdir)
-  assert model_config == checkpoint.load_model(tmp_path / "one")[1]
+  params, model_config, metadata = checkpoint.read_model(workdir)
+  assert model_config == checkpoint.read_model(tmp_path / "one")[1]
   assert metadata["step"] == two[0]["best_step"]
   best, _ = _state(workdir, config, run_state.BEST)
   for x, y in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(best.params),

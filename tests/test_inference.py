@@ -48,7 +48,7 @@ def test_tiled_agrees_with_whole_image(config, shape, tile):
   params = _perturbed_params(config)
   gray = _relief(shape)
   whole = inference.restore_whole(gray, params, config)
-  tiled = inference.restore(gray, params, config, tile=tile, batch_size=3)
+  tiled = inference.tiled_restore(gray, params, config, tile=tile, batch_size=3)
   assert tiled.shape == gray.shape and tiled.dtype == np.float32
   assert np.abs(whole - gray).max() > 0.1  # the residual is not trivially zero
   np.testing.assert_allclose(tiled, whole, rtol=0, atol=1e-5)
@@ -56,7 +56,7 @@ def test_tiled_agrees_with_whole_image(config, shape, tile):
 
 def test_batch_of_images_agrees_with_single_images(tiny_params):
   gray = np.stack([_relief((45, 50), seed=s) for s in range(3)])
-  batch = inference.restore(gray, tiny_params, TINY, tile=32, batch_size=4)
+  batch = inference.tiled_restore(gray, tiny_params, TINY, tile=32, batch_size=4)
   assert batch.shape == gray.shape
   for k in range(3):
     np.testing.assert_allclose(batch[k], inference.restore_whole(gray[k], tiny_params, TINY),
@@ -75,8 +75,8 @@ def test_padding_only_the_input_would_not_reproduce_the_borders(tiny_params):
 def test_uint8_and_float_inputs_agree_and_config_dict_is_accepted(tiny_params):
   gray = _relief((20, 30))
   config = ml_collections.ConfigDict(dict(TINY.to_dict(), patch_size=64))
-  a = inference.restore(gray, tiny_params, TINY, tile=32)
-  b = inference.restore(gray.astype(np.float32), tiny_params, config, tile=32)
+  a = inference.tiled_restore(gray, tiny_params, TINY, tile=32)
+  b = inference.tiled_restore(gray.astype(np.float32), tiny_params, config, tile=32)
   np.testing.assert_array_equal(a, b)
 
 
@@ -87,7 +87,7 @@ def test_bounded_output_requantizes_to_the_input_even_when_saturated():
   gray = np.tile(np.arange(256, dtype=np.uint8), (6, 1))  # every level, odd and even
   raw = jax.jit(models.make_model(TINY).apply)({"params": params}, gray[None, ..., None] * 1.0)
   assert np.abs(np.asarray(raw)).max() == 0.5  # the tie is real without the clip
-  restored = inference.restore(gray, params, TINY, tile=32)
+  restored = inference.tiled_restore(gray, params, TINY, tile=32)
   np.testing.assert_array_equal(np.round(restored), gray)
   assert np.abs(restored - gray).max() <= inference.RESIDUAL_CLIP + 1e-4  # + float32 rounding of g + Φ
 
@@ -139,8 +139,8 @@ def test_many_tiles_compile_once():
   config = models.ModelConfig(width=4, depth=1, input_offset=100.0)  # a fresh jit cache entry
   params = _perturbed_params(config)
   gray = _relief((70, 90))
-  inference.restore(gray, params, config, tile=40, batch_size=3)  # 4 x 5 windows, last batch padded
-  inference.restore(_relief((70, 90), seed=1), params, config, tile=40, batch_size=3)
+  inference.tiled_restore(gray, params, config, tile=40, batch_size=3)  # 4 x 5 windows, last batch padded
+  inference.tiled_restore(_relief((70, 90), seed=1), params, config, tile=40, batch_size=3)
   assert inference._jitted_apply(config)._cache_size() == 1  # pylint: disable=protected-access
 
 
@@ -148,7 +148,7 @@ def test_mask_keeps_the_8bit_value_outside(tiny_params):
   gray = _relief((30, 30))
   mask = np.zeros(gray.shape, bool)
   mask[5:20, 8:25] = True
-  restored = inference.restore(gray, tiny_params, TINY, tile=32, mask=mask)
+  restored = inference.tiled_restore(gray, tiny_params, TINY, tile=32, mask=mask)
   np.testing.assert_array_equal(restored[~mask], gray[~mask])
   assert np.abs(restored[mask] - gray[mask]).max() > 0.1
 
@@ -156,12 +156,12 @@ def test_mask_keeps_the_8bit_value_outside(tiny_params):
 @pytest.mark.parametrize("shape", [(1, 40), (40, 1), (0, 5)])
 def test_images_below_the_minimum_side_are_refused(tiny_params, shape):
   with pytest.raises(ValueError, match="minimum 2x2"):
-    inference.restore(np.zeros(shape, np.uint8), tiny_params, TINY)
+    inference.tiled_restore(np.zeros(shape, np.uint8), tiny_params, TINY)
 
 
 def test_tile_must_exceed_the_halo(tiny_params):
   with pytest.raises(ValueError, match="halo"):
-    inference.restore(_relief((100, 100)), tiny_params, TINY, tile=2 * inference.halo(TINY))
+    inference.tiled_restore(_relief((100, 100)), tiny_params, TINY, tile=2 * inference.halo(TINY))
 
 
 def test_halo_is_the_dependency_radius():
@@ -176,10 +176,10 @@ def test_a_halo_one_pixel_short_of_the_radius_breaks_the_agreement(config, monke
   params = _perturbed_params(config)
   gray = _relief((61, 83))
   whole = inference.restore_whole(gray, params, config)
-  np.testing.assert_allclose(inference.restore(gray, params, config, tile=32, batch_size=3), whole,
+  np.testing.assert_allclose(inference.tiled_restore(gray, params, config, tile=32, batch_size=3), whole,
                              rtol=0, atol=1e-5)
   monkeypatch.setattr(inference, "HALO_MARGIN", inference.HALO_MARGIN - 1)
-  tiled = inference.restore(gray, params, config, tile=32, batch_size=3)
+  tiled = inference.tiled_restore(gray, params, config, tile=32, batch_size=3)
   assert np.abs(tiled - whole).max() > 1e-3
 
 
@@ -199,12 +199,12 @@ def test_ensemble_averages_the_8_transformed_restores(tiny_params):
   want = np.mean([inference.dihedral_inverse(phi(inference.dihedral(gray, k)), k)
                   for k in inference.DIHEDRAL], axis=0)
   want = np.clip(want, -inference.RESIDUAL_CLIP, inference.RESIDUAL_CLIP)
-  got = inference.restore(gray, tiny_params, TINY, tile=32, ensemble=True) - gray
+  got = inference.tiled_restore(gray, tiny_params, TINY, tile=32, ensemble=True) - gray
   np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
   # The ensemble is itself equivariant: restoring a rotated mirror rotates the restore.
   for k in (1, 6):
     np.testing.assert_allclose(
-        inference.restore(inference.dihedral(gray, k), tiny_params, TINY, tile=32, ensemble=True),
+        inference.tiled_restore(inference.dihedral(gray, k), tiny_params, TINY, tile=32, ensemble=True),
         inference.dihedral(got + gray, k), rtol=0, atol=1e-5)
 
 
@@ -217,7 +217,7 @@ def test_ensemble_requantizes_to_the_input(config):
     gray = rng.integers(0, 256, shape).astype(np.uint8)
     gray[0, :min(256, shape[1])] = np.arange(min(256, shape[1]))
     mask = rng.random(shape) < 0.8
-    restored = inference.restore(gray, params, config, tile=32, ensemble=True, mask=mask)
+    restored = inference.tiled_restore(gray, params, config, tile=32, ensemble=True, mask=mask)
     np.testing.assert_array_equal(np.round(restored), gray)
     np.testing.assert_array_equal(restored[~mask], gray[~mask])
     assert np.abs(restored - gray).max() <= inference.RESIDUAL_CLIP + 1e-4
@@ -233,7 +233,7 @@ def test_restore_with_another_apply_fn_uses_the_same_windows_and_clip(tiny_param
 
   gray = _relief((61, 83))
   plan = inference.plan_windows(61, 83, TINY, tile=32, batch_size=3)
-  restored = inference.restore(gray, tiny_params, TINY, tile=32, batch_size=3, apply_fn=apply_fn)
+  restored = inference.tiled_restore(gray, tiny_params, TINY, tile=32, batch_size=3, apply_fn=apply_fn)
   assert calls == [(plan.batch_size, plan.win_h, plan.win_w, 1)] * -(-plan.windows // 3)
   np.testing.assert_array_equal(np.round(restored), gray)
   assert np.abs(restored - gray).max() == pytest.approx(inference.RESIDUAL_CLIP, abs=1e-4)

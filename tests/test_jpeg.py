@@ -7,6 +7,9 @@ import pytest
 from PIL import Image
 
 import gdc_jax
+from gdc_jax.files import input_policy
+from gdc_jax.restoration import pipeline
+from gdc_jax.restoration import registry
 from gdc_jax.apps import cli
 from gdc_jax.files import datasets
 from gdc_jax.training import data
@@ -56,10 +59,8 @@ def test_patches_are_jpeg_of_the_quantized_patch(tmp_path):
 
 
 def test_auto_model_is_jpeg_for_jpeg_inputs():
-  assert cli.model_name("default", True) == "default"
-  assert cli.model_name("auto", False) == cli.DEFAULT_MODEL
-  want = "jpeg" if "jpeg" in gdc_jax.SHIPPED_MODELS else "default"
-  assert cli.model_name("auto", True) == want
+  assert registry.auto_model(8, jpeg=True) == "jpeg"
+  assert registry.auto_model(8) == "default" and registry.auto_model(4) == "bitdepth"
 
 
 def test_jpeg_model_beats_the_decoded_jpeg_on_a_fresh_relief():
@@ -120,9 +121,9 @@ def test_restore_projects_onto_the_jpeg_table():
   assert not np.allclose(projected, plain, atol=1e-3)
   with pytest.raises(ValueError, match="pass jpeg=True"):
     gdc_jax.restore(decoded, jpeg_table=table)
-  model = gdc_jax.load_model("jpeg")
   with pytest.raises(ValueError, match="a JPEG is 8-bit"):
-    inference.restore(decoded, model.params, model.config, bits=10, jpeg_table=table)
+    pipeline.restore(input_policy.GrayInput(decoded, None, False, 10, True, jpeg_table=table),
+                     model="jpeg")
 
 
 def test_gdc_restore_of_a_jpeg_file_uses_its_table(tmp_path):

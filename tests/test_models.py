@@ -12,6 +12,7 @@ from hypothesis import given, settings
 import hypothesis.strategies as st
 
 from gdc_jax.core import models
+from gdc_jax.restoration import model_folder
 
 
 def _perturbed_params(model, seed=0, scale=1.0, patch=16):
@@ -167,11 +168,11 @@ def test_old_checkpoints_without_architecture_load_as_gdcnet(tmp_path):
   cfg = models.ModelConfig(width=4, depth=1)
   params = _perturbed_params(models.make_model(cfg))
   path = checkpoint.save_model(tmp_path / "old", params, cfg, {"step": 7})
-  record = formats.read_json(path / checkpoint.MODEL_JSON)
+  record = formats.read_json(path / model_folder.MODEL_JSON)
   for name in ("architecture", "dilations"):
     del record["model"][name]
-  formats.write_json(path / checkpoint.MODEL_JSON, record)
-  loaded, loaded_cfg, metadata = checkpoint.load_model(path)
+  formats.write_json(path / model_folder.MODEL_JSON, record)
+  loaded, loaded_cfg, metadata = checkpoint.read_model(path)
   assert loaded_cfg == cfg and loaded_cfg.architecture == "gdcnet" and metadata == {"step": 7}
   jax.tree_util.tree_map(np.testing.assert_array_equal, loaded, params)
   shipped = Path(models.__file__).parent / "weights" / "default"
@@ -183,6 +184,6 @@ def test_dilated_checkpoint_round_trip(tmp_path):
   cfg = models.ModelConfig(width=4, depth=2, architecture="dilated", dilations=(1, 3))
   params = _perturbed_params(models.make_model(cfg))
   checkpoint.save_model(tmp_path / "m", params, cfg)
-  loaded, loaded_cfg, _ = checkpoint.load_model(tmp_path / "m", expect=cfg)
+  loaded, loaded_cfg, _ = checkpoint.read_model(tmp_path / "m", expect=cfg)
   assert loaded_cfg == cfg
   jax.tree_util.tree_map(np.testing.assert_array_equal, loaded, params)

@@ -10,6 +10,10 @@ import numpy as np
 import pytest
 
 import gdc_jax
+from gdc_jax.files import input_policy
+from gdc_jax.restoration import model_folder
+from gdc_jax.restoration import pipeline
+from gdc_jax.restoration import registry
 from gdc_jax.restoration import refine
 from gdc_jax.restoration import checkpoint
 from gdc_jax.apps import cli
@@ -74,45 +78,52 @@ def _untrained(tmp_path, bound=models.RESIDUAL_BOUND):
   return tmp_path / "model", params, config
 
 
+def _levels(levels, bits):
+  return input_policy.GrayInput(levels, None, False, bits)
+
+
 def test_restore_with_a_refine_weight_refines_consistently_and_zero_changes_nothing(tmp_path):
-  _, params, config = _untrained(tmp_path)
+  model, params, config = _untrained(tmp_path)
   truth, levels = _bowl(4)
-  plain = inference.restore(levels, params, config, bits=4)
-  np.testing.assert_array_equal(inference.restore(levels, params, config, bits=4,
-                                                  refine_weight=0.0), plain)
-  refined = inference.restore(np.stack([levels, levels]), params, config, bits=4,
-                              refine_weight=0.1)
+  plain = inference.tiled_restore(levels, params, config, bits=4)
+  restored, record = pipeline.restore(_levels(levels, 4), model=model, refine=0.0)
+  np.testing.assert_array_equal(restored, plain)
+  assert record.refine_weight == 0.0 and record.bits == 4
+  refined, record = pipeline.restore(_levels(np.stack([levels, levels]), 4), model=model,
+                                     refine=0.1)
+  assert record.refine_weight == 0.1
   assert refined.shape == (2,) + levels.shape and refined.dtype == np.float32
   assert np.array_equal(np.round(refined[1]), levels)
   peak = quantize.max_level(4)
   assert metrics.psnr(refined[0], truth, peak=peak) > metrics.psnr(plain, truth, peak=peak) + 2.0
-  with pytest.raises(ValueError, match="refine_weight must be >= 0"):
-    inference.restore(levels, params, config, bits=4, refine_weight=-0.5)
+  with pytest.raises(ValueError, match="refine must be 'auto', 'off' or a weight >= 0"):
+    pipeline.restore(_levels(levels, 4), model=model, refine=-0.5)
 
 
 def test_restore_refuses_to_refine_a_jpeg_bound_model(tmp_path):
-  _, params, config = _untrained(tmp_path, bound=1.5)
+  model, _, _ = _untrained(tmp_path, bound=1.5)
   with pytest.raises(ValueError, match="needs a rounding model"):
-    inference.restore(np.zeros((8, 8)), params, config, refine_weight=0.1)
+    pipeline.restore(_levels(np.zeros((8, 8)), 8), model=model, refine=0.1)
 
 
 def test_refine_weight_reads_the_models_table(tmp_path):
-  assert gdc_jax.refine_weight(tmp_path, 4) == 0.0  # no table: no refinement
-  (tmp_path / gdc_jax.REFINE_JSON).write_text(json.dumps({"weights": {"4": 0.3, "8": 0.0}}))
-  assert gdc_jax.refine_weight(tmp_path, 4) == 0.3
-  assert gdc_jax.refine_weight(tmp_path, 5) == 0.0 and gdc_jax.refine_weight(tmp_path, 8) == 0.0
-  (tmp_path / gdc_jax.REFINE_JSON).write_text("[1, 2]")
-  with pytest.raises(ValueError, match="not a refinement table"):
-    gdc_jax.refine_weight(tmp_path, 4)
+  assert model_folder.table_refine_weight(tmp_path, 4) == 0.0  # no table: no refinement
+  (tmp_path / model_folder.REFINE_JSON).write_text(json.dumps({"weights": {"4": 0.3, "8": 0.0}}))
+  assert model_folder.table_refine_weight(tmp_path, 4) == 0.3
+  assert (model_folder.table_refine_weight(tmp_path, 5) == 0.0
+          and model_folder.table_refine_weight(tmp_path, 8) == 0.0)
+  (tmp_path / model_folder.REFINE_JSON).write_text("[1, 2]")
+  with pytest.raises(model_folder.CheckpointError, match="not a refinement table"):
+    model_folder.table_refine_weight(tmp_path, 4)
 
 
 def test_the_shipped_tables_refine_only_where_val_said_so():
-  for name in gdc_jax.SHIPPED_MODELS:
-    table = gdc_jax.shipped_model_dir(name) / gdc_jax.REFINE_JSON
+  for name in registry.SHIPPED_MODELS:
+    table = registry.model_dir(name) / model_folder.REFINE_JSON
     if not table.is_file():
       continue
     data = json.loads(table.read_text())
-    assert gdc_jax.refine_weight(table.parent, 8) == 0.0  # the 8-bit path is the network's
+    assert model_folder.table_refine_weight(table.parent, 8) == 0.0  # the 8-bit path is the network's
     for bits, weight in data["weights"].items():
       rows = data["val"][bits]
       assert weight == tune_refine.choose(rows, data["psnr_tolerance_db"]), (name, bits)
@@ -140,16 +151,16 @@ def test_tune_refine_main_writes_a_table(tmp_path):
        f"--out={tmp_path / 'out'}"], cwd=REPO, capture_output=True, text=True, timeout=120)
   assert proc.returncode == 0, proc.stderr[-2000:]
   assert "4 bits: network" in proc.stdout
-  table = json.loads((tmp_path / "out" / gdc_jax.REFINE_JSON).read_text())
+  table = json.loads((tmp_path / "out" / model_folder.REFINE_JSON).read_text())
   assert set(table["weights"]) == {"4"} and len(table["val"]["4"]) == 3
   assert table["weights"]["4"] in (0.0, 1.0, 0.1)
   assert not list((tmp_path / "out").glob("*.tmp"))
 
 
 def test_cli_refine_flag_values():
-  assert cli.refine_weight("off", gdc_jax.shipped_model_dir("default"), 4) == 0.0
-  assert cli.refine_weight("0.5", gdc_jax.shipped_model_dir("default"), 8) == 0.5
-  assert cli.refine_weight("auto", gdc_jax.shipped_model_dir("default"), 8) == 0.0
+  assert registry.resolve_refine("off", registry.model_dir("default"), 4) == 0.0
+  assert registry.resolve_refine("0.5", registry.model_dir("default"), 8) == 0.5
+  assert registry.resolve_refine("auto", registry.model_dir("default"), 8) == 0.0
   with pytest.raises(SystemExit):
     cli.main(["restore", "in.png", "-o", "out.png", "--refine", "-1"])
   with pytest.raises(SystemExit):
@@ -160,7 +171,7 @@ def test_the_one_call_api_refines_4bit_data_by_the_shipped_table_and_names_bad_c
   truth, levels = _bowl(4)
   auto = gdc_jax.restore(levels, bits=4)  # "bitdepth" with its 4-bit λ
   off = gdc_jax.restore(levels, bits=4, refine="off")
-  assert gdc_jax.refine_weight(gdc_jax.shipped_model_dir("bitdepth"), 4) > 0
+  assert model_folder.table_refine_weight(registry.model_dir("bitdepth"), 4) > 0
   assert not np.allclose(auto, off) and np.array_equal(np.round(auto), levels)
   with pytest.raises(ValueError, match="refine must be 'auto', 'off' or a weight"):
     gdc_jax.restore(levels, bits=4, refine="smooth")

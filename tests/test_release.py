@@ -49,7 +49,7 @@ def test_release_exports_the_model_and_its_reports(micro_release):
   export_dir = root / "weights" / "default"
   assert results["export"] == export_dir
   assert results["training"]["step"] == 2
-  params, model_config, metadata = checkpoint.load_model(export_dir)
+  params, model_config, metadata = checkpoint.read_model(export_dir)
   assert (model_config.width, model_config.depth) == (32, 8)
   assert metadata["loss"] == "normal" and metadata["height_weight"] == config.height_weight
   for name in release.EXPORTED_FILES + ("results.json",):

@@ -16,7 +16,7 @@ WEIGHTS = Path(__file__).resolve().parents[1] / "gdc_jax" / "weights" / "default
 
 
 def test_shipped_weights_restore_a_generated_relief_better_than_8bit(tmp_path):
-  params, config, metadata = checkpoint.load_model(WEIGHTS)
+  params, config, metadata = checkpoint.read_model(WEIGHTS)
   assert isinstance(config, models.ModelConfig) and config.bounded
   size_mb = sum(p.stat().st_size for p in WEIGHTS.rglob("*") if p.is_file()) / 2**20
   assert size_mb < 20, f"shipped weights take {size_mb:.1f} MB"
@@ -28,7 +28,7 @@ def test_shipped_weights_restore_a_generated_relief_better_than_8bit(tmp_path):
   (sample,) = datasets.load_manifest(tmp_path).samples
   truth, mask = datasets.read_sample(sample)
   gray = np.round(truth)
-  restored = inference.restore(gray.astype(np.uint8), params, config)
+  restored = inference.tiled_restore(gray.astype(np.uint8), params, config)
   assert np.array_equal(np.round(restored), gray), "bounded model must re-quantize to its input"
   before = metrics.evaluate_pair(gray, truth, mask)
   after = metrics.evaluate_pair(restored, truth, mask)

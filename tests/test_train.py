@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from gdc_jax.restoration import checkpoint
+from gdc_jax.restoration import model_folder
 from gdc_jax.files import datasets
 from gdc_jax.training import data
 from gdc_jax import errors
@@ -125,7 +126,7 @@ def test_run_writes_the_workdir_layout(full_run):
   for key in ("loss", "psnr_db", "capped_mean_deg", "saturated_fraction", "residual_mean"):
     assert np.isfinite(results["final"][key])
   assert results["train"]["pixels_per_second"] > 0
-  params, model_config, metadata = checkpoint.load_model(workdir)
+  params, model_config, metadata = checkpoint.read_model(workdir)
   assert model_config == models.ModelConfig.from_config(config)
   assert metadata["step"] == results["best_step"]
   lines = [json.loads(l) for l in (workdir / "metrics.jsonl").read_text().splitlines()]
@@ -228,7 +229,7 @@ def test_nan_batch_stops_and_keeps_the_last_good_checkpoint(full_run, four_step_
   state, progress = train.load_train_state(tmp_path, config)
   assert progress["step"] == 4 and int(state.step) == 4
   _assert_trees_close(jax.device_get(state.params), good, rtol=0, atol=0)
-  assert checkpoint.load_model(tmp_path)[2]["step"] == 4
+  assert checkpoint.read_model(tmp_path)[2]["step"] == 4
 
 
 def test_the_train_main_makes_its_dataset_then_trains(tmp_path):
@@ -355,7 +356,7 @@ def test_checkpoints_of_another_width_are_refused_and_kept(four_step_run, tmp_pa
   dataset = json.loads((tmp_path / "config.json").read_text())["dataset_dir"]
   (tmp_path / "config.json").unlink()
   config = tiny_dataset.micro_config(dataset, **{**RUN, "steps": 4, "width": 16})
-  with pytest.raises(checkpoint.CheckpointError, match="none of the checkpoints restores"):
+  with pytest.raises(model_folder.CheckpointError, match="none of the checkpoints restores"):
     train.train_and_evaluate(config, str(tmp_path))
   assert not list((tmp_path / "checkpoints").glob("*/*.unreadable"))  # nothing set aside
   assert not (tmp_path / "config.json").exists()
@@ -364,8 +365,8 @@ def test_checkpoints_of_another_width_are_refused_and_kept(four_step_run, tmp_pa
 def test_init_from_starts_from_a_model_and_refuses_another_architecture(full_run, dataset_dir,
                                                                        tmp_path):
   config, workdir, _ = full_run
-  source = checkpoint.resolve_model_dir(workdir)
-  want, _, _ = checkpoint.load_model(source)
+  source = model_folder.resolve_model_dir(workdir)
+  want, _, _ = checkpoint.read_model(source)
   tuned = tiny_dataset.micro_config(dataset_dir, **{**RUN, "steps": 4, "lr": 1e-9,
                                                     "init_from": str(source)})
   train.train_and_evaluate(tuned, str(tmp_path / "tuned"))
@@ -373,5 +374,5 @@ def test_init_from_starts_from_a_model_and_refuses_another_architecture(full_run
   for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
     np.testing.assert_allclose(a, b, atol=1e-6)  # lr 1e-9: still the source's params
   wider = tiny_dataset.micro_config(dataset_dir, **{**RUN, "width": 12, "init_from": str(source)})
-  with pytest.raises(checkpoint.CheckpointError):
+  with pytest.raises(model_folder.CheckpointError):
     train.train_and_evaluate(wider, str(tmp_path / "wider"))

@@ -50,9 +50,9 @@ def make_init(target: str) -> None:
   import dataclasses  # pylint: disable=g-import-not-at-top
   from gdc_jax.core import jpeg, models  # pylint: disable=g-import-not-at-top
   from gdc_jax.restoration import checkpoint  # pylint: disable=g-import-not-at-top
-  import gdc_jax  # pylint: disable=g-import-not-at-top
+  from gdc_jax.restoration import registry  # pylint: disable=g-import-not-at-top
 
-  params, config, metadata = checkpoint.load_model(gdc_jax.shipped_model_dir("default"))
+  params, config, metadata = checkpoint.read_model(registry.model_dir("default"))
   bound = jpeg.JPEG_RESIDUAL_BOUND
   checkpoint.save_model(target, models.rebound_params(params, config.residual_bound, bound),
                         dataclasses.replace(config, residual_bound=bound),

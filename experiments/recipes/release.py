@@ -37,8 +37,8 @@ from typing import Any
 
 import ml_collections
 
-import gdc_jax
-from gdc_jax.restoration import checkpoint
+from gdc_jax.restoration import model_folder
+from gdc_jax.restoration import registry
 from gdc_jax.files import datasets
 from gdc_jax.evaluation import comparators
 from gdc_jax.evaluation import testsets
@@ -83,7 +83,7 @@ def _models(config, model_dir: Path) -> list[comparators.Method]:
   if config.release.ensemble:
     methods.append(comparators.checkpoint_method("gdcnet_ensemble", model_dir, ensemble=True))
   if config.init_from:
-    methods.append(comparators.checkpoint_method("init", gdc_jax.model_dir(config.init_from)))
+    methods.append(comparators.checkpoint_method("init", registry.model_dir(config.init_from)))
   return methods
 
 
@@ -157,7 +157,7 @@ def export(train_dir: Path, workdir: Path, target: str | Path) -> Path:
   target = Path(target)
   target.parent.mkdir(parents=True, exist_ok=True)
   with atomic.atomic_directory(target) as staging:
-    shutil.copytree(train_dir / checkpoint.BEST_MODEL_DIR, staging, dirs_exist_ok=True)
+    shutil.copytree(train_dir / model_folder.BEST_MODEL_DIR, staging, dirs_exist_ok=True)
     for name in EXPORTED_FILES:
       if (train_dir / name).is_file():
         shutil.copy2(train_dir / name, staging / name)
@@ -198,7 +198,7 @@ def run_release(config: ml_collections.ConfigDict, workdir: str | Path, export_d
     training = train.train_and_evaluate(config, str(train_dir))
     logging.info("training: %s", training)
   heightmaps = Path(heightmaps_dir) if heightmaps_dir else None
-  reports = evaluate_model(config, train_dir / checkpoint.BEST_MODEL_DIR, dataset_dir, workdir,
+  reports = evaluate_model(config, train_dir / model_folder.BEST_MODEL_DIR, dataset_dir, workdir,
                            heightmaps)
   target = export(train_dir, workdir, export_dir)
   formats.write_text(workdir / EXPORTED_MARKER, f"{export_dir}\n")

@@ -40,11 +40,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-import gdc_jax
 from gdc_jax import errors
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
 from gdc_jax.files import input_policy
+from gdc_jax.restoration import registry
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 7860
@@ -74,7 +74,7 @@ class Upload(NamedTuple):
 
 def model_choices() -> list[str]:
   """The page's model menu: "auto" (restore picks by the input), then the shipped models."""
-  return ["auto"] + list(gdc_jax.SHIPPED_MODELS)
+  return list(registry.MODEL_CHOICES)
 
 
 def read_upload(path: str | os.PathLike, *, bits: int | None = None,
@@ -121,34 +121,35 @@ def describe(upload: Upload) -> str:
   return "\n".join(lines)
 
 
+class PageError(errors.UserError):
+  """A refusal of the page's (an option or a restore the model cannot take); str() is one line."""
+
+
 def written_through(upload: Upload) -> str | None:
-  """Why the upload's heights are written through unrestored, or None (restored).
+  """Why the upload's heights are written through unrestored under "auto", or None (restored).
 
-  Data above 8-bit precision that io does not quantize (passthrough), and
-  data deeper than gdc_jax.MAX_MODEL_BITS (deeper than the shipped models are trained for), as
-  `gdc restore` does.
+  The one rule of gdc_jax.restoration.pipeline.written_through, as `gdc restore` applies it.
   """
-  if upload.gray.passthrough:
-    return "above 8-bit precision"
-  if upload.gray.bits > gdc_jax.MAX_MODEL_BITS:
-    return (f"{upload.gray.bits}-bit data: the shipped models are trained on steps of up to "
-            f"{gdc_jax.MAX_MODEL_BITS}-bit data")
-  return None
+  from gdc_jax.restoration import pipeline  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+  return pipeline.written_through(upload.gray, registry.AUTO)
 
 
-def restore_upload(upload: Upload, *, model: str = "auto", ensemble: bool = False,
+def restore_upload(upload: Upload, *, model: str = registry.AUTO, ensemble: bool = False,
                    progress: bool = False) -> np.ndarray:
-  """float32 [H, W] restored heights in full-scale gray levels (what io.write_height takes).
+  """float32 [H, W] restored heights in full-scale gray levels (what write_height takes).
 
-  gdc_jax.restore of the upload's levels (its bits; the JPEG model for a
-  JPEG under "auto"), or the levels themselves when written_through.
+  The one restore (gdc_jax.restoration.pipeline.restore) of the upload's
+  levels: by its bits, the JPEG model for a JPEG under "auto", or the levels
+  themselves when written through.
   """
-  gray = upload.gray
-  if written_through(upload):
-    return gray.to_gray(gray.levels)
-  return gray.to_gray(gdc_jax.restore(gray.levels, model=model, bits=gray.bits, jpeg=gray.jpeg,
-                                      jpeg_table=gray.jpeg_table, mask=gray.mask,
-                                      ensemble=ensemble, progress=progress))
+  from gdc_jax.restoration import pipeline  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+  try:
+    restored, _ = pipeline.restore(upload.gray, model=model, ensemble=ensemble, progress=progress)
+  except ValueError as e:
+    if errors.is_user_error(e):
+      raise
+    raise PageError(_named(f"{upload.name}: {e}", Path(upload.name))) from e
+  return upload.gray.to_gray(restored)
 
 
 def lit(height_gray, mask=None, *, exaggeration: float = 1.0, azimuth_deg: float | None = None,
@@ -204,33 +205,30 @@ def write_heights(folder: Path, stem: str, restored: np.ndarray) -> dict[str, Pa
   return paths
 
 
-def write_stl(path: Path, restored: np.ndarray, *, z_scale: float = 1.0, base: float = 10.0,
-              max_error: float | None = None) -> Path:
+def write_stl(path: Path, restored: np.ndarray, *, z_scale: float | None = None,
+              base: float | None = None, max_error: float | None = None) -> Path:
   """A closed, simplified relief solid of the heights (gdc_jax.surfaces.relief) as STL.
 
-  max_error: mesh z units (gray levels × z_scale); None: gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS × z_scale.
+  z_scale, base: None: relief's defaults. max_error: mesh z units (gray
+  levels × z_scale); None: relief.DEFAULT_MAX_ERROR_LEVELS × z_scale.
   """
-  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
-  if max_error is None:
-    max_error = gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS * z_scale
+  z_scale = relief.DEFAULT_Z_SCALE if z_scale is None else z_scale
+  base = relief.DEFAULT_BASE if base is None else base
   lowest = float(np.min(restored))
   if base + z_scale * lowest <= 0:
-    raise ValueError(f"base {base:g} leaves no solid under the lowest point "
-                     f"(z = {base + z_scale * lowest:g}); raise the base")
+    raise PageError(f"base {base:g} leaves no solid under the lowest point "
+                    f"(z = {base + z_scale * lowest:g}); raise the base")
   vertices, faces = relief.relief_solid(restored, z_scale=z_scale, base=base,
-                                        max_error=max_error)
+                                        max_error=relief.max_error(max_error, z_scale))
   formats.write_mesh(path, vertices, faces)
   return path
 
 
 def error_message(error: BaseException) -> str:
-  """One line for a known error (errors.one_line); ValueError counts (restore's refusals)."""
+  """One line for a user error (errors.is_user_error, errors.one_line)."""
   return errors.one_line(error, "gdc app")
-
-
-def _is_known(error: BaseException) -> bool:
-  return isinstance(error, errors.known_errors() + (ValueError,))
 
 
 # ----------------------------------------------------------------------------
@@ -246,10 +244,11 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
   exaggeration re-light without restoring; the mesh settings remake the STL.
   """
   import gradio as gr  # pylint: disable=g-import-not-at-top  (the app extra)
-  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
   root = Path(root)
-  formats = ", ".join(e.lstrip(".").upper() for e in input_policy.INPUT_EXTENSIONS)
+  accepted = ", ".join(e.lstrip(".").upper() for e in input_policy.INPUT_EXTENSIONS)
 
   def on_restore(path, model, bits, ensemble, azimuth, elevation, exaggeration, state,
                  progress=gr.Progress(track_tqdm=True)):
@@ -269,7 +268,7 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
       progress(0.9, desc="lighting")
       before, after = _lit_pair(upload, restored, azimuth, elevation, exaggeration)
     except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
-      if not _is_known(e):
+      if not errors.is_user_error(e):
         raise
       return (info, f"**Error:** {error_message(e)}") + no_result
     done = "Written through" if written_through(upload) else "Restored"
@@ -294,7 +293,7 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
       files = write_heights(Path(state["folder"]), safe_stem(state["upload"].name),
                             state["restored"])
     except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
-      if not _is_known(e):
+      if not errors.is_user_error(e):
         raise
       return None, None, None, None, f"{status.split(WRITING)[0]}**Error:** {error_message(e)}"
     stl, status = on_mesh(state, z_scale, base, max_error, status)
@@ -310,14 +309,14 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
       write_stl(path, state["restored"], z_scale=z_scale, base=base,
                 max_error=None if max_error is None or max_error < 0 else max_error)
     except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
-      if not _is_known(e):
+      if not errors.is_user_error(e):
         raise
       return None, f"{status} **STL:** {error_message(e)}"
     return str(path), f"{status} Files ready."
 
   with gr.Blocks(title="gdc: decontour height maps", analytics_enabled=False,
                  delete_cache=(3600, 3600)) as demo:
-    gr.Markdown(f"## gdc — restore 8-bit height maps\nDrop a height map ({formats}, at most "
+    gr.Markdown(f"## gdc — restore 8-bit height maps\nDrop a height map ({accepted}, at most "
                 f"{max_upload_mb:g} MB and {max_pixels / 1e6:.1f} megapixels): it is restored at "
                 "once and shown lit, before and after.")
     state = gr.State(None)
@@ -340,10 +339,11 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
                                 label="Light elevation (degrees)")
           exaggeration = gr.Slider(0.1, 10, value=1.0, step=0.1, label="Height exaggeration")
         with gr.Accordion("STL mesh", open=False):
-          z_scale = gr.Number(1.0, minimum=0.001, label="z-scale (mesh units per gray level)")
-          base = gr.Number(10.0, minimum=0, label="Base thickness (mesh units)")
+          z_scale = gr.Number(relief.DEFAULT_Z_SCALE, minimum=0.001,
+                              label="z-scale (mesh units per gray level)")
+          base = gr.Number(relief.DEFAULT_BASE, minimum=0, label="Base thickness (mesh units)")
           max_error = gr.Number(None, minimum=0, label="Max error (mesh z units; empty: "
-                                f"{gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS:g} × z-scale, 0: full grid)")
+                                f"{relief.DEFAULT_MAX_ERROR_LEVELS:g} × z-scale, 0: full grid)")
       with gr.Column(scale=2, min_width=300):
         slider = gr.ImageSlider(label="Lit: 8-bit input | restored", type="numpy",
                                 format="png", elem_id=ELEM["slider"], interactive=False)
@@ -446,8 +446,10 @@ def _set_cache(folder: str | None) -> None:
 
 def _warm_up() -> None:
   """Loads the default model and compiles restore and shade once (a 64² ramp)."""
+  from gdc_jax.restoration import pipeline  # pylint: disable=g-import-not-at-top  (jax: start-up time)
   ramp = np.tile(np.arange(64, dtype=np.uint8), (64, 1))
-  lit(gdc_jax.restore(ramp))
+  gray, _ = input_policy.levels_input(ramp)
+  lit(gray.to_gray(pipeline.restore(gray).levels))
 
 
 def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, **kwargs) -> None:
@@ -490,12 +492,12 @@ def main(args: argparse.Namespace) -> int:
   try:
     import gradio  # noqa: F401  pylint: disable=g-import-not-at-top,unused-import
   except ImportError as e:
-    raise atomic.FormatError("gdc app: the web page needs the app extra: "
+    raise PageError("gdc app: the web page needs the app extra: "
                          "pip install 'gdc_jax[app]'") from e
   if not 0 < args.port < 65536:
-    raise atomic.FormatError(f"gdc app: --port {args.port} is not a port (1..65535)")
+    raise PageError(f"gdc app: --port {args.port} is not a port (1..65535)")
   if not args.max_upload_mb > 0 or not args.max_pixels > 0:
-    raise atomic.FormatError("gdc app: --max-upload-mb and --max-pixels must be > 0")
+    raise PageError("gdc app: --max-upload-mb and --max-pixels must be > 0")
   serve(args.host, args.port, max_upload_mb=args.max_upload_mb, max_pixels=args.max_pixels,
         warm_up=args.warm_up)
   return 0

@@ -77,28 +77,24 @@ from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
-import gdc_jax
-from gdc_jax.apps import app as web_app  # imports neither gradio nor jax until `gdc app` runs
 from gdc_jax import errors
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
 from gdc_jax.files import input_policy
+from gdc_jax.restoration import model_folder
+from gdc_jax.restoration import registry
 
 # Modules that import jax (checkpoint, inference, relief, shading) load inside
 # the commands, so `gdc --help` answers at once.
 
 PROG = "gdc"
-DEFAULT_MODEL = "default"  # a name of gdc_jax.SHIPPED_MODELS, or a model directory (tests)
-MODEL_CHOICES = ("auto", "default", "jpeg", "bitdepth")
 OUTPUT_FORMATS = ("png", "exr", "tif", "npy")  # of folder outputs: a batch, frames
 MESH_FORMATS = tuple(ext[1:] for ext in formats.MESH_EXTENSIONS)
-TRAIN_HINT = ("train one with `python -m experiments.train --config experiments/configs/tiny.py "
-              "--workdir runs/tiny` and pass --checkpoint runs/tiny")
 MAX_SUBDIVIDE = 8  # x4 faces per step: 65536 x the base mesh at most
 MAX_DISPLACED_FACES = 20_000_000  # about 1.5 GB of vertices, faces and UVs
 
 
-class CliError(Exception):
+class CliError(errors.UserError):
   """A user-facing failure; str() is '<file>: <reason>'."""
 
 
@@ -139,43 +135,6 @@ def read_finite_height(path: str | os.PathLike, units: str | None = None) -> np.
     raise CliError(f"{path}: height map of {height.shape[1]}x{height.shape[0]} pixels is too "
                    "small for a mesh (at least 2x2)")
   return height
-
-
-def model_name(choice: str, jpeg: bool, bits: int = 8) -> str:
-  """The shipped model of --model for one input: 'auto' is gdc_jax.auto_model (DEFAULT_MODEL if replaced)."""
-  if choice != "auto":
-    return choice
-  return gdc_jax.auto_model(bits, jpeg) if DEFAULT_MODEL == "default" else DEFAULT_MODEL
-
-
-def load_checkpoint(path: str | None, name: str | None = None) -> "gdc_jax.Model":
-  """The gdc_jax.Model of --checkpoint, or of the shipped model `name` (DEFAULT_MODEL).
-
-  Loaded once per process (gdc_jax.load_model caches), however many inputs.
-  """
-  from gdc_jax.restoration import checkpoint  # pylint: disable=g-import-not-at-top
-
-  if path is None:
-    name = name or DEFAULT_MODEL
-    folder = (gdc_jax.shipped_model_dir(name) if name in gdc_jax.SHIPPED_MODELS
-              else Path(name))
-    if not (folder / checkpoint.MODEL_JSON).is_file():
-      raise ModelError(f"{folder}: no default weights are installed with gdc_jax yet; "
-                       f"{TRAIN_HINT}")
-    path = folder
-  try:
-    model = gdc_jax.load_model(path)
-  except (FileNotFoundError, checkpoint.CheckpointError) as e:
-    raise ModelError(" ".join(str(e).split())) from e
-  return model
-
-
-def refine_weight(choice: str, model_path: Path, bits: int) -> float:
-  """λ of --refine (gdc_jax.resolve_refine: 'auto' is the model's table); a bad table is a ModelError."""
-  try:
-    return gdc_jax.resolve_refine(choice, model_path, bits)
-  except ValueError as e:
-    raise ModelError(str(e)) from e
 
 
 def _refine_choice(text: str) -> str:
@@ -263,11 +222,6 @@ def _check_relief_base(source, lowest: float, args) -> None:
                    f"(z = {args.base + args.z_scale * lowest:g}); raise --base")
 
 
-def max_error(args) -> float:
-  """--max-error in mesh z units; by default gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS × --z-scale."""
-  return gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS * args.z_scale if args.max_error is None else args.max_error
-
-
 def write_relief(path, height, args, *, name=None) -> None:
   """The relief mesh of `height` (per --z-scale, --base, --pixel-size, --max-error,
   --surface-only) to `path`."""
@@ -277,7 +231,7 @@ def write_relief(path, height, args, *, name=None) -> None:
     vertices, faces = relief.relief_solid(height, z_scale=args.z_scale, base=args.base,
                                           pixel_size=args.pixel_size,
                                           surface_only=args.surface_only,
-                                          max_error=max_error(args))
+                                          max_error=relief.max_error(args.max_error, args.z_scale))
   except ValueError as e:
     raise CliError(f"{name or path}: {e}") from e
   formats.write_mesh(path, vertices, faces)
@@ -346,11 +300,11 @@ def _is_folder_name(output: str) -> bool:
   return output.endswith(("/", os.sep)) or Path(output).is_dir()
 
 
-def _format_of(value: str, formats: tuple[str, ...], flag: str) -> str:
+def _format_of(value: str, choices: tuple[str, ...], flag: str) -> str:
   """A format given as 'stl' or '.stl' to a batch's --mesh / --preview; refuses a file name."""
   fmt = value.lower().lstrip(".")
-  if fmt not in formats:
-    raise CliError(f"{value}: with several inputs {flag} takes a format ({', '.join(formats)}), "
+  if fmt not in choices:
+    raise CliError(f"{value}: with several inputs {flag} takes a format ({', '.join(choices)}), "
                    f"not a file name: each input IN gets OUTDIR/{{stem}}"
                    f"{'_preview' if flag == '--preview' else ''}.<format>")
   return fmt
@@ -417,67 +371,69 @@ def _check_job_outputs(job: RestoreJob) -> None:
     _check_file_output(path, None)  # names made of OUTDIR and a checked format
 
 
+def _model_choice(args) -> str:
+  """The model of `gdc restore`: --checkpoint DIR, else --model (auto: by the input's bits and JPEG)."""
+  return args.model if args.checkpoint is None else args.checkpoint
+
+
+def _restore(gray: input_policy.GrayInput, args, source: Path, progress: bool,
+             warn: Callable[[str], None]) -> np.ndarray:
+  """Every frame's heights in full-scale gray levels (what write_height takes), by the one pipeline."""
+  from gdc_jax.restoration import pipeline  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+
+  try:
+    restored, record = pipeline.restore(gray, model=_model_choice(args), refine=args.refine,
+                                        ensemble=args.ensemble, tile=args.tile,
+                                        batch_size=args.batch_size, progress=progress)
+  except (model_folder.CheckpointError, FileNotFoundError) as e:
+    hint = " (--checkpoint DIR names another model)" if args.checkpoint is None else ""
+    raise ModelError(" ".join(str(e).split()) + hint) from e
+  except ValueError as e:
+    raise CliError(f"{source}: {e}") from e
+  if record.written_through and record.written_through != pipeline.PASSTHROUGH_REASON:
+    warn(f"{source}: {record.written_through} (README, 'Bit depth and JPEG'); writing it "
+         "through at full precision (--checkpoint DIR restores it with another model)")
+  return gray.to_gray(restored)
+
+
 def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: bool) -> None:
   """Reads, restores and writes one input (its outputs as one set); raises on failure."""
-  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top  (jax is slow to import)
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+  from gdc_jax.restoration import pipeline  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
   source = job.source
   warn = lambda m: say(f"{PROG}: warning: {m}")  # noqa: E731
-  gray_inputs = input_policy.read_gray_input(source, force=args.force, max_pixels=args.max_pixels,
-                                   warn=warn, limit_name="--max-pixels", bits=args.bits)
-  shape = gray_inputs[0].levels.shape
+  frames = input_policy.read_gray_input(source, force=args.force, max_pixels=args.max_pixels,
+                                        warn=warn, limit_name="--max-pixels", bits=args.bits)
+  first = frames[0]
+  shape = first.levels.shape
   if min(shape) < inference.MIN_SIDE:
     raise CliError(f"{source}: image of {shape[1]}x{shape[0]} pixels is smaller than the "
                    f"minimum {inference.MIN_SIDE}x{inference.MIN_SIDE}")
-  first = gray_inputs[0]
-  passthrough = first.passthrough
-  if not passthrough and first.bits > gdc_jax.MAX_MODEL_BITS and args.checkpoint is None:
-    warn(f"{source}: {first.bits}-bit data: the shipped models are trained on steps of up to "
-         f"{gdc_jax.MAX_MODEL_BITS}-bit data (README, 'Bit depth and JPEG'); writing it "
-         "through at full precision (--checkpoint DIR restores it with another model)")
-    passthrough = True
-  levels = np.stack([g.levels for g in gray_inputs])
+  gray = input_policy.stack_frames(frames)
   if job.mesh:  # restored heights stay within the residual bound of their levels
-    lowest = float(first.to_gray(levels.min()))
-    _check_relief_base(source, lowest - (0.0 if passthrough else first.gray_per_level * 0.5),
-                       args)
-
-  def restored_heights() -> np.ndarray:
-    """Every frame's heights in full-scale gray levels (what write_height takes)."""
-    if passthrough:
-      return first.to_gray(levels)
-    model = load_checkpoint(args.checkpoint, model_name(args.model, first.jpeg, first.bits))
-    refine = refine_weight(args.refine, model.path, first.bits)
-    masks = [g.mask for g in gray_inputs]
-    mask = None if all(m is None for m in masks) else np.stack(
-        [np.ones(shape, bool) if m is None else m for m in masks])
-    try:
-      return first.to_gray(inference.restore(levels, model.params, model.config, tile=args.tile,
-                                              batch_size=args.batch_size, progress=progress,
-                                              mask=mask, ensemble=args.ensemble,
-                                              bits=first.bits, refine_weight=refine,
-                                              jpeg_table=first.jpeg_table))
-    except ValueError as e:
-      raise CliError(f"{source}: {e}") from e
+    lowest = float(first.to_gray(gray.levels.min()))
+    through = pipeline.written_through(first, _model_choice(args))
+    _check_relief_base(source, lowest - (0.0 if through else first.gray_per_level * 0.5), args)
 
   if job.frames_folder:
-    names = frame_names(source.stem, len(gray_inputs), args.format or "png")
+    names = frame_names(source.stem, len(frames), args.format or "png")
     with atomic.atomic_directory(job.output, merge=True) as staging:
-      for name, frame in zip(names, restored_heights()):
+      for name, frame in zip(names, _restore(gray, args, source, progress, warn)):
         formats.write_height(staging / name, frame, units=args.units)
     return
   outputs = job.outputs()
   with atomic.atomic_outputs([path for _, path in outputs]) as temps:
     temp_of = {flag: temp for (flag, _), temp in zip(outputs, temps)}
-    restored = restored_heights()[0]
+    restored = _restore(gray, args, source, progress, warn)[0]
     formats.write_height(temp_of["-o"], restored, units=args.units)
     if job.mesh:
       write_relief(temp_of["--mesh"], restored, args, name=job.mesh)
     if job.preview:
-      from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top
+      from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
-      image = shading.before_after(first.to_gray(levels[0]), restored,
-                                   mask=gray_inputs[0].mask, **_shade_kwargs(args))
+      image = shading.before_after(first.to_gray(gray.levels[0]), restored,
+                                   mask=first.mask, **_shade_kwargs(args))
       formats.write_png(temp_of["--preview"], image)
 
 
@@ -544,7 +500,7 @@ def restore_batch(args) -> int:
         restore_job(job, args, say, progress=False)
         done += 1
       except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
-        if not _is_known(e) or isinstance(e, ModelError):
+        if not errors.is_user_error(e) or isinstance(e, ModelError):
           raise
         failed.append((str(job.source), error_message(e, str(job.source))))
         say(f"{PROG}: error: {failed[-1][1]}")
@@ -681,16 +637,20 @@ def _resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
 
 def _add_mesh_options(parser) -> None:
   group = parser.add_argument_group("relief mesh")
-  group.add_argument("--z-scale", type=_positive, default=1.0,
-                     help="mesh units per gray level, > 0 (default 1)")
-  group.add_argument("--base", type=_number(0), default=10.0,
-                     help="base thickness under level 0, mesh units, >= 0 (default 10)")
-  group.add_argument("--pixel-size", type=_positive, default=1.0,
-                     help="mesh units between pixels, > 0 (default 1)")
+  group.add_argument("--z-scale", type=_positive,
+                     default=_LibraryDefault("surfaces.relief", "DEFAULT_Z_SCALE"),
+                     help="mesh units per gray level, > 0 (default %(default)s)")
+  group.add_argument("--base", type=_number(0),
+                     default=_LibraryDefault("surfaces.relief", "DEFAULT_BASE"),
+                     help="base thickness under level 0, mesh units, >= 0 (default %(default)s)")
+  group.add_argument("--pixel-size", type=_positive,
+                     default=_LibraryDefault("surfaces.relief", "DEFAULT_PIXEL_SIZE"),
+                     help="mesh units between pixels, > 0 (default %(default)s)")
   group.add_argument("--max-error", type=_number(0), default=None,
                      help="largest vertical deviation of the mesh from the heights at any pixel, "
                           "in mesh z units (gray levels x --z-scale), >= 0; 0 keeps the full "
-                          f"grid (default {gdc_jax.DEFAULT_MESH_MAX_ERROR_LEVELS:g} x --z-scale)")
+                          "grid (default gdc_jax.surfaces.relief.DEFAULT_MAX_ERROR_LEVELS "
+                          "x --z-scale)")
   group.add_argument("--surface-only", action="store_true",
                      help="only the top surface, not a closed solid")
 
@@ -707,16 +667,26 @@ def _add_shade_options(parser) -> None:
   group.add_argument("--shade-z-scale", type=_positive, default=1.0,
                      help="height exaggeration of the rendering, > 0 (default 1)")
   group.add_argument("--azimuth", type=_finite,
-                     default=_LibraryDefault("shading", "DEFAULT_AZIMUTH_DEG"),
+                     default=_LibraryDefault("surfaces.shading", "DEFAULT_AZIMUTH_DEG"),
                      help="light azimuth, degrees counter-clockwise from +x "
                           "(default %(default)s: upper left)")
   group.add_argument("--elevation", type=_number(0, 90),
-                     default=_LibraryDefault("shading", "DEFAULT_ELEVATION_DEG"),
+                     default=_LibraryDefault("surfaces.shading", "DEFAULT_ELEVATION_DEG"),
                      help="light elevation above the horizon, 0..90 degrees "
                           "(default %(default)s: grazing)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+class Command(NamedTuple):
+  """A subcommand that another front end adds to `gdc` (gdc_jax.apps.main: `gdc app`)."""
+
+  name: str
+  help: str
+  description: str
+  add_arguments: Callable[[argparse.ArgumentParser], None]
+  run: Callable[[argparse.Namespace], int]
+
+
+def build_parser(commands: Sequence[Command] = ()) -> argparse.ArgumentParser:
   parser = argparse.ArgumentParser(
       prog=PROG, description="Geometric decontouring of 8-bit height maps (GDCNet).")
   common = argparse.ArgumentParser(add_help=False)
@@ -750,7 +720,7 @@ def build_parser() -> argparse.ArgumentParser:
   p.add_argument("--bits", type=int, default=None, metavar="N",
                  help="effective bits of the input's levels, 1..its container depth (default: "
                       "8 for 8-bit files, detected from the levels used for 16-bit ones)")
-  p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
+  p.add_argument("--model", choices=registry.MODEL_CHOICES, default=registry.AUTO,
                  help="shipped weights: 'jpeg' for JPEG inputs, 'default' for 8-bit data and "
                       "'bitdepth' for other depths (auto, the default), or one of them for every "
                       "input; --checkpoint overrides")
@@ -760,7 +730,7 @@ def build_parser() -> argparse.ArgumentParser:
                  help="network window side in pixels (default: 1024; 128 for data deeper "
                       "than 8 bits, gdc_jax.restoration.inference.DEEP_TILE)")
   p.add_argument("--batch-size", type=_number(1, integer=True),
-                 default=_LibraryDefault("inference", "DEFAULT_BATCH_SIZE"),
+                 default=_LibraryDefault("restoration.inference", "DEFAULT_BATCH_SIZE"),
                  help="windows per network call, >= 1 (default %(default)s)")
   p.add_argument("--ensemble", action="store_true",
                  help="average over the 8 flips and rotations (self-ensemble: a few tenths of "
@@ -793,11 +763,11 @@ def build_parser() -> argparse.ArgumentParser:
                       ("P.png", "rendering (.png)"))
   _add_shade_options(p)
 
-  p = sub.add_parser("app", help="a local web page: drop a height map, see it lit, download it",
-                     description="Starts a local page (gdc_jax.apps.app) and prints its URL.",
-                     parents=[common])
-  web_app.add_arguments(p)
-  p.set_defaults(func=web_app.main)
+  for command in commands:
+    p = sub.add_parser(command.name, help=command.help, description=command.description,
+                       parents=[common])
+    command.add_arguments(p)
+    p.set_defaults(func=command.run)
   return parser
 
 
@@ -819,7 +789,7 @@ def _height_command(sub, common, func, help_text: str, output: tuple[str, str],
 # Entry point: one error handler (gdc_jax.errors.handle)
 
 
-class _Reported(atomic.FormatError):
+class _Reported(errors.UserError):
   """A known error, carried to errors.handle as its final one-line message."""
 
 
@@ -840,26 +810,19 @@ def error_message(error: BaseException, subject: str) -> str:
   return errors.one_line(error, subject)
 
 
-def _is_known(error: BaseException) -> bool:
-  """Errors that are the user's to fix (or the machine's): one line, no traceback."""
-  checkpoint = sys.modules.get("gdc_jax.restoration.checkpoint")  # not loaded: no CheckpointError either
-  kinds = (CliError, atomic.FormatError, OSError, MemoryError)
-  return isinstance(error, kinds + ((checkpoint.CheckpointError,) if checkpoint else ()))
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-  """Runs `gdc` with argv (default sys.argv[1:]); returns the exit status.
+def main(argv: Sequence[str] | None = None, commands: Sequence[Command] = ()) -> int:
+  """Runs `gdc` with argv (default sys.argv[1:]) and extra `commands`; returns the exit status.
 
   Ctrl-C exits 130 and SIGTERM 143 (the `with` blocks remove their
   temporaries on the way out); a known error is one line, exit 1.
   """
-  args = build_parser().parse_args(argv)
+  args = build_parser(commands).parse_args(argv)
 
   def run() -> int:
     try:
       return args.func(_resolve_defaults(args))
     except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
-      if not _is_known(e):
+      if not errors.is_user_error(e):
         raise
       raise _Reported(error_message(e, _subject(args))) from e
 

@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 import dataclasses
-import functools
 import logging
 import os
 import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 import numpy as np
-import gdc_jax
 from gdc_jax.evaluation import baselines
 from gdc_jax.files import formats
+from gdc_jax.files import input_policy
+from gdc_jax.restoration import registry
 from gdc_jax.files import datasets
 
 TUNED_PARAMS_JSON = "tuned_params.json"
@@ -49,41 +49,35 @@ def parse_named_path(spec: str) -> tuple[str, str]:
 def checkpoint_method(name: str, path: str | os.PathLike, tile: int | None = None,
                       batch_size: int | None = None, ensemble: bool = False,
                       refine: bool = False, jpeg_projection: bool = True) -> Method:
-  """A trained GDCNet (model dir or training workdir) as a method: ĥ = h_g + Φ(h_g), tiled.
+  """A trained model (shipped name, model dir or training workdir) as a method, by the one restore.
 
-  ensemble: Φ averaged over the 8 flips and rotations (inference.restore).
+  ĥ = gdc_jax.restoration.pipeline.restore of the image's levels with this model.
+  ensemble: Φ averaged over the 8 flips and rotations.
   refine: then the cell refinement at the weight of the model's table for
-  the image's bits (gdc_jax.refine_weight; none where it has no entry).
+  the image's bits (none where it has no entry).
   jpeg_projection: on a JPEG condition, project onto the quantization table
-  of its quality (gdc_jax.core.jpeg.quantization_table), as `gdc restore` does
-  with the file's table.
+  of its quality (gdc_jax.core.jpeg.quantization_table), as `gdc restore`
+  does with the file's table.
   """
-  from gdc_jax.restoration import checkpoint  # pylint: disable=g-import-not-at-top
-  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (Pillow: start-up time)
+  from gdc_jax.restoration import pipeline  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
-  params, config, metadata = checkpoint.load_model(path)
-  kwargs = {"ensemble": True} if ensemble else {}
-  if tile:
-    kwargs["tile"] = int(tile)
-  if batch_size:
-    kwargs["batch_size"] = int(batch_size)
-
-  refine_weight = functools.cache(lambda bits: gdc_jax.refine_weight(path, bits))  # read once
+  model = registry.load_model(path)
 
   def restore(gray, mask, bits=8, jpeg_quality=0):
-    weight = refine_weight(bits) if refine else 0.0
-    table = None
-    if jpeg_quality and jpeg_projection:
-      from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (Pillow)
-      table = jpeg.quantization_table(jpeg_quality)
-    return np.asarray(inference.restore(gray, params, config, mask=mask, bits=bits,
-                                        refine_weight=weight, jpeg_table=table, **kwargs),
-                      np.float32)
+    table = jpeg.quantization_table(jpeg_quality) if jpeg_quality and jpeg_projection else None
+    levels = input_policy.GrayInput(gray, mask, False, int(bits), bool(jpeg_quality),
+                                    jpeg_table=table)
+    restored, _ = pipeline.restore(levels, model=model, refine="auto" if refine else "off",
+                                   ensemble=ensemble, tile=int(tile) if tile else None,
+                                   batch_size=int(batch_size) if batch_size else None)
+    return np.asarray(restored, np.float32)
 
+  config = model.config
   info = {"checkpoint": str(path), "width": config.width, "depth": config.depth,
           "architecture": config.architecture, "bounded": config.bounded, "ensemble": ensemble,
           "refine": refine, "jpeg_projection": jpeg_projection,
-          **{k: v for k, v in metadata.items() if k == "loss"}}
+          **{k: v for k, v in model.metadata.items() if k == "loss"}}
   return Method(name=name, restore=restore, jitted=True, info=info)
 
 

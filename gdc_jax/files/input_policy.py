@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 import warnings
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Sequence
 import numpy as np
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
@@ -390,3 +390,70 @@ def read_gray_input(path: str | os.PathLike, *, force: bool = False,
     raise InputError(f"{path}: frames mix 8-bit data with data above 8-bit precision; "
                      "use --force to round them all to 8 bits")
   return gray_inputs
+
+
+# ----------------------------------------------------------------------------
+# Arrays: the Python API's inputs (levels, not file containers)
+
+
+def levels_input(gray, *, bits: int | None = None, mask=None, jpeg: bool = False,
+                 jpeg_table=None) -> tuple[GrayInput, BitDepth | None]:
+  """An array of levels [H, W] or [N, H, W] as a GrayInput, and the container depth it was read at.
+
+  uint8: 8-bit levels. uint16: the step is detected (detect_depth, e.g.
+  10-bit data as multiples of 64) and the levels are value/step; data with a
+  step of 1 are levels whose own range says the bits (at least 8). Floats:
+  whole levels, 8-bit up to 255, else the bits of the largest value. `bits`
+  overrides the detection (levels with a step of 1 in 0..2^b − 1).
+
+  Returns:
+    (GrayInput, depth): depth is the BitDepth of a uint16 array with a
+    detected step (restored heights go back to container values as
+    h·step + offset), else None.
+
+  Raises:
+    InputError: a shape, dtype, bit depth or value that is not levels, named.
+  """
+  gray = np.asarray(gray)
+  if gray.ndim == 3 and gray.shape[-1] == 1 and gray.shape[0] > 1:
+    raise InputError(f"gray has shape {gray.shape}, which reads as {gray.shape[0]} images of "
+                     f"{gray.shape[1]}x{gray.shape[2]} pixels; for one [H, W, 1] image pass "
+                     "gray[..., 0]")
+  if gray.ndim not in (2, 3):
+    raise InputError(f"gray must be [H, W] or [N, H, W], got shape {gray.shape}")
+  if gray.dtype == np.bool_ or not (np.issubdtype(gray.dtype, np.integer)
+                                    or np.issubdtype(gray.dtype, np.floating)):
+    raise InputError(f"gray must hold numbers (gray levels), got dtype {gray.dtype}")
+  if bits is not None and not 1 <= int(bits) <= 16:
+    raise InputError(f"bits must be in 1..16, got {bits}")
+  if jpeg and bits not in (None, 8):
+    raise InputError(f"a JPEG is 8-bit; bits={bits} does not apply to it")
+  if jpeg_table is not None and not jpeg:
+    raise InputError("jpeg_table is for a decoded JPEG: pass jpeg=True")
+  depth = None
+  if bits is None and gray.dtype == np.uint16:
+    depth = detect_depth(gray, 16)
+    if depth.step == 1.0:  # levels with a step of 1: their own range says the bits
+      depth = None
+      bits = max(8, int(gray.max(initial=0)).bit_length())
+    else:
+      bits = depth.bits
+      gray = np.round((gray.astype(np.float64) - depth.offset) / depth.step)
+  elif bits is None:
+    top = float(gray.max(initial=0)) if gray.size else 0.0
+    bits = 8 if top <= 255 else min(16, int(np.ceil(np.log2(top + 1))))
+  top_level = 2**int(bits) - 1
+  if gray.size and (gray.min() < 0 or gray.max() > top_level):
+    raise InputError(f"gray of dtype {gray.dtype} has values {gray.min():g}..{gray.max():g}, "
+                     f"outside the {bits}-bit range 0..{top_level}")
+  table = None if jpeg_table is None else np.asarray(jpeg_table)
+  return GrayInput(gray, mask, False, int(bits), bool(jpeg), jpeg_table=table), depth
+
+
+def stack_frames(frames: Sequence[GrayInput]) -> GrayInput:
+  """The frames of one file (one size, one depth) as one GrayInput of levels [N, H, W]."""
+  first = frames[0]
+  masks = [g.mask for g in frames]
+  mask = None if all(m is None for m in masks) else np.stack(
+      [np.ones(first.levels.shape, bool) if m is None else m for m in masks])
+  return first._replace(levels=np.stack([g.levels for g in frames]), mask=mask)

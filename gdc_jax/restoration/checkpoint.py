@@ -29,14 +29,8 @@ import orbax.checkpoint as ocp
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
 from gdc_jax.core import models
+from gdc_jax.restoration import model_folder
 
-MODEL_JSON = "model.json"
-PARAMS_DIR = "params"
-BEST_MODEL_DIR = "best_model"
-
-
-class CheckpointError(ValueError):
-  """A checkpoint that is missing, unreadable or of another architecture."""
 
 
 def save_model(path: str | os.PathLike, params, model_config: models.ModelConfig,
@@ -48,15 +42,15 @@ def save_model(path: str | os.PathLike, params, model_config: models.ModelConfig
   """
   path = Path(path).absolute()
   if not path.parent.is_dir():
-    raise CheckpointError(f"{path}: folder {path.parent} does not exist")
+    raise model_folder.CheckpointError(f"{path}: folder {path.parent} does not exist")
   with atomic.atomic_directory(path) as staging:
     try:
       checkpointer = ocp.StandardCheckpointer(multiprocessing_options=_this_process_only())
       try:
-        checkpointer.save(staging / PARAMS_DIR, jax.device_get(params))
+        checkpointer.save(staging / model_folder.PARAMS_DIR, jax.device_get(params))
       finally:  # close() waits for orbax's writer threads, also when interrupted, so they
         checkpointer.close()  # are done before atomic_directory removes a failed staging folder
-      formats.write_json(staging / MODEL_JSON, {"model": model_config.to_dict(),
+      formats.write_json(staging / model_folder.MODEL_JSON, {"model": model_config.to_dict(),
                                            "metadata": metadata or {}})
     except Exception as e:  # pylint: disable=broad-except  (orbax raises many kinds)
       raise _write_failed(path, e) from e
@@ -71,7 +65,7 @@ def _write_failed(path: Path, error: Exception) -> Exception:
     return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
   if isinstance(error, OSError) and error.errno is not None:
     return OSError(error.errno, error.strerror or os.strerror(error.errno), str(path))
-  return CheckpointError(f"{path}: cannot write the model ({type(error).__name__}: "
+  return model_folder.CheckpointError(f"{path}: cannot write the model ({type(error).__name__}: "
                          f"{' '.join(text.split())[:300]})")
 
 
@@ -80,17 +74,6 @@ def _this_process_only() -> ocp.options.MultiprocessingOptions:
   me = jax.process_index()
   return ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
 
-
-def resolve_model_dir(path: str | os.PathLike) -> Path:
-  """The model directory at `path` or at `path`/best_model."""
-  path = Path(path).absolute()
-  for candidate in (path, path / BEST_MODEL_DIR):
-    if (candidate / MODEL_JSON).is_file():
-      return candidate
-  raise CheckpointError(
-      f"{path}: not a gdc_jax model directory (no {MODEL_JSON} here or in {BEST_MODEL_DIR}/); "
-      "train one with `python -m experiments.train --config experiments/configs/tiny.py "
-      "--workdir runs/tiny` and pass that workdir")
 
 
 # What each ModelConfig field annotation accepts from JSON (bool is not a number here).
@@ -109,35 +92,35 @@ def load_model_config(path: str | os.PathLike) -> tuple[models.ModelConfig, dict
   """(ModelConfig, metadata) of a model directory, each field checked against its type.
 
   Raises:
-    CheckpointError: naming model.json and the field (missing record, unknown
+    model_folder.CheckpointError: naming model.json and the field (missing record, unknown
       or wrongly typed field, NaN or Inf, a value ModelConfig refuses).
   """
-  model_dir = resolve_model_dir(path)
-  json_path = model_dir / MODEL_JSON
+  model_dir = model_folder.resolve_model_dir(path)
+  json_path = model_dir / model_folder.MODEL_JSON
   try:
     record = formats.read_json(json_path)
   except atomic.FormatError as e:
-    raise CheckpointError(str(e)) from e
+    raise model_folder.CheckpointError(str(e)) from e
   if not isinstance(record, dict) or not isinstance(record.get("model"), dict):
-    raise CheckpointError(f"{json_path}: malformed model record (no \"model\" object)")
+    raise model_folder.CheckpointError(f"{json_path}: malformed model record (no \"model\" object)")
   metadata = record.get("metadata", {})
   if not isinstance(metadata, dict):
-    raise CheckpointError(f"{json_path}: field \"metadata\" must be an object, "
+    raise model_folder.CheckpointError(f"{json_path}: field \"metadata\" must be an object, "
                           f"got {type(metadata).__name__}")
   fields = {f.name: str(f.type) for f in dataclasses.fields(models.ModelConfig)}
   for name, value in record["model"].items():
     if name not in fields:
-      raise CheckpointError(f"{json_path}: unknown field model.{name} (known: {', '.join(fields)})")
+      raise model_folder.CheckpointError(f"{json_path}: unknown field model.{name} (known: {', '.join(fields)})")
     kind = _FIELD_KINDS.get(fields[name])
     if kind is not None and not kind[1](value):
-      raise CheckpointError(f"{json_path}: field model.{name} must be {kind[0]}, got {value!r}")
+      raise model_folder.CheckpointError(f"{json_path}: field model.{name} must be {kind[0]}, got {value!r}")
   try:
     return models.ModelConfig(**record["model"]), dict(metadata)
   except (TypeError, ValueError) as e:
-    raise CheckpointError(f"{json_path}: malformed model record ({e})") from e
+    raise model_folder.CheckpointError(f"{json_path}: malformed model record ({e})") from e
 
 
-def load_model(path: str | os.PathLike, expect: models.ModelConfig | None = None):
+def read_model(path: str | os.PathLike, expect: models.ModelConfig | None = None):
   """Returns (params, ModelConfig, metadata) of a saved model.
 
   The stored array shapes (orbax metadata) are compared with those of a
@@ -150,15 +133,15 @@ def load_model(path: str | os.PathLike, expect: models.ModelConfig | None = None
     path: a model directory or a training workdir with best_model/.
     expect: if given, the architecture the caller needs; a mismatch fails.
   """
-  model_dir = resolve_model_dir(path)
+  model_dir = model_folder.resolve_model_dir(path)
   config, metadata = load_model_config(model_dir)
   if expect is not None and expect != config:
-    raise CheckpointError(
+    raise model_folder.CheckpointError(
         f"{model_dir}: checkpoint architecture {config} differs from the expected {expect}")
   model = models.make_model(config)
   abstract = jax.eval_shape(lambda: models.init_params(model, jax.random.key(0), patch=8))
   want = jax.tree_util.tree_map(lambda s: tuple(s.shape), abstract)
-  params_dir = model_dir / PARAMS_DIR
+  params_dir = model_dir / model_folder.PARAMS_DIR
   checkpointer = ocp.StandardCheckpointer()
   try:
     try:
@@ -171,7 +154,7 @@ def load_model(path: str | os.PathLike, expect: models.ModelConfig | None = None
       raise _corrupt(params_dir, "no readable array metadata")
     got = jax.tree_util.tree_map(lambda m: tuple(getattr(m, "shape", ())), tree)
     if got != want:
-      raise CheckpointError(_mismatch(model_dir, config, got, want))
+      raise model_folder.CheckpointError(_mismatch(model_dir, config, got, want))
     try:
       params = checkpointer.restore(params_dir, abstract)
     except Exception as e:
@@ -179,13 +162,13 @@ def load_model(path: str | os.PathLike, expect: models.ModelConfig | None = None
   finally:
     checkpointer.close()
   if not all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(params)):
-    raise CheckpointError(f"{params_dir}: params hold NaN or Inf values (a corrupt checkpoint?)")
+    raise model_folder.CheckpointError(f"{params_dir}: params hold NaN or Inf values (a corrupt checkpoint?)")
   return params, config, metadata
 
 
-def _corrupt(params_dir: Path, error: Exception | str) -> CheckpointError:
+def _corrupt(params_dir: Path, error: Exception | str) -> model_folder.CheckpointError:
   why = error if isinstance(error, str) else f"{type(error).__name__}: {str(error)[:300]}"
-  return CheckpointError(f"{params_dir}: params are missing or corrupt (a file missing or "
+  return model_folder.CheckpointError(f"{params_dir}: params are missing or corrupt (a file missing or "
                          f"truncated?): {why}")
 
 
@@ -195,5 +178,5 @@ def _mismatch(model_dir: Path, config: models.ModelConfig, got, want) -> str:
   flat_want = jax.tree_util.tree_leaves_with_path(want, is_leaf=is_shape)
   diffs = [f"{jax.tree_util.keystr(k)}: {flat_got.get(k)} != {v}" for k, v in flat_want
            if flat_got.get(k) != v]
-  return (f"{model_dir}: params do not fit the architecture in {MODEL_JSON} (width {config.width}, "
+  return (f"{model_dir}: params do not fit the architecture in {model_folder.MODEL_JSON} (width {config.width}, "
           f"depth {config.depth}); first mismatch {diffs[0] if diffs else 'in tree structure'}")

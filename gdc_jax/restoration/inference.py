@@ -77,19 +77,8 @@ shipped 8-bit weights (README, "Bit depth and JPEG"): a gain at 4 and 6
 bits, a loss at 10 and 12 bits (a surface in units of a finer step is
 steeper than the 8-bit training data).
 
-Refinement (low bit depths). A b-bit terrace on a 256² relief is 2^(8 − b)
-times as wide as an 8-bit one: at 4 bits wider than the network's receptive
-field, whose output stays flat inside it. `refine_weight` λ > 0 then smooths
-the network's ĥ₀ inside the cell (gdc_jax.restoration.refine.box_refine):
-ĥ = argmin E_thin-plate(h) + (λ/2)‖h − ĥ₀‖² subject to |h − h_g| ≤ the clip
-below, so consistency holds. λ per depth is tuned on val images per model
-(experiments.tune_refine → <model>/refine.json, gdc_jax.refine_weight).
-
-JPEG. A decoded JPEG's consistency is not a cell around each pixel but a
-cell around each DCT coefficient of each 8×8 block (gdc_jax.core.jpeg). With the
-file's quantization table (`jpeg_table`), ĥ is projected onto it after the
-network: the JPEG model's Φ is bounded by its c = 8 levels, the projection
-then keeps only what re-encodes to the same file.
+Refinement at low bit depths and the JPEG projection follow the network in
+gdc_jax.restoration.pipeline, the one restore.
 
 Consistency. 0.5·tanh can reach exactly ±0.5 in float32, and h_g ± 0.5 is a
 rounding tie (half-to-even rounds 2.5 to 2 but 3.5 to 4). Clipping the
@@ -330,11 +319,14 @@ def default_tile(bits: int = 8) -> int:
   return DEFAULT_TILE if int(bits) <= 8 else DEEP_TILE
 
 
-def restore(gray, params, config, *, tile: int | None = None,
-            batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, mask=None,
-            apply_fn=None, ensemble: bool = False, bits: int = 8,
-            refine_weight: float = 0.0, jpeg_table=None) -> np.ndarray:
-  """ĥ = h_g + Φ(h_g) for one image or a batch, by tiled, batched inference.
+def tiled_restore(gray, params, config, *, tile: int | None = None,
+                  batch_size: int = DEFAULT_BATCH_SIZE, progress: bool = False, mask=None,
+                  apply_fn=None, ensemble: bool = False, bits: int = 8) -> np.ndarray:
+  """ĥ = h_g + clip(Φ(h_g)) for one image or a batch, by tiled, batched inference.
+
+  The network step of gdc_jax.restoration.pipeline.restore (which adds the
+  model choice, refinement and the JPEG projection); only it and the
+  benchmarks call this.
 
   Args:
     gray: 8-bit height maps in gray levels, [H, W] or [N, H, W], uint8 or
@@ -355,13 +347,6 @@ def restore(gray, params, config, *, tile: int | None = None,
       "Self-ensemble"); 8× the network time.
     bits: the bit depth b of gray, whose levels are 0..2^b − 1 with a step
       of 1 (module doc, "Bit depth"); sets the float32 margin of the clip.
-    refine_weight: λ > 0 smooths ĥ inside the cell after the network
-      (module doc, "Refinement"; gdc_jax.restoration.refine.box_refine); 0: none.
-      Rounding models only (residual bound 0.5).
-    jpeg_table: gray is a decoded JPEG with this luma quantization table
-      [8, 8]: ĥ is projected onto the maps that encode to the same DCT
-      coefficients (gdc_jax.core.jpeg.project_coefficients, module doc "JPEG");
-      None: no projection.
 
   Returns:
     float32 ĥ with the shape of gray. For a bounded model round(ĥ) == h_g
@@ -396,11 +381,6 @@ def restore(gray, params, config, *, tile: int | None = None,
     if mask.shape != gray.shape:
       raise ValueError(f"mask shape {mask.shape} differs from gray shape {gray.shape}")
     mask = mask[None] if single else mask
-  if refine_weight and config.residual_bound != models.RESIDUAL_BOUND:
-    raise ValueError(f"refine_weight needs a rounding model (residual bound "
-                     f"{models.RESIDUAL_BOUND}), this one has {config.residual_bound}")
-  if not float(refine_weight) >= 0.0:
-    raise ValueError(f"refine_weight must be >= 0, got {refine_weight}")
   if apply_fn is None:
     apply_fn, params = _jitted_apply(config), jax.device_put(params)
 
@@ -414,21 +394,6 @@ def restore(gray, params, config, *, tile: int | None = None,
   if mask is not None:
     residual = np.where(mask, residual, np.float32(0.0))
   restored = images + residual
-  if refine_weight:
-    from gdc_jax.restoration import refine  # pylint: disable=g-import-not-at-top  (scipy, skimage)
-    clip = residual_clip(config, bits)
-    restored = np.stack([
-        refine.box_refine(restored[i], images[i], None if mask is None else mask[i],
-                             weight=float(refine_weight), half_width_gray=clip)
-        for i in range(n)])
-  if jpeg_table is not None:
-    from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (Pillow, scipy)
-    if bits != 8:
-      raise ValueError(f"a JPEG is 8-bit; bits={bits} does not apply to it")
-    restored = np.stack([jpeg.project_coefficients(restored[i], images[i], jpeg_table)
-                         for i in range(n)])
-    if mask is not None:
-      restored = np.where(mask, restored, images)
   return restored[0] if single else restored
 
 

@@ -44,6 +44,16 @@ from gdc_jax.core import geometry
 # pydelatin works in float32: its bound is tightened by this fraction of the
 # largest |height| (about 8 float32 ulps) so the float64 surface honours it.
 FLOAT32_MARGIN = 1e-6
+# Mesh defaults of `gdc restore --mesh`, `gdc mesh` and the page (mesh units; heights in gray levels).
+DEFAULT_Z_SCALE = 1.0  # mesh units per gray level
+DEFAULT_BASE = 10.0  # thickness under level 0
+DEFAULT_PIXEL_SIZE = 1.0  # mesh units between pixels
+DEFAULT_MAX_ERROR_LEVELS = 0.1  # simplification bound, gray levels (× z-scale in mesh units)
+
+
+def max_error(max_error_mesh: float | None, z_scale: float) -> float:
+  """A simplification bound in mesh z units: the given one, or DEFAULT_MAX_ERROR_LEVELS × z_scale."""
+  return DEFAULT_MAX_ERROR_LEVELS * z_scale if max_error_mesh is None else max_error_mesh
 
 
 def boundary_ring(points, rows: int, cols: int) -> np.ndarray:
@@ -100,7 +110,8 @@ def surface_triangulation(height_gray, max_error_gray: float = 0.0) -> tuple[np.
   return points, tin.triangles.astype(np.int64)
 
 
-def relief_solid(height_gray, *, z_scale: float = 1.0, base: float = 1.0, pixel_size: float = 1.0,
+def relief_solid(height_gray, *, z_scale: float = DEFAULT_Z_SCALE, base: float = DEFAULT_BASE,
+                 pixel_size: float = DEFAULT_PIXEL_SIZE,
                  surface_only: bool = False, max_error: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
   """Closed relief solid (or its top surface) of a height map, see module docstring.
 

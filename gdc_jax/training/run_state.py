@@ -28,7 +28,7 @@ from typing import Any, Iterator
 import jax
 import orbax.checkpoint as ocp
 
-from gdc_jax.restoration import checkpoint
+from gdc_jax.restoration import model_folder
 
 LATEST = "latest"
 BEST = "best"
@@ -39,7 +39,7 @@ def restore_checkpoint(manager: ocp.CheckpointManager, template: Any,
   """(state, progress) saved at `step` (default: the latest), laid out like `template`."""
   step = manager.latest_step() if step is None else step
   if step is None:
-    raise checkpoint.CheckpointError(f"{manager.directory}: no checkpoint")
+    raise model_folder.CheckpointError(f"{manager.directory}: no checkpoint")
   abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template)
   restored = manager.restore(step, args=ocp.args.Composite(
       state=ocp.args.StandardRestore(abstract), progress=ocp.args.JsonRestore()))
@@ -139,7 +139,7 @@ class RunCheckpoints:
     before 'best' at one step). Unreadable ones are set aside (module docstring).
 
     Raises:
-      checkpoint.CheckpointError: there are checkpoints, but none restores.
+      model_folder.CheckpointError: there are checkpoints, but none restores.
     """
     candidates = sorted(((step, which) for which in (LATEST, BEST)
                          for step in self.managers[which].all_steps()),
@@ -161,7 +161,7 @@ class RunCheckpoints:
         self._set_aside([(which_, path_) for which_, path_, _ in failed])
       logging.info("Resumed from step %d in %s", progress["step"], path)
       return state, progress
-    raise checkpoint.CheckpointError(
+    raise model_folder.CheckpointError(
         f"{self.directory.parent}: none of the checkpoints restores into this config's train "
         "state (a different width or architecture than the run's, or damaged files: "
         + "; ".join(f"{path}: {reason}" for _, path, reason in failed) + ")")

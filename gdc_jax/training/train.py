@@ -67,6 +67,8 @@ from flax import struct
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from gdc_jax.restoration import checkpoint
+from gdc_jax.restoration import registry
+from gdc_jax.restoration import model_folder
 from gdc_jax.core import compile_options
 from gdc_jax.files import datasets
 from gdc_jax.training import data
@@ -632,10 +634,8 @@ def start_from_model(config, state: TrainState, optimizer: optax.GradientTransfo
   """
   if not config.init_from:
     return state
-  import gdc_jax  # pylint: disable=g-import-not-at-top  (the package's model lookup)
-  source = config.init_from
-  path = gdc_jax.shipped_model_dir(source) if source in gdc_jax.SHIPPED_MODELS else Path(source)
-  params, _, _ = checkpoint.load_model(path, expect=models.ModelConfig.from_config(config))
+  path = registry.model_dir(config.init_from)
+  params, _, _ = checkpoint.read_model(path, expect=models.ModelConfig.from_config(config))
   replicated = NamedSharding(mesh, P())
   params = jax.device_put(params, replicated)
   opt_state = jax.jit(optimizer.init, out_shardings=replicated)(params)
@@ -679,7 +679,7 @@ def eval_batch_size(config, num_devices: int) -> int:
 def export_best_model(workdir: Path, params, model_config: models.ModelConfig, config,
                       step: int, val: dict) -> None:
   """<workdir>/best_model: the inference-ready model of the best validation."""
-  checkpoint.save_model(workdir / checkpoint.BEST_MODEL_DIR, params, model_config,
+  checkpoint.save_model(workdir / model_folder.BEST_MODEL_DIR, params, model_config,
                         metadata={"step": step, "loss": config.loss,
                                   "height_weight": config.height_weight, "metrics": val})
 
@@ -709,7 +709,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
       run already in `workdir` (check_config, check_resume); raised before
       anything in `workdir` is written.
     data.DatasetError: an empty config.dataset_dir, a missing or malformed dataset.
-    checkpoint.CheckpointError: no checkpoint in checkpoints/latest (or best) restores.
+    model_folder.CheckpointError: no checkpoint in checkpoints/latest (or best) restores.
   """
   check_config(config)
   datasets.require_dataset_dir(config, "experiments.train")
@@ -740,7 +740,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
                        or (state, make_progress(0, stopper.init(), None, None)))
     step, stop = int(progress["step"]), stopping_state(progress)
     if is_chief:  # Only now is the run known to fit the workdir.
-      for name in (CONFIG_JSON, METRICS_JSONL, RESULTS_JSON, checkpoint.BEST_MODEL_DIR):
+      for name in (CONFIG_JSON, METRICS_JSONL, RESULTS_JSON, model_folder.BEST_MODEL_DIR):
         atomic.remove_stale_temporaries(workdir / name, older_than_s=0)  # a killed run's
       formats.write_json(workdir / CONFIG_JSON, _to_dict(config))
     writer = stack.enter_context(MetricWriter(workdir, enabled=is_chief, start_step=step))
@@ -787,7 +787,7 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
   results = {"step": int(progress["step"]), "best_step": progress["best_step"],
              "stopped_early": bool(progress["stopped_early"]), "best": progress["best_metrics"],
              "final": progress["final_metrics"], "train": log.last,
-             "best_model": str(workdir / checkpoint.BEST_MODEL_DIR)}
+             "best_model": str(workdir / model_folder.BEST_MODEL_DIR)}
   if is_chief:
     formats.write_json(workdir / RESULTS_JSON, results)
   return results
