@@ -69,6 +69,7 @@ def _manifest(ids, resolution: int) -> dict:
 
 def write_synthetic(root: Path, images: int, resolution: int, form: str) -> Path:
   """A dataset of `images` fBm reliefs in `form` 'packed' (packed/ only) or 'exr' (EXR/PNG tree)."""
+  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top
   from gdc_jax.files import formats  # pylint: disable=g-import-not-at-top
   from gdc_jax.training import patch_store  # pylint: disable=g-import-not-at-top
   from gdc_jax.core import quantize  # pylint: disable=g-import-not-at-top
@@ -76,7 +77,7 @@ def write_synthetic(root: Path, images: int, resolution: int, form: str) -> Path
   root.mkdir(parents=True, exist_ok=True)
   ids = [f"f{i:06d}" for i in range(images)]
   manifest = _manifest(ids, resolution)
-  formats.write_json(root / "manifest.json", manifest)
+  formats.write_json(root / datasets.MANIFEST, manifest)
   if form == "packed":
     patch_store.write_packed(root, ((sid, *fbm_relief(i, resolution)) for i, sid in enumerate(ids)))
     return root

@@ -178,8 +178,10 @@ def _config(name: str):
 
 
 def _train_batch(batch: int, patch: int, seed: int = 0) -> dict[str, np.ndarray]:
+  from gdc_jax.core import quantize  # pylint: disable=g-import-not-at-top
+
   rng = np.random.default_rng(seed)
-  truth = rng.uniform(0, 255, (batch, patch, patch, 1)).astype(np.float32)
+  truth = rng.uniform(0, quantize.MAX_LEVEL_8BIT, (batch, patch, patch, 1)).astype(np.float32)
   return {"gray": np.round(truth), "truth": truth,
           "mask": (rng.random((batch, patch, patch, 1)) < 0.9).astype(np.float32)}
 

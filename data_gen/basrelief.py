@@ -63,6 +63,7 @@ import scipy.fft
 import scipy.ndimage
 
 from gdc_jax import errors
+from gdc_jax.core import quantize
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,14 +89,14 @@ class ReliefParams:
   depth_jump_px: float = 2.0
   depth_jump_rel: float = 0.5
   mask_threshold: float = 0.5
-  top_level: float = 255.0
+  top_level: float = quantize.MAX_LEVEL_8BIT
 
   # (low, high, low is open) of each field: finite numbers in these ranges only.
   RANGES = {"alpha": (0.0, None, False), "detail_boost": (0.0, None, False),
             "detail_sigma_px": (0.0, None, True), "screen_weight": (0.0, None, False),
             "min_nz": (0.0, 1.0, True), "depth_jump_px": (0.0, None, False),
             "depth_jump_rel": (0.0, None, False), "mask_threshold": (0.0, 1.0, True),
-            "top_level": (0.0, 255.0, True)}
+            "top_level": (0.0, quantize.MAX_LEVEL_8BIT, True)}
 
   def __post_init__(self):
     for field, (low, high, low_open) in self.RANGES.items():
@@ -246,7 +247,8 @@ def boost_detail(g: np.ndarray, mask: np.ndarray, params: ReliefParams) -> np.nd
   return np.where(mask, base + (1.0 + params.detail_boost) * (g - base), g)
 
 
-def fit_range(height: np.ndarray, mask: np.ndarray, top_level: float = 255.0) -> dict[str, Any]:
+def fit_range(height: np.ndarray, mask: np.ndarray,
+              top_level: float = quantize.MAX_LEVEL_8BIT) -> dict[str, Any]:
   """Background to 0, below-background clipped, max scaled to `top_level` (gray levels)."""
   if not np.any(mask):
     return {"height": np.zeros(height.shape, np.float32), "raw_range_px": 0.0}

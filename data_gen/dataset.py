@@ -62,10 +62,11 @@ from data_gen import scene as scene_lib
 from data_gen import shapes as shapes_lib
 from gdc_jax import errors
 from gdc_jax.files import atomic
+from gdc_jax.files import datasets
 from gdc_jax.files import formats
 from gdc_jax.core import quantize
 
-FORMAT = "gdc_jax.dataset/1"
+FORMAT = datasets.MANIFEST_FORMAT
 PART_FORMAT = "gdc_jax.dataset-part/1"
 PARTS_DIR = "manifest.parts"
 _PART_NAME = re.compile(r"shard-(\d{5})-of-(\d{5})\.json")
@@ -318,7 +319,7 @@ def write_manifest(out: Path, config: GenConfig) -> dict[str, Any]:
   samples = [_sample_entry(out, folder.name) for folder in sorted((out / "samples").glob("s*_v*"))
              if is_finished(out, folder.name)]
   manifest = _manifest(config.resolution, _presets(config), samples)
-  formats.write_json(out / "manifest.json", manifest)
+  formats.write_json(out / datasets.MANIFEST, manifest)
   return manifest
 
 
@@ -447,7 +448,7 @@ def merge_manifest_parts(out: str | Path) -> dict[str, Any]:
     seen.update(ids)
     samples.extend(_sample_entry(out, sid) for sid in ids)
   manifest = _manifest(first["resolution"], first["presets"], samples)
-  formats.write_json(out / "manifest.json", manifest)
+  formats.write_json(out / datasets.MANIFEST, manifest)
   return manifest
 
 
@@ -462,9 +463,9 @@ def combine_datasets(out: str | Path, parts: list[str]) -> dict[str, Any]:
   out = Path(out)
   samples, resolutions, offset = [], set(), 0
   for part in parts:
-    manifest = formats.read_json(out / part / "manifest.json")
+    manifest = formats.read_json(out / part / datasets.MANIFEST)
     if manifest.get("format") != FORMAT:
-      raise ValueError(f"{out / part / 'manifest.json'}: field 'format' is "
+      raise ValueError(f"{out / part / datasets.MANIFEST}: field 'format' is "
                        f"{manifest.get('format')!r}, expected {FORMAT!r}")
     resolutions.add(manifest["resolution"])
     scenes = [s["scene"] for s in manifest["samples"]]
@@ -476,7 +477,7 @@ def combine_datasets(out: str | Path, parts: list[str]) -> dict[str, Any]:
     offset += max(scenes, default=-1) + 1
   manifest = {"format": FORMAT, "resolution": max(resolutions), "parts": list(parts),
               "samples": samples}
-  formats.write_json(out / "manifest.json", manifest)
+  formats.write_json(out / datasets.MANIFEST, manifest)
   return manifest
 
 

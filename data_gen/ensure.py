@@ -42,8 +42,8 @@ import jax
 from data_gen import dataset as dataset_lib
 from data_gen import height_dataset
 from gdc_jax import errors
+from gdc_jax.files import datasets
 
-MANIFEST = "manifest.json"
 PROCEDURAL_PART = "procedural"
 MESH_PART = "meshes"
 HEIGHT_PART = "heights"
@@ -154,7 +154,7 @@ def ensure_dataset(config, target: str | Path) -> Path:
     return Path(config.dataset_dir)
   check_generation(config)
   target = Path(target).absolute()
-  if not (target / MANIFEST).is_file() and jax.process_index() == 0:
+  if not (target / datasets.MANIFEST).is_file() and jax.process_index() == 0:
     _generate(config, target)
   if jax.process_count() > 1:
     from jax.experimental import multihost_utils  # pylint: disable=g-import-not-at-top

@@ -43,7 +43,6 @@ from gdc_jax.core import quantize
 
 FAMILIES = {**terrain.FAMILIES, **textures.FAMILIES}
 DEFAULT_FAMILIES = tuple(FAMILIES)  # fbm, ridged, eroded, stamps, panels, rivets, stone, wood
-MAX_GRAY = 255.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,16 +65,16 @@ class HeightConfig:
   resolution: int = 256
   seed: int = 0
   span_min: float = 40.0
-  span_max: float = 255.0
+  span_max: float = quantize.MAX_LEVEL_8BIT
 
   def __post_init__(self):
     unknown = [f for f in self.families if f not in FAMILIES]
     if unknown or not self.families:
       raise errors.ConfigError(f"unknown height-map families {unknown or '(none given)'}; "
                        f"known: {sorted(FAMILIES)}")
-    if not 0.0 < self.span_min <= self.span_max <= MAX_GRAY:
+    if not 0.0 < self.span_min <= self.span_max <= quantize.MAX_LEVEL_8BIT:
       raise errors.ConfigError(f"span_min, span_max = {self.span_min}, {self.span_max}: need "
-                       f"0 < span_min <= span_max <= {MAX_GRAY}")
+                       f"0 < span_min <= span_max <= {quantize.MAX_LEVEL_8BIT}")
     if self.resolution < 2 or self.num_maps < 0 or self.test_maps < 0:
       raise errors.ConfigError(f"resolution {self.resolution}, num_maps {self.num_maps}, test_maps "
                        f"{self.test_maps}: need resolution >= 2 and counts >= 0")
@@ -91,7 +90,8 @@ def family_of(config: HeightConfig, index: int) -> str:
 
 def fit_gray_range(raw: np.ndarray, lo: float, span: float) -> np.ndarray:
   """h_o = lo + span · (h − min h)/(max h − min h), float32, clipped to [0, 255]."""
-  return np.clip(np.float32(lo) + np.float32(span) * terrain.normalize01(raw), 0.0, MAX_GRAY)
+  return np.clip(np.float32(lo) + np.float32(span) * terrain.normalize01(raw), 0.0,
+                 quantize.MAX_LEVEL_8BIT)
 
 
 def slope_stats(height_gray: np.ndarray) -> dict[str, float]:
@@ -109,7 +109,7 @@ def make_map(config: HeightConfig, index: int) -> tuple[np.ndarray, dict[str, An
   sample, build = FAMILIES[family]
   params = sample(rng, config.resolution)
   span = float(rng.uniform(config.span_min, config.span_max))
-  lo = float(rng.uniform(0.0, MAX_GRAY - span))
+  lo = float(rng.uniform(0.0, quantize.MAX_LEVEL_8BIT - span))
   raw = np.asarray(build(params, config.resolution), np.float32)
   if raw.shape != (config.resolution,) * 2 or not np.all(np.isfinite(raw)):
     raise ValueError(f"height family {family!r} (map {index}, params {params}) gave shape "

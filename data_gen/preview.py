@@ -30,7 +30,7 @@ def relief_z_scale(height_gray: np.ndarray, slope: float = 1.0) -> float:
 
 def pick_samples(dataset_dir: str | Path, count: int = 3) -> list[tuple[Path, dict]]:
   """The first `count` manifest entries of a dataset, as (dataset_dir, entry) pairs."""
-  manifest = formats.read_json(Path(dataset_dir) / "manifest.json")
+  manifest = formats.read_json(Path(dataset_dir) / datasets.MANIFEST)
   return [(Path(dataset_dir), entry) for entry in manifest["samples"][:count]]
 
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from data_gen import scene as scene_lib
 from data_gen import shapes as shapes_lib
+from gdc_jax import errors as errors_lib
 
 PREFERRED_VARIANTS = ("llvm_ad_rgb", "scalar_rgb")
 _AOVS = "cov:albedo,nrm:sh_normal,dep:depth"
@@ -51,10 +52,27 @@ class NormalImage:
   pixel_size: float
 
 
+class MitsubaMissing(errors_lib.UserError, ImportError):
+  """mitsuba (the `data` extra) is not installed; str() says how to install it."""
+
+
+def _mitsuba():
+  """The mitsuba module, imported at the first render (an optional extra, slow to import)."""
+  try:
+    import mitsuba  # pylint: disable=g-import-not-at-top  (the `data` extra; slow to import)
+  except ModuleNotFoundError as e:
+    if e.name not in ("mitsuba", "drjit"):
+      raise
+    raise MitsubaMissing(f"{e.name}: not installed; data_gen renders with mitsuba: "
+                         "pip install 'gdc_jax[data]' (in a checkout: pip install -e '.[data]')") from e
+  return mitsuba
+
+
 def select_variant(preferred: Sequence[str] = PREFERRED_VARIANTS) -> str:
   """Sets the first mitsuba variant that loads and renders; logs a fallback."""
-  import mitsuba as mi  # pylint: disable=g-import-not-at-top
   from absl import logging  # pylint: disable=g-import-not-at-top
+
+  mi = _mitsuba()
 
   current = mi.variant()
   if current in preferred[:1]:
@@ -76,7 +94,7 @@ def select_variant(preferred: Sequence[str] = PREFERRED_VARIANTS) -> str:
 
 def _mi_mesh(name: str, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray):
   """A mitsuba Mesh written from numpy arrays (positions, faces, vertex normals)."""
-  import mitsuba as mi  # pylint: disable=g-import-not-at-top
+  mi = _mitsuba()
 
   mesh = mi.Mesh(name, len(vertices), len(faces), has_vertex_normals=True,
                  props=_white_bsdf_props())
@@ -89,7 +107,7 @@ def _mi_mesh(name: str, vertices: np.ndarray, faces: np.ndarray, normals: np.nda
 
 
 def _white_bsdf_props():
-  import mitsuba as mi  # pylint: disable=g-import-not-at-top
+  mi = _mitsuba()
 
   props = mi.Properties()
   props["bsdf"] = mi.load_dict({"type": "diffuse", "reflectance": {"type": "rgb", "value": 1.0}})
@@ -122,7 +140,7 @@ class Renderer:
   """Renders views of one posed scene (the mitsuba scene is built once)."""
 
   def __init__(self, posed: PosedScene, variant: str | None = None):
-    import mitsuba as mi  # pylint: disable=g-import-not-at-top
+    mi = _mitsuba()
 
     self.variant = variant or select_variant()
     scene_dict = {"type": "scene", "integrator": {"type": "aov", "aovs": _AOVS}}

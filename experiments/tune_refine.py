@@ -22,8 +22,6 @@ temporary name and renamed; every λ's val numbers are in it.
 Val only: the test split is never read here.
 """
 
-import json
-import os
 from pathlib import Path
 
 from absl import app
@@ -36,6 +34,7 @@ from gdc_jax.restoration import checkpoint
 from gdc_jax import errors
 from gdc_jax.evaluation import testsets
 from gdc_jax.files import datasets
+from gdc_jax.files import formats
 from gdc_jax.restoration import inference
 from gdc_jax.core import metrics
 
@@ -110,9 +109,7 @@ def main(argv):
           f"λ = {weight:g}: {best['psnr_db']:.2f} dB / {best['capped_mean_deg']:.2f}°", flush=True)
   out = Path(_OUT.value) / model_folder.REFINE_JSON
   out.parent.mkdir(parents=True, exist_ok=True)
-  tmp = out.with_name(out.name + ".tmp")
-  tmp.write_text(json.dumps(table, indent=1) + "\n")
-  os.replace(tmp, out)
+  formats.write_json(out, table)  # atomic, strict JSON (no NaN / Infinity)
   print(f"wrote {out}")
 
 

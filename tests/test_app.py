@@ -130,7 +130,7 @@ def test_downloads_read_back_as_the_restored_heights(tmp_path):
   mesh = formats.read_mesh(app.write_stl(tmp_path / "relief.stl", restored, z_scale=0.5, base=2.0))
   mesh.merge_vertices()  # STL stores each triangle's corners apart
   assert mesh.is_watertight and np.isclose(mesh.bounds[1, 2], 2.0 + 0.5 * restored.max())
-  with pytest.raises(ValueError, match="base 0 leaves no solid"):
+  with pytest.raises(app.PageError, match="base 0 leaves no solid"):
     app.write_stl(tmp_path / "flat.stl", restored - 200.0, base=0.0)
 
 
@@ -165,7 +165,7 @@ def test_command_line_defaults_bind_loopback():
   args = parser.parse_args([])
   assert (args.host, args.port) == ("127.0.0.1", app.DEFAULT_PORT)
   assert parser.parse_args(["--host", "0.0.0.0"]).host == "0.0.0.0"
-  with pytest.raises(atomic.FormatError, match="--port 0 is not a port"):
+  with pytest.raises(app.PageError, match="--port 0 is not a port"):
     app.main(parser.parse_args(["--port", "0"]))
 
 

@@ -65,9 +65,9 @@ def test_quantize_bits_is_scale_invariant():
 
 
 def test_window_offset_leaves_8bit_windows_alone():
-  assert inference.window_offset(np.array([[0.0, 255.0]])) == 0.0
-  assert inference.window_offset(np.array([[600.0, 700.0]])) == np.round(650.0 - 127.5)
-  assert inference.window_offset(np.array([[-7.0, 900.0]])) == np.round(446.5 - 127.5)
+  assert quantize.window_offset(np.array([[0.0, 255.0]])) == 0.0
+  assert quantize.window_offset(np.array([[600.0, 700.0]])) == np.round(650.0 - 127.5)
+  assert quantize.window_offset(np.array([[-7.0, 900.0]])) == np.round(446.5 - 127.5)
 
 
 def _perturbed(seed=0, scale=0.1):

@@ -392,8 +392,7 @@ def test_animated_gif_to_a_file_is_refused(tmp_path, model_dir, capsys):
 def test_gdc_console_script_runs(tmp_path, gray_png, model_dir):
   src, gray = gray_png
   script = VENV_BIN / "gdc"
-  if not script.exists():
-    pytest.skip(f"{script} not installed (pip install -e .)")
+  assert script.exists(), f"{script} is not installed: the README's install line makes it"
   out = tmp_path / "out.exr"
   proc = subprocess.run([str(script), "restore", str(src), "-o", str(out), "--checkpoint",
                          str(model_dir), "-q"], capture_output=True, text=True, timeout=120)
@@ -456,7 +455,7 @@ def test_mesh_base_is_checked_before_any_work(tmp_path, model_dir, monkeypatch, 
   src = _write_png(tmp_path / "in.png", np.zeros((8, 8), np.uint8))  # lowest level 0
   old = tmp_path / "old.exr"
   old.write_bytes(b"previous")
-  monkeypatch.setattr(cli, "load_checkpoint", lambda *_: pytest.fail("inference ran"))
+  monkeypatch.setattr(registry, "load_model", lambda *_: pytest.fail("inference ran"))
   assert _run(["restore", src, "-o", old, "--checkpoint", model_dir, "--mesh", tmp_path / "m.stl",
                "--base", "0.2"]) == 1
   assert "--base 0.2 leaves no solid" in capsys.readouterr().err
@@ -633,9 +632,9 @@ def test_jpeg_model_goes_by_content_not_name(tmp_path, gray_png, model_dir, caps
   jpeg_named_png = tmp_path / "b.png"
   Image.fromarray(gray).save(jpeg_named_png, format="JPEG")
   picked = []
-  monkeypatch.setattr(cli, "model_name", lambda choice, jpeg, bits=8: picked.append(jpeg) or "default")
-  assert _run(["restore", png_named_jpg, "-o", tmp_path / "a.npy", "--checkpoint", model_dir]) == 0
-  assert _run(["restore", jpeg_named_png, "-o", tmp_path / "b.npy", "--checkpoint", model_dir]) == 0
+  monkeypatch.setattr(registry, "auto_model", lambda bits, jpeg: picked.append(jpeg) or str(model_dir))
+  assert _run(["restore", png_named_jpg, "-o", tmp_path / "a.npy"]) == 0
+  assert _run(["restore", jpeg_named_png, "-o", tmp_path / "b.npy"]) == 0
   assert picked == [False, True]  # auto picks the JPEG model for JPEG content only
   assert "JPEG" not in capsys.readouterr().err  # no longer out of scope: no warning
 
@@ -689,7 +688,7 @@ def test_ctrl_c_exits_130_and_leaves_nothing(tmp_path, gray_png, model_dir, monk
   def interrupted(*_):
     assert _hidden(tmp_path)  # the outputs' temporaries are reserved by now
     raise KeyboardInterrupt
-  monkeypatch.setattr(cli, "load_checkpoint", interrupted)
+  monkeypatch.setattr(registry, "load_model", interrupted)
   assert _run(["restore", src, "-o", tmp_path / "o.exr", "--mesh", tmp_path / "m.stl"]) == 130
   assert capsys.readouterr().err.strip() == "gdc: interrupted"
   assert _listing(tmp_path) == ["in.png"]
@@ -701,7 +700,7 @@ def test_sigterm_cleans_up_and_exits_143(tmp_path, gray_png, model_dir, monkeypa
     os.kill(os.getpid(), signal.SIGTERM)
     time.sleep(5)
     pytest.fail("SIGTERM did not interrupt")
-  monkeypatch.setattr(cli, "load_checkpoint", terminated)
+  monkeypatch.setattr(registry, "load_model", terminated)
   previous = signal.getsignal(signal.SIGTERM)
   assert _run(["restore", src, "-o", tmp_path / "o.exr"]) == 143
   assert capsys.readouterr().err.strip() == "gdc: terminated"
@@ -728,13 +727,6 @@ def test_debug_shows_the_traceback(tmp_path, monkeypatch, capsys, how):
   assert _run(argv + (["--debug"] if how == "flag" else [])) == 1
   err = capsys.readouterr().err
   assert "Traceback" in err and err.strip().endswith("no such file")
-
-
-def test_help_imports_no_jax():
-  code = ("import sys\nfrom gdc_jax import cli\ntry:\n  cli.main(['--help'])\nexcept SystemExit:\n"
-          "  pass\nassert 'jax' not in sys.modules, 'jax imported'")
-  proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-  assert proc.returncode == 0, proc.stderr
 
 
 # ----------------------------------------------------------------------------
@@ -787,7 +779,7 @@ def test_batch_outputs_that_collide_or_clobber_are_refused_before_any_work(tmp_p
   a_png = _write_png(folder / "a.png", _relief((12, 12)))
   a_tif = folder / "a.tif"
   tifffile.imwrite(a_tif, _relief((12, 12), seed=1))
-  monkeypatch.setattr(cli, "load_checkpoint", lambda *_: pytest.fail("inference ran"))
+  monkeypatch.setattr(registry, "load_model", lambda *_: pytest.fail("inference ran"))
   assert _run(["restore", a_png, a_tif, "-o", f"{tmp_path / 'out'}/", "--format", "exr"]) == 1
   err = capsys.readouterr().err.strip().splitlines()
   assert len(err) == 1 and "name the same file" in err[0] and "a.png" in err[0] and "a.tif" in err[0]

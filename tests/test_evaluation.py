@@ -104,6 +104,7 @@ def test_identity_method_gives_the_8bit_psnr(npy_folder):
     # 40² map spanning 0..255: uniform rounding error, MSE ≈ 1/12, PSNR ≈ 58.9 dB.
     assert 58.0 < row["psnr_db"] < 60.0
   summary = scoring.summarize(result)
+  # The mean of per-image PSNRs (metrics.aggregate, the paper's 'Avg'), as training's validation.
   assert summary[0]["psnr_db"] == pytest.approx(np.mean([r["psnr_db"] for r in result.rows]))
 
 

@@ -247,7 +247,7 @@ def test_jpeg_is_marked_by_decoded_format(tmp_path):
   (png,) = input_policy.read_gray_input(tmp_path / "png.jpg", warn=notes.append)
   (jpeg,) = input_policy.read_gray_input(tmp_path / "jpeg.png", warn=notes.append)
   assert notes == [] and not png.jpeg and jpeg.jpeg and jpeg.bits == 8
-  with pytest.raises(input_policy.InputError, match="--bits 10 does not apply to a JPEG"):
+  with pytest.raises(input_policy.InputError, match="bits=10 does not apply to a JPEG"):
     input_policy.read_gray_input(tmp_path / "jpeg.png", bits=10)
   assert input_policy.read_gray_input(tmp_path / "jpeg.png", bits=8)[0].jpeg
 

@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +11,7 @@ from hypothesis import given, settings
 import hypothesis.strategies as st
 
 from gdc_jax.core import models
+from gdc_jax.restoration import registry
 from gdc_jax.restoration import model_folder
 
 
@@ -175,7 +175,7 @@ def test_old_checkpoints_without_architecture_load_as_gdcnet(tmp_path):
   loaded, loaded_cfg, metadata = checkpoint.read_model(path)
   assert loaded_cfg == cfg and loaded_cfg.architecture == "gdcnet" and metadata == {"step": 7}
   jax.tree_util.tree_map(np.testing.assert_array_equal, loaded, params)
-  shipped = Path(models.__file__).parent / "weights" / "default"
+  shipped = registry.model_dir("default")
   assert checkpoint.load_model_config(shipped)[0].architecture == "gdcnet"
 
 

@@ -38,6 +38,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.progress_bar = False
 
   config.ablation = ml_collections.ConfigDict()
+  config.ablation.release_test_sets = False  # True: the release's test sets (ablation_release.py)
   config.ablation.baselines = ("tv", "nlm", "bm3d", "box")
   config.ablation.tune_metric = "psnr"  # a key of gdc_jax.evaluation.baselines.METRICS
   config.ablation.tune_crop = 0        # val images used whole for tuning

@@ -14,7 +14,11 @@ Usage:
   (override a field: --config.lr=2e-4)
 """
 
+import dataclasses
+
 import ml_collections
+
+from gdc_jax.core import models
 
 
 def get_config() -> ml_collections.ConfigDict:
@@ -51,17 +55,21 @@ def get_config() -> ml_collections.ConfigDict:
   config.data_threads = 4              # grain loader threads per process
   config.data_prefetch = 64            # patches buffered ahead
 
-  # Model (top-level: read by gdc_jax.core.models.ModelConfig.from_config).
+  # Model (top-level: read by gdc_jax.core.models.ModelConfig.from_config): the defaults of
+  # ModelConfig's fields, the one place they are written ('dilated' cycles DilatedNet's).
+  model = {field.name: field.default for field in dataclasses.fields(models.ModelConfig)}
   config.init_from = ""                # fine-tune: shipped weights ('default') or a model dir; '': random init
-  config.architecture = "gdcnet"       # 'gdcnet' (the paper's) | 'dilated' (more receptive field per FLOP)
-  config.dilations = (1, 2, 4, 8)      # 'dilated': dilation of each residual block, cycled over depth
-  config.width = 64
-  config.depth = 16
-  config.bounded = True                # Φ = 0.5·tanh(·); False for the ablation losses
-  # config.residual_bound (c of Φ = c·tanh(·), gray levels) is 0.5 when absent
-  # (models.RESIDUAL_BOUND; absent, so runs from before it resume): set by configs/jpeg.py.
-  config.input_offset = 127.5
-  config.input_scale = 1.0 / 32.0
+  # 'gdcnet' (the paper's) | 'dilated' (more receptive field per FLOP):
+  config.architecture = model["architecture"]
+  # 'dilated': dilation of each residual block, cycled over depth:
+  config.dilations = models.DilatedNet.dilations
+  config.width = model["width"]
+  config.depth = model["depth"]
+  config.bounded = model["bounded"]    # Φ = 0.5·tanh(·); False for the ablation losses
+  # config.residual_bound (c of Φ = c·tanh(·), gray levels) is ModelConfig's default 0.5 when
+  # absent (absent, so runs from before it resume): set by configs/jpeg.py.
+  config.input_offset = model["input_offset"]
+  config.input_scale = model["input_scale"]
 
   # Loss: 'normal' (the paper's), 'height', 'laplacian' or 'gradient', or a
   # weighted sum of them such as 'normal+0.01*laplacian' (gdc_jax.core.losses.parse_loss_spec),

@@ -23,7 +23,13 @@ import ml_collections
 
 from experiments.configs import release
 
-DATASET = "/work/notes/candidates/data"  # 256² meshes + procedural + height maps
+# Stage 1 trained on the data of experiments/studies/candidates_2026_12_14.md ("Data": 256²
+# meshes + procedural + height maps in one manifest), made by that study's make_data.py, which
+# is not in the repository. A mesh-only stand-in: python -m data_gen.make_dataset
+# --out runs/candidates/data --mesh_dir ../shared/data/meshes --num_scenes 40 --test_scenes 6
+# --seed 13; or the release data, as stage 2 used: --config.dataset_dir=runs/release/data
+# (made by python -m experiments.release).
+DATASET = "runs/candidates/data"
 
 
 def get_config() -> ml_collections.ConfigDict:

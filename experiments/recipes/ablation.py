@@ -134,10 +134,13 @@ def plot_training_curves(path: str | Path, run_dirs: Mapping[str, Path],
       axes[0].plot([r["step"] for r in train_rec], [r["loss"] for r in train_rec], label=label)
     if val_rec:
       steps = [r["step"] for r in val_rec]
-      axes[1].plot(steps, [r["psnr_db"] for r in val_rec], marker=".", label=label)
-      axes[2].plot(steps, [r["capped_mean_deg"] for r in val_rec], marker=".", label=label)
-      input_psnr = val_rec[0]["psnr_db"] - val_rec[0]["psnr_gain_db"]
-  if input_psnr is not None and np.isfinite(input_psnr):  # inf: a val image the input got exact
+      curve = lambda key: [np.nan if r[key] is None else r[key] for r in val_rec]  # null: not finite
+      axes[1].plot(steps, curve("psnr_db"), marker=".", label=label)
+      axes[2].plot(steps, curve("capped_mean_deg"), marker=".", label=label)
+      first = val_rec[0]
+      if first["psnr_db"] is not None and first["psnr_gain_db"] is not None:
+        input_psnr = first["psnr_db"] - first["psnr_gain_db"]
+  if input_psnr is not None:
     axes[1].axhline(input_psnr, color="k", linestyle="--", linewidth=1, label="8-bit input")
   axes[0].set_yscale("log")
   for ax, title in zip(axes, ("train loss (each its own units)", "val PSNR (dB)",
@@ -287,7 +290,7 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
 
   model_methods = [comparators.checkpoint_method(loss, res["best_model"], tile=int(ab.tile) or None)
                    for loss, res in training.items()]
-  if ab.get("release_test_sets", False):
+  if ab.release_test_sets:
     sets, csv_rows, tuned = evaluate_release_sets(config, model_methods, dataset_dir, workdir, labels)
   else:
     sets, csv_rows, tuned = _evaluate_one_tuning(config, model_methods, dataset_dir, workdir,
@@ -358,10 +361,10 @@ def evaluate_release_sets(config, model_methods, dataset_dir: Path, workdir: Pat
   from experiments.recipes import release  # pylint: disable=g-import-not-at-top
 
   ood = resolve_ood_dir(config.ablation.ood_dir)
-  reports, results = release.evaluate_methods(config, model_methods, dataset_dir, workdir,
+  by_set, results = release.evaluate_methods(config, model_methods, dataset_dir, workdir,
                                               workdir / "eval", ood, labels)
   sets, csv_rows = [], []
-  for key, report in reports.items():
+  for key, report in by_set.items():
     sets.append({"key": key, "title": results[key]["title"], "dir": f"eval/{key}",
                  "images": results[key]["images"], "summary": report["summary"],
                  "closeups": _closeups(report)})
@@ -370,14 +373,14 @@ def evaluate_release_sets(config, model_methods, dataset_dir: Path, workdir: Pat
 
 
 def _jsonable(value):
-  """Numbers, strings, lists and dicts only (numpy scalars → float, inf → str)."""
+  """Numbers, strings, lists and dicts only (numpy scalars → float, NaN and ±inf → None)."""
   if isinstance(value, dict):
     return {str(k): _jsonable(v) for k, v in value.items()}
   if isinstance(value, (list, tuple)):
     return [_jsonable(v) for v in value]
   if isinstance(value, (np.floating, float)):
     value = float(value)
-    return value if np.isfinite(value) else str(value)
+    return value if np.isfinite(value) else None
   if isinstance(value, np.integer):
     return int(value)
   return value

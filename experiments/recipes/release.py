@@ -41,6 +41,7 @@ from gdc_jax.restoration import model_folder
 from gdc_jax.restoration import registry
 from gdc_jax.files import datasets
 from gdc_jax.evaluation import comparators
+from gdc_jax.evaluation import reports
 from gdc_jax.evaluation import testsets
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
@@ -96,11 +97,11 @@ def evaluate_model(config: ml_collections.ConfigDict, model_dir: Path | None, da
   """
   models = _models(config, model_dir) if model_dir is not None else []
   out_dir = workdir / (TEST_DIR if model_dir is not None else "test_baselines_only")
-  reports, results = evaluate_methods(config, models, dataset_dir, workdir, out_dir,
+  by_set, results = evaluate_methods(config, models, dataset_dir, workdir, out_dir,
                                       heightmaps_dir)
   if model_dir is not None:
     formats.write_json(workdir / TEST_RESULTS_JSON, results)
-  return reports
+  return by_set
 
 
 def evaluate_methods(config: ml_collections.ConfigDict, models: list[comparators.Method],
@@ -129,17 +130,17 @@ def evaluate_methods(config: ml_collections.ConfigDict, models: list[comparators
   if heightmaps_dir is not None:
     images = testsets.load_folder(heightmaps_dir, None)
     sets.append((HEIGHTMAPS_SET, f"full maps of {heightmaps_dir}", rel.heightmaps_tuning, images))
-  reports, results = {}, {}
+  by_set, results = {}, {}
   for key, title, tuning, images in sets:
     methods = _baselines_tuned_on(config, dataset_dir, tuning, workdir, tuned) + models
     title = f"{title} ({len(images)} images; baselines tuned on the val split of {tuning or 'the dataset'})"
     report = reports.run(images, methods, out_dir / key, title=title, labels=labels,
-                            progress=bool(config.get("progress_bar", False)))
+                            progress=bool(config.progress_bar))
     logging.info("%s\n%s", title, reports.summary_markdown(report["summary"], labels))
-    reports[key] = report
+    by_set[key] = report
     results[key] = {"title": title, "images": len(images), "tuned_on": f"{tuning}:val",
                     "summary": report["summary"]}
-  return reports, results
+  return by_set, results
 
 
 def tuned_params(workdir: Path) -> dict[str, dict[str, Any]]:
@@ -198,8 +199,8 @@ def run_release(config: ml_collections.ConfigDict, workdir: str | Path, export_d
     training = train.train_and_evaluate(config, str(train_dir))
     logging.info("training: %s", training)
   heightmaps = Path(heightmaps_dir) if heightmaps_dir else None
-  reports = evaluate_model(config, train_dir / model_folder.BEST_MODEL_DIR, dataset_dir, workdir,
+  by_set = evaluate_model(config, train_dir / model_folder.BEST_MODEL_DIR, dataset_dir, workdir,
                            heightmaps)
   target = export(train_dir, workdir, export_dir)
   formats.write_text(workdir / EXPORTED_MARKER, f"{export_dir}\n")
-  return {"training": training, "reports": reports, "export": target}
+  return {"training": training, "reports": by_set, "export": target}

@@ -53,6 +53,10 @@ DEFAULT_MAX_PIXELS = 4096 * 4096  # a page restores on the server's CPU: well be
 CROP_SIDE = 96  # pixels of the zoomed crop, before enlarging
 CROP_DISPLAY = 384  # about this many screen pixels per crop side (nearest-neighbour enlargement)
 WRITING = "Writing the files…"  # status while on_files runs
+# How the input policy's messages name this page's choices.
+WORDING = input_policy.Wording(bits="{bits} bits (\"Bits of the input\")",
+                               bits_hint="choose \"Bits of the input\" to say otherwise",
+                               force_hint="", max_pixels="the page's limit of")
 BITS_CHOICES = ("auto",) + tuple(str(b) for b in range(1, 17))
 ELEM = dict(upload="upload", info="info", status="status", slider="before-after",
             crop="crop", exr="download-exr", png="download-png", tif="download-tif",
@@ -95,7 +99,8 @@ def read_upload(path: str | os.PathLike, *, bits: int | None = None,
     if header.frames > 1:
       raise input_policy.InputError(f"{path}: has {header.frames} frames; the page takes one picture "
                           "(restore animations with `gdc restore`)")
-    gray = input_policy.read_gray_input(path, max_pixels=max_pixels, bits=bits, warn=notes.append)[0]
+    gray = input_policy.read_gray_input(path, max_pixels=max_pixels, bits=bits, warn=notes.append,
+                                        wording=WORDING)[0]
   except atomic.FormatError as e:
     raise type(e)(_named(str(e), path)) from e
   return Upload(path.name, gray, header.format, tuple(_named(n, path) for n in notes))
@@ -155,7 +160,7 @@ def restore_upload(upload: Upload, *, model: str = registry.AUTO, ensemble: bool
 def lit(height_gray, mask=None, *, exaggeration: float = 1.0, azimuth_deg: float | None = None,
         elevation_deg: float | None = None) -> np.ndarray:
   """uint8 [H, W] lit rendering of heights (gdc_jax.surfaces.shading.shade, display gamma)."""
-  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (imports jax)
+  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
   light = {}
   if azimuth_deg is not None:
@@ -183,7 +188,7 @@ def terrace_window(before: np.ndarray, after: np.ndarray, side: int) -> tuple[in
 def zoomed_crop(before: np.ndarray, after: np.ndarray, side: int = CROP_SIDE,
                 display: int = CROP_DISPLAY) -> np.ndarray:
   """uint8 [k·s, 2·k·s + gap]: the terrace window of both renderings, enlarged k× (nearest)."""
-  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
   row, col, s = terrace_window(before, after, side)
   k = max(1, display // s)

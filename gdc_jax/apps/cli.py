@@ -66,10 +66,7 @@ traceback.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import glob
-import importlib
-import math
 import os
 import sys
 from pathlib import Path
@@ -80,7 +77,9 @@ import numpy as np
 from gdc_jax import errors
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
+from gdc_jax.apps import flags
 from gdc_jax.files import input_policy
+from gdc_jax.files import outputs
 from gdc_jax.restoration import model_folder
 from gdc_jax.restoration import registry
 
@@ -88,6 +87,10 @@ from gdc_jax.restoration import registry
 # the commands, so `gdc --help` answers at once.
 
 PROG = "gdc"
+# How the input policy's messages name this command's flags.
+WORDING = input_policy.Wording(bits="--bits {bits}", bits_hint="--bits N to say otherwise",
+                               force_hint="use --force to {action} and restore",
+                               max_pixels="--max-pixels")
 OUTPUT_FORMATS = ("png", "exr", "tif", "npy")  # of folder outputs: a batch, frames
 MESH_FORMATS = tuple(ext[1:] for ext in formats.MESH_EXTENSIONS)
 MAX_SUBDIVIDE = 8  # x4 faces per step: 65536 x the base mesh at most
@@ -141,73 +144,7 @@ def _refine_choice(text: str) -> str:
   """An argparse type for --refine: 'auto', 'off' or a weight λ >= 0."""
   if text in ("auto", "off"):
     return text
-  return str(_number(0)(text))
-
-
-# ----------------------------------------------------------------------------
-# Outputs: checked before any work, written as one set
-
-
-def _file_key(path: Path) -> tuple:
-  """What names one file: (device, inode) of an existing path, else its resolved path."""
-  with contextlib.suppress(OSError):
-    if path.exists():
-      stat = path.stat()
-      return ("file", stat.st_dev, stat.st_ino)
-  return ("path", os.path.normcase(os.path.realpath(path)))
-
-
-def check_outputs(inputs: Sequence[tuple[str, Path]], outputs: Sequence[tuple[str, Path]], *,
-                  folders: bool = True) -> None:
-  """Refuses outputs that are an input or each other, or whose folder is missing or read-only.
-
-  inputs, outputs: (flag or argument name, path) pairs, for the messages.
-  folders: also check each output's folder (off for a batch's OUTDIR, which
-  is checked, and maybe created, once). Overwriting an existing unrelated
-  file is allowed (it is replaced only when the whole run succeeded).
-  """
-  input_of = {}
-  for name, path in inputs:
-    input_of.setdefault(_file_key(path), (name, path))
-  output_of: dict[tuple, str] = {}
-  for flag, path in outputs:
-    key = _file_key(path)
-    if key in input_of:
-      name, in_path = input_of[key]
-      raise CliError(f"{path}: {flag} is the input {in_path} ({name.split()[0]}); writing it would "
-                     "destroy the input, choose another output name")
-    if key in output_of:
-      raise CliError(f"{path}: {output_of[key]} and {flag} name the same file")
-    output_of[key] = flag
-    if folders:
-      _check_output_folder(path, path.parent if str(path.parent) else Path("."))
-
-
-def _check_output_folder(path: Path, parent: Path) -> None:
-  if not parent.is_dir():
-    raise CliError(f"{path}: output folder {parent} does not exist")
-  if not os.access(parent, os.W_OK | os.X_OK):
-    raise CliError(f"{path}: output folder {parent} is not writable")
-
-
-def _check_file_output(path: Path, allowed: tuple[str, ...] | None) -> Path:
-  atomic.check_output_path(path, allowed)
-  if path.is_dir():
-    raise CliError(f"{path}: is a directory, not a file to write")
-  atomic.remove_stale_temporaries(path)
-  return path
-
-
-def _check_frames_folder(path: Path, source: Path, frames: int) -> None:
-  if path.exists() and not path.is_dir():
-    raise CliError(f"{path}: {source} has {frames} frames, which restore to a folder of frames, "
-                   "but this is a file")
-  if not path.exists() and path.suffix.lower() in formats.HEIGHT_EXTENSIONS + input_policy.INPUT_EXTENSIONS:
-    raise CliError(f"{path}: {source} has {frames} frames, which restore to a folder of frames; "
-                   f"give a folder name (such as {path.with_suffix('')}), not a file name")
-  if path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
-    raise CliError(f"{path}: output folder is not writable")
-  atomic.remove_stale_temporaries(path)
+  return str(flags.number(0)(text))
 
 
 def frame_names(stem: str, count: int, fmt: str) -> list[str]:
@@ -225,7 +162,7 @@ def _check_relief_base(source, lowest: float, args) -> None:
 def write_relief(path, height, args, *, name=None) -> None:
   """The relief mesh of `height` (per --z-scale, --base, --pixel-size, --max-error,
   --surface-only) to `path`."""
-  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
   try:
     vertices, faces = relief.relief_solid(height, z_scale=args.z_scale, base=args.base,
@@ -255,7 +192,7 @@ class RestoreJob(NamedTuple):
   preview: Path | None = None
 
   def outputs(self) -> list[tuple[str, Path]]:
-    """(flag, path) of every output, for check_outputs."""
+    """(flag, path) of every output, for outputs.check_outputs."""
     extras = (("--mesh", self.mesh), ("--preview", self.preview))
     return [("-o", self.output)] + [(flag, path) for flag, path in extras if path is not None]
 
@@ -289,7 +226,7 @@ def expand_inputs(patterns: Sequence[str]) -> tuple[list[Path], list[tuple[str, 
     else:
       found = [path]
     for file in found:
-      key = _file_key(file)
+      key = outputs.file_key(file)
       if key not in seen:
         seen.add(key)
         files.append(file)
@@ -319,7 +256,7 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
   out, new_folder = Path(args.output), None
   if header.frames == 1 and _is_folder_name(args.output):
     if not out.exists():
-      new_folder = _check_new_folder(out)
+      new_folder = outputs.check_new_folder(out)
     out = out / f"{source.stem}.{args.format or 'png'}"
   to_folder = header.frames > 1 or (header.format == "GIF"
                                     and out.suffix.lower() not in formats.HEIGHT_EXTENSIONS)
@@ -330,19 +267,13 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
     if mesh or preview:
       raise CliError(f"{source}: --mesh and --preview take a single image, not {header.frames} "
                      "frames; restore the frames, then run `gdc mesh` / `gdc shade` on one")
-    _check_frames_folder(out, source, header.frames)
+    outputs.check_frames_folder(out, source, header.frames)
   elif new_folder is None:
-    _check_file_output(out, formats.HEIGHT_EXTENSIONS)
+    outputs.check_file_output(out, formats.HEIGHT_EXTENSIONS)
   for path, allowed in ((mesh, formats.MESH_EXTENSIONS), (preview, (".png",))):
     if path is not None:
-      _check_file_output(path, allowed)
+      outputs.check_file_output(path, allowed)
   return RestoreJob(source, out, to_folder, mesh, preview), new_folder
-
-
-def _check_new_folder(folder: Path) -> Path:
-  """An output folder that is to be made: its parent must exist and be writable."""
-  _check_output_folder(folder, folder.absolute().parent)
-  return folder
 
 
 def _batch_job(source: Path, outdir: Path, args, mesh_fmt: str | None) -> RestoreJob:
@@ -368,7 +299,7 @@ def _check_job_outputs(job: RestoreJob) -> None:
     atomic.remove_stale_temporaries(job.output)
     return
   for _, path in job.outputs():
-    _check_file_output(path, None)  # names made of OUTDIR and a checked format
+    outputs.check_file_output(path, None)  # names made of OUTDIR and a checked format
 
 
 def _model_choice(args) -> str:
@@ -404,7 +335,7 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
   source = job.source
   warn = lambda m: say(f"{PROG}: warning: {m}")  # noqa: E731
   frames = input_policy.read_gray_input(source, force=args.force, max_pixels=args.max_pixels,
-                                        warn=warn, limit_name="--max-pixels", bits=args.bits)
+                                        warn=warn, wording=WORDING, bits=args.bits)
   first = frames[0]
   shape = first.levels.shape
   if min(shape) < inference.MIN_SIDE:
@@ -448,7 +379,7 @@ def cmd_restore(args) -> int:
   if len(args.inputs) == 1 and not _is_glob(args.inputs[0]) and not Path(args.inputs[0]).is_dir():
     source = input_policy.check_input_path(args.inputs[0])
     job, new_folder = _single_job(source, args)
-    check_outputs([("IN", source)], job.outputs(), folders=new_folder is None)
+    outputs.check_outputs([("IN", source)], job.outputs(), folders=new_folder is None)
     if new_folder is not None:
       new_folder.mkdir()
     restore_job(job, args, _stderr, progress=not args.quiet)
@@ -464,7 +395,7 @@ def restore_batch(args) -> int:
                    f"give -o {args.output}/ "
                    "(an existing folder, or a new one with a trailing slash)")
   if not outdir.exists():
-    _check_new_folder(outdir)
+    outputs.check_new_folder(outdir)
   elif not outdir.is_dir():
     raise CliError(f"{outdir}: is a file, not an output folder")
   elif not os.access(outdir, os.W_OK | os.X_OK):
@@ -479,7 +410,7 @@ def restore_batch(args) -> int:
       jobs.append(_batch_job(source, outdir, args, mesh_fmt))
     except (CliError, atomic.FormatError) as e:
       failed.append((str(source), error_message(e, str(source))))
-  check_outputs([("IN " + str(f), f) for f in files],
+  outputs.check_outputs([("IN " + str(f), f) for f in files],
                 [(f"the {_OUTPUT_NAMES[flag]} of {job.source}", path) for job in jobs
                  for flag, path in job.outputs()], folders=False)
   outdir.mkdir(exist_ok=True)
@@ -529,8 +460,8 @@ def _reason(message: str, name: str) -> str:
 
 def cmd_mesh(args) -> int:
   """gdc mesh HEIGHT -o M.stl: a closed printable relief solid, or the surface alone."""
-  out = _check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
-  check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
+  out = outputs.check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
+  outputs.check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
   height = read_finite_height(args.height, args.units)
   _check_relief_base(args.height, float(height.min()), args)
   write_relief(out, height, args)
@@ -539,8 +470,8 @@ def cmd_mesh(args) -> int:
 
 def cmd_displace(args) -> int:
   """gdc displace BASE HEIGHT -o OUT.obj: displaces a base mesh along its normals through its UVs."""
-  out = _check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
-  check_outputs([("BASE", Path(args.base)), ("HEIGHT", Path(args.height))], [("-o", out)])
+  out = outputs.check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
+  outputs.check_outputs([("BASE", Path(args.base)), ("HEIGHT", Path(args.height))], [("-o", out)])
   height = read_finite_height(args.height, args.units)
   mesh = formats.read_mesh(args.base)
   uv = getattr(mesh.visual, "uv", None)
@@ -553,7 +484,7 @@ def cmd_displace(args) -> int:
   amount = args.amount
   if amount is None:
     amount = 0.02 * float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
-  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
   vertices, faces, uv = relief.displace(mesh.vertices, mesh.faces, uv, height, amount=amount,
                                         subdivisions=args.subdivide)
@@ -566,10 +497,10 @@ def cmd_displace(args) -> int:
 
 def cmd_shade(args) -> int:
   """gdc shade HEIGHT -o P.png: the lit rendering of a height map."""
-  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top
+  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
-  out = _check_file_output(Path(args.output), (".png",))
-  check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
+  out = outputs.check_file_output(Path(args.output), (".png",))
+  outputs.check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
   height = read_height_input(args.height, args.units)
   if min(height.shape) < 2:
     raise CliError(f"{args.height}: height map too small to shade (at least 2x2)")
@@ -580,73 +511,18 @@ def cmd_shade(args) -> int:
   return 0
 
 
-# ----------------------------------------------------------------------------
-# Flag values: refused at parse time, naming the flag (argparse, status 2)
-
-
-def _number(low: float | None = None, high: float | None = None, *, low_open: bool = False,
-            integer: bool = False):
-  """An argparse type: a finite number in [low, high] ((low, high] if low_open), or a whole one.
-
-  Whole numbers may be written in float notation (50e6).
-  """
-  def parse(text: str):
-    try:
-      value = float(text)
-    except ValueError as e:
-      raise argparse.ArgumentTypeError(f"not a number: {text!r}") from e
-    if not math.isfinite(value):
-      raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
-    if integer and value != int(value):
-      raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}")
-    if low is not None and (value < low or (low_open and value == low)):
-      raise argparse.ArgumentTypeError(f"must be {'>' if low_open else '>='} {low:g}, got {text!r}")
-    if high is not None and value > high:
-      raise argparse.ArgumentTypeError(f"must be <= {high:g}, got {text!r}")
-    return int(value) if integer else value
-  return parse
-
-
-_positive = _number(0, low_open=True)
-_finite = _number()
-
-
-class _LibraryDefault:
-  """A flag default that lives in a module importing jax, read only when needed.
-
-  argparse prints it through str() in a command's --help; main() replaces it
-  by its value after parsing. `gdc --help` thus imports no jax.
-  """
-
-  def __init__(self, module: str, name: str):
-    self.module, self.name = module, name
-
-  def value(self):
-    return getattr(importlib.import_module(f"gdc_jax.{self.module}"), self.name)
-
-  def __str__(self) -> str:
-    return str(self.value())
-
-
-def _resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
-  for key, value in vars(args).items():
-    if isinstance(value, _LibraryDefault):
-      setattr(args, key, value.value())
-  return args
-
-
 def _add_mesh_options(parser) -> None:
   group = parser.add_argument_group("relief mesh")
-  group.add_argument("--z-scale", type=_positive,
-                     default=_LibraryDefault("surfaces.relief", "DEFAULT_Z_SCALE"),
+  group.add_argument("--z-scale", type=flags.positive,
+                     default=flags.LibraryDefault("surfaces.relief", "DEFAULT_Z_SCALE"),
                      help="mesh units per gray level, > 0 (default %(default)s)")
-  group.add_argument("--base", type=_number(0),
-                     default=_LibraryDefault("surfaces.relief", "DEFAULT_BASE"),
+  group.add_argument("--base", type=flags.number(0),
+                     default=flags.LibraryDefault("surfaces.relief", "DEFAULT_BASE"),
                      help="base thickness under level 0, mesh units, >= 0 (default %(default)s)")
-  group.add_argument("--pixel-size", type=_positive,
-                     default=_LibraryDefault("surfaces.relief", "DEFAULT_PIXEL_SIZE"),
+  group.add_argument("--pixel-size", type=flags.positive,
+                     default=flags.LibraryDefault("surfaces.relief", "DEFAULT_PIXEL_SIZE"),
                      help="mesh units between pixels, > 0 (default %(default)s)")
-  group.add_argument("--max-error", type=_number(0), default=None,
+  group.add_argument("--max-error", type=flags.number(0), default=None,
                      help="largest vertical deviation of the mesh from the heights at any pixel, "
                           "in mesh z units (gray levels x --z-scale), >= 0; 0 keeps the full "
                           "grid (default gdc_jax.surfaces.relief.DEFAULT_MAX_ERROR_LEVELS "
@@ -664,14 +540,14 @@ def _add_height_units_option(parser) -> None:
 
 def _add_shade_options(parser) -> None:
   group = parser.add_argument_group("shading")
-  group.add_argument("--shade-z-scale", type=_positive, default=1.0,
+  group.add_argument("--shade-z-scale", type=flags.positive, default=1.0,
                      help="height exaggeration of the rendering, > 0 (default 1)")
-  group.add_argument("--azimuth", type=_finite,
-                     default=_LibraryDefault("surfaces.shading", "DEFAULT_AZIMUTH_DEG"),
+  group.add_argument("--azimuth", type=flags.finite,
+                     default=flags.LibraryDefault("surfaces.shading", "DEFAULT_AZIMUTH_DEG"),
                      help="light azimuth, degrees counter-clockwise from +x "
                           "(default %(default)s: upper left)")
-  group.add_argument("--elevation", type=_number(0, 90),
-                     default=_LibraryDefault("surfaces.shading", "DEFAULT_ELEVATION_DEG"),
+  group.add_argument("--elevation", type=flags.number(0, 90),
+                     default=flags.LibraryDefault("surfaces.shading", "DEFAULT_ELEVATION_DEG"),
                      help="light elevation above the horizon, 0..90 degrees "
                           "(default %(default)s: grazing)")
 
@@ -724,13 +600,13 @@ def build_parser(commands: Sequence[Command] = ()) -> argparse.ArgumentParser:
                  help="shipped weights: 'jpeg' for JPEG inputs, 'default' for 8-bit data and "
                       "'bitdepth' for other depths (auto, the default), or one of them for every "
                       "input; --checkpoint overrides")
-  p.add_argument("--max-pixels", type=_number(1, integer=True), default=input_policy.DEFAULT_MAX_PIXELS,
+  p.add_argument("--max-pixels", type=flags.number(1, integer=True), default=input_policy.DEFAULT_MAX_PIXELS,
                  help="refuse larger images (decompression bombs; default %(default)s)")
-  p.add_argument("--tile", type=_number(1, integer=True), default=None,
+  p.add_argument("--tile", type=flags.number(1, integer=True), default=None,
                  help="network window side in pixels (default: 1024; 128 for data deeper "
                       "than 8 bits, gdc_jax.restoration.inference.DEEP_TILE)")
-  p.add_argument("--batch-size", type=_number(1, integer=True),
-                 default=_LibraryDefault("restoration.inference", "DEFAULT_BATCH_SIZE"),
+  p.add_argument("--batch-size", type=flags.number(1, integer=True),
+                 default=flags.LibraryDefault("restoration.inference", "DEFAULT_BATCH_SIZE"),
                  help="windows per network call, >= 1 (default %(default)s)")
   p.add_argument("--ensemble", action="store_true",
                  help="average over the 8 flips and rotations (self-ensemble: a few tenths of "
@@ -752,10 +628,10 @@ def build_parser(commands: Sequence[Command] = ()) -> argparse.ArgumentParser:
                       "displace a base mesh by a height map through its UVs",
                       ("OUT", "displaced mesh (.obj keeps UVs; .stl, .ply, .off)"),
                       base=("BASE", "base mesh with UVs (.obj)"))
-  p.add_argument("--amount", type=_positive, default=None,
+  p.add_argument("--amount", type=flags.positive, default=None,
                  help="displacement of the white level 255, mesh units, > 0 "
                       "(default 2%% of the base mesh's bounding-box diagonal)")
-  p.add_argument("--subdivide", type=_number(0, MAX_SUBDIVIDE, integer=True), default=0,
+  p.add_argument("--subdivide", type=flags.number(0, MAX_SUBDIVIDE, integer=True), default=0,
                  help=f"midpoint subdivision steps before displacing, x4 faces each, "
                       f"0..{MAX_SUBDIVIDE} (default 0)")
 
@@ -820,7 +696,7 @@ def main(argv: Sequence[str] | None = None, commands: Sequence[Command] = ()) ->
 
   def run() -> int:
     try:
-      return args.func(_resolve_defaults(args))
+      return args.func(flags.resolve_defaults(args))
     except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
       if not errors.is_user_error(e):
         raise

@@ -20,11 +20,13 @@ import io as _io
 
 import numpy as np
 
+from gdc_jax.core import quantize
+
 # Residual bound c of the JPEG model, Φ = c·tanh(·), in gray levels. Measured on
-# 800 training patches of 64² (/work/notes/candidates/data with the augmentation
-# of experiments/configs/jpeg.py), |h_o − h_j| on the relief at quality 60 (the
-# lowest trained): median 0.68, 90th percentile 2.2, 99th 7.0, 99.9th 19
-# levels (q95: 0.29, 0.88, 2.4, 4.5). The tail is JPEG ringing at the relief's
+# 800 training patches of 64² (the data of experiments/studies/candidates_2026_12_14.md
+# with the augmentation of experiments/configs/jpeg.py), |h_o − h_j| on the relief
+# at quality 60 (the lowest trained): median 0.68, 90th percentile 2.2, 99th 7.0,
+# 99.9th 19 levels (q95: 0.29, 0.88, 2.4, 4.5). The tail is JPEG ringing at the relief's
 # height discontinuities. c = 8 covers the 99th percentile at q60; the rare
 # larger errors at jumps are left partly uncorrected rather than widening
 # the bound (a wider tanh is less precise on the common sub-level errors).
@@ -48,7 +50,7 @@ def jpeg_roundtrip(levels_uint8: np.ndarray, quality: int) -> np.ndarray:
   if not 1 <= int(quality) <= 100:
     raise ValueError(f"JPEG quality must be in 1..100, got {quality}")
   if levels.dtype != np.uint8:
-    levels = np.clip(np.round(levels), 0, 255).astype(np.uint8)
+    levels = np.clip(np.round(levels), 0, quantize.max_level(8)).astype(np.uint8)
   buffer = _io.BytesIO()
   Image.fromarray(levels, mode="L").save(buffer, format="JPEG", quality=int(quality))
   buffer.seek(0)
@@ -58,7 +60,8 @@ def jpeg_roundtrip(levels_uint8: np.ndarray, quality: int) -> np.ndarray:
 
 def degrade(height_gray: np.ndarray, quality: int) -> np.ndarray:
   """h_j = D(E_q(round(h_o))) as float32 gray levels, from float heights h_o [H, W] (0..255)."""
-  levels = np.clip(np.round(np.asarray(height_gray, np.float64)), 0, 255).astype(np.uint8)
+  levels = np.clip(np.round(np.asarray(height_gray, np.float64)), 0, quantize.max_level(8))
+  levels = levels.astype(np.uint8)
   return jpeg_roundtrip(levels, quality).astype(np.float32)
 
 
@@ -172,7 +175,7 @@ def _project(xp, estimate, decoded, tables):
     inner = xp.einsum("ui,bmunv,vj->bminj", d, coeffs, d).reshape(b, h, w) + 128.0
     top = xp.concatenate([inner, estimate[:, :h, w:]], axis=2)
     estimate = xp.concatenate([top, estimate[:, h:, :]], axis=1)
-  return xp.clip(estimate, -0.5, 255.5)
+  return xp.clip(estimate, -0.5, quantize.MAX_LEVEL_8BIT + 0.5)
 
 
 def project_coefficients(estimate: np.ndarray, decoded: np.ndarray,

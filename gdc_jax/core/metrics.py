@@ -1,17 +1,22 @@
-"""Evaluation metrics: PSNR and the normal-angle errors of Eq. 8–9.
+"""Evaluation metrics: PSNR and the normal-angle errors of Eq. 8–9, and their aggregation.
 
 Heights are single images [H, W] in gray levels; masks are [H, W] bool
-(True = valid). Functions return Python floats / dicts of floats.
+(True = valid). Functions return Python floats / dicts of floats;
+:func:`aggregate` turns per-image rows into the metrics of a set (training's
+validation and the test reports both call it).
 """
 
 from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
 
 import numpy as np
 import jax.numpy as jnp
 
 from gdc_jax.core import geometry
+from gdc_jax.core import quantize
 
-PEAK_GRAY = 255.0
 BAD_ANGLE_DEG = 10.0
 BAD_FACE_PENALTY_DEG = 90.0
 
@@ -43,7 +48,7 @@ def mse(estimate, truth, mask=None) -> float:
   return float(np.mean(err))
 
 
-def psnr(estimate, truth, mask=None, peak: float = PEAK_GRAY) -> float:
+def psnr(estimate, truth, mask=None, peak: float = quantize.MAX_LEVEL_8BIT) -> float:
   """PSNR = 10·log10(peak² / MSE) in dB, peak 255 on gray-level heights.
 
   Plain 8-bit rounding of a smooth surface gives MSE 1/12 and
@@ -100,4 +105,58 @@ def evaluate_pair(estimate, truth, mask=None, z_scale: float = 1.0) -> dict[str,
   """PSNR and normal errors of one restored map against its truth."""
   out = {"psnr_db": psnr(estimate, truth, mask)}
   out.update(normal_errors(estimate, truth, mask, z_scale))
+  return out
+
+
+# ----------------------------------------------------------------------------
+# Sets of images
+
+
+def finite_or_none(value) -> float | None:
+  """`value` as a float, or None where it is NaN or ±inf (JSON has no such numbers: null)."""
+  if value is None:
+    return None
+  value = float(value)
+  return value if math.isfinite(value) else None
+
+
+# The highest PSNR a set's average counts, dB: an error below one float32 step of heights near
+# 255 (2^-16 gray levels) is not measurable, so an exact image counts at 20·log10(255 / 2^-16).
+PSNR_CEILING_DB = 20.0 * math.log10(quantize.MAX_LEVEL_8BIT / 2.0**-16)  # ≈ 144.5 dB
+
+
+def aggregate(per_image: Sequence[Mapping[str, float]],
+              keys: Sequence[str] | None = None) -> dict[str, float | None]:
+  """The metrics of a set of images from one row per image (:func:`evaluate_pair`'s, or more).
+
+  Every image counts once, whatever its number of valid pixels: the mean
+  (1/N)·Σ_i x_i, as the paper's 'Avg' rows (Tables 1–2; for max_deg the mean
+  of the per-image maxima), so our tables read like the paper's. Keys ending
+  in '_db' (per-image PSNRs) are first capped at PSNR_CEILING_DB:
+
+    PSNR_set = (1/N)·Σ_i min(PSNR_i, PSNR_CEILING_DB)
+
+  An exact image (a flat crop, an input already right) has PSNR +inf, which
+  would make the mean +inf and a gain over the input −inf whatever the other
+  images do; capped, it counts as an error of one float32 step, the finest
+  one the heights can hold. No test image of a real surface reaches the cap.
+
+  Args:
+    per_image: rows with the same numeric `keys` (other entries ignored).
+    keys: the keys to aggregate; default: every key of the first row.
+
+  Returns:
+    key → value; None where the value is not finite (NaN in a row), which
+    JSON writes as null.
+  """
+  if not per_image:
+    raise ValueError("aggregate: no image")
+  keys = list(per_image[0] if keys is None else keys)
+  out = {}
+  for key in keys:
+    values = [row[key] for row in per_image]
+    values = np.asarray(values, np.float64)
+    if key.endswith("_db"):
+      values = np.minimum(values, PSNR_CEILING_DB)
+    out[key] = finite_or_none(np.mean(values))
   return out

@@ -84,82 +84,6 @@ def dependency_radius(depth: int, dilations: Sequence[int] = ()) -> int:
   return 3 + 2 * sum(block_dilations(depth, dilations))
 
 
-class ResidualBlock(nn.Module):
-  """y + conv(relu(conv(y))), EDSR-style, no batch norm; 3×3 taps `dilation` pixels apart."""
-
-  width: int
-  dilation: int = 1
-  dtype: jnp.dtype = jnp.float32
-
-  @nn.compact
-  def __call__(self, y):
-    conv = lambda name: nn.Conv(self.width, (3, 3), padding="SAME",
-                                kernel_dilation=(self.dilation,) * 2, dtype=self.dtype, name=name)
-    z = conv("conv0")(y)
-    z = nn.relu(z)
-    z = conv("conv1")(z)
-    return y + z
-
-
-class GDCNet(nn.Module):
-  """Φ(h_g): predicts the rounding residual from the 8-bit height map.
-
-  Attributes:
-    width: channels of every hidden convolution (64 by default; our choice).
-    depth: number of residual blocks d (16 in the paper).
-    bounded: c·tanh output in [−c, c] (the paper's normal-loss model, c = 0.5);
-      False for the unbounded height/Laplacian/gradient ablations.
-    residual_bound: c, in gray levels (0.5: rounding; wider for JPEG).
-    input_offset, input_scale: x = (h_g − offset) · scale (see module doc).
-    dtype: computation dtype (parameters stay float32).
-  """
-
-  width: int = 64
-  depth: int = 16
-  bounded: bool = True
-  input_offset: float = 127.5
-  input_scale: float = 1.0 / 32.0
-  residual_bound: float = RESIDUAL_BOUND
-  dtype: jnp.dtype = jnp.float32
-
-  @nn.compact
-  def __call__(self, gray):
-    """gray: [B, H, W, 1] gray levels (float) → residual Φ [B, H, W, 1] float32."""
-    if gray.ndim != 4 or gray.shape[-1] != 1:
-      raise ValueError(f"GDCNet expects [B, H, W, 1] input, got shape {gray.shape}")
-    x = (gray.astype(jnp.float32) - self.input_offset) * self.input_scale
-    x = x.astype(self.dtype)
-    conv = lambda name, features=self.width, **kw: nn.Conv(
-        features, (3, 3), padding="SAME", dtype=self.dtype, name=name, **kw)
-    y0 = conv("head")(x)
-    y = y0
-    for i, dilation in enumerate(self.block_dilations()):
-      y = ResidualBlock(self.width, dilation, dtype=self.dtype, name=f"block{i}")(y)
-    y = conv("body")(y) + y0
-    out = conv("output", features=1, kernel_init=nn.initializers.zeros,
-               bias_init=nn.initializers.zeros)(y)
-    out = out.astype(jnp.float32)
-    if self.bounded:
-      out = self.residual_bound * jnp.tanh(out)
-    return out
-
-  def block_dilations(self) -> tuple[int, ...]:
-    return block_dilations(self.depth)
-
-
-class DilatedNet(GDCNet):
-  """GDCNet whose block i convolves with dilation dilations[i mod len] (module doc).
-
-  Attributes (beyond GDCNet's):
-    dilations: the cycle of block dilations, e.g. (1, 2, 4, 8).
-  """
-
-  dilations: Sequence[int] = (1, 2, 4, 8)
-
-  def block_dilations(self) -> tuple[int, ...]:
-    return block_dilations(self.depth, self.dilations)
-
-
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
   """The fields of a config that define the network (recorded in model.json, checked on restore).
@@ -201,16 +125,14 @@ class ModelConfig:
   def from_config(cls, config) -> "ModelConfig":
     """From an ml_collections ConfigDict (or mapping) that has every field (others ignored).
 
-    residual_bound may be absent (configs written before it): 0.5.
+    residual_bound may be absent (configs written before it): its field's default.
     """
     names = [f.name for f in dataclasses.fields(cls)]
-    optional = {"residual_bound": RESIDUAL_BOUND}
-    config = {**optional, **{name: config[name] for name in names if name in config}}
-    missing = [name for name in names if name not in config]
+    missing = [name for name in names if name not in config and name not in _OPTIONAL_FIELDS]
     if missing:
       raise ValueError(f"config lacks the model field(s) {missing} "
                        "(experiments/configs/default.py defines them all)")
-    return cls(**{name: config[name] for name in names})
+    return cls(**{name: config[name] for name in names if name in config})
 
   def to_dict(self) -> dict:
     return dataclasses.asdict(self)
@@ -219,6 +141,88 @@ class ModelConfig:
   def radius(self) -> int:
     """Dependency radius of an output pixel (pixels): 3 + 2·Σ_i r_i."""
     return dependency_radius(self.depth, self.dilations)
+
+
+# Fields a config may lack (written before they existed): they take ModelConfig's default.
+_OPTIONAL_FIELDS = ("residual_bound",)
+# The network's defaults, read by GDCNet's fields (ModelConfig's fields are the one place).
+_DEFAULT = ModelConfig()
+
+
+class ResidualBlock(nn.Module):
+  """y + conv(relu(conv(y))), EDSR-style, no batch norm; 3×3 taps `dilation` pixels apart."""
+
+  width: int
+  dilation: int = 1
+  dtype: jnp.dtype = jnp.float32
+
+  @nn.compact
+  def __call__(self, y):
+    conv = lambda name: nn.Conv(self.width, (3, 3), padding="SAME",
+                                kernel_dilation=(self.dilation,) * 2, dtype=self.dtype, name=name)
+    z = conv("conv0")(y)
+    z = nn.relu(z)
+    z = conv("conv1")(z)
+    return y + z
+
+
+class GDCNet(nn.Module):
+  """Φ(h_g): predicts the rounding residual from the 8-bit height map.
+
+  Attributes:
+    width: channels of every hidden convolution (64 by default; our choice).
+    depth: number of residual blocks d (16 in the paper).
+    bounded: c·tanh output in [−c, c] (the paper's normal-loss model, c = 0.5);
+      False for the unbounded height/Laplacian/gradient ablations.
+    residual_bound: c, in gray levels (0.5: rounding; wider for JPEG).
+    input_offset, input_scale: x = (h_g − offset) · scale (see module doc).
+    dtype: computation dtype (parameters stay float32).
+  """
+
+  width: int = _DEFAULT.width
+  depth: int = _DEFAULT.depth
+  bounded: bool = _DEFAULT.bounded
+  input_offset: float = _DEFAULT.input_offset
+  input_scale: float = _DEFAULT.input_scale
+  residual_bound: float = _DEFAULT.residual_bound
+  dtype: jnp.dtype = jnp.float32
+
+  @nn.compact
+  def __call__(self, gray):
+    """gray: [B, H, W, 1] gray levels (float) → residual Φ [B, H, W, 1] float32."""
+    if gray.ndim != 4 or gray.shape[-1] != 1:
+      raise ValueError(f"GDCNet expects [B, H, W, 1] input, got shape {gray.shape}")
+    x = (gray.astype(jnp.float32) - self.input_offset) * self.input_scale
+    x = x.astype(self.dtype)
+    conv = lambda name, features=self.width, **kw: nn.Conv(
+        features, (3, 3), padding="SAME", dtype=self.dtype, name=name, **kw)
+    y0 = conv("head")(x)
+    y = y0
+    for i, dilation in enumerate(self.block_dilations()):
+      y = ResidualBlock(self.width, dilation, dtype=self.dtype, name=f"block{i}")(y)
+    y = conv("body")(y) + y0
+    out = conv("output", features=1, kernel_init=nn.initializers.zeros,
+               bias_init=nn.initializers.zeros)(y)
+    out = out.astype(jnp.float32)
+    if self.bounded:
+      out = self.residual_bound * jnp.tanh(out)
+    return out
+
+  def block_dilations(self) -> tuple[int, ...]:
+    return block_dilations(self.depth)
+
+
+class DilatedNet(GDCNet):
+  """GDCNet whose block i convolves with dilation dilations[i mod len] (module doc).
+
+  Attributes (beyond GDCNet's):
+    dilations: the cycle of block dilations, e.g. (1, 2, 4, 8).
+  """
+
+  dilations: Sequence[int] = (1, 2, 4, 8)
+
+  def block_dilations(self) -> tuple[int, ...]:
+    return block_dilations(self.depth, self.dilations)
 
 
 def receptive_field(config: ModelConfig) -> int:

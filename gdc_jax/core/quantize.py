@@ -19,7 +19,6 @@ full scale) has b-bit levels h·(2^b − 1)/255 (:func:`to_bits_scale`);
 from __future__ import annotations
 
 import numpy as np
-import jax.numpy as jnp
 
 
 def max_level(bits: int = 8) -> int:
@@ -29,8 +28,15 @@ def max_level(bits: int = 8) -> int:
   return 2**bits - 1
 
 
+# 2^8 − 1 as a float: the 8-bit full scale in gray levels, the library's unit (255 = 1 of
+# full scale; a 16-bit container's 65535 is 255·257).
+MAX_LEVEL_8BIT = float(max_level(8))
+
+
 def quantize(height_gray, bits: int = 8):
   """h_g = clip(round(h_o), 0, 2^b − 1), same array type and float dtype as input."""
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top  (start-up time: files import us)
+
   xp = jnp if isinstance(height_gray, jnp.ndarray) else np
   return xp.clip(xp.round(height_gray), 0, max_level(bits))
 
@@ -43,12 +49,12 @@ def to_uint(height_gray, bits: int = 8) -> np.ndarray:
 
 def to_bits_scale(height_gray, bits: int):
   """h·(2^b − 1)/255: 8-bit-scale gray levels (0..255 = full scale) in units of the b-bit step."""
-  return height_gray * (max_level(bits) / max_level(8))
+  return height_gray * (max_level(bits) / MAX_LEVEL_8BIT)
 
 
 def from_bits_scale(height_levels, bits: int):
   """h_b·255/(2^b − 1): b-bit levels back in 8-bit-scale gray levels (inverse of to_bits_scale)."""
-  return height_levels * (max_level(8) / max_level(bits))
+  return height_levels * (MAX_LEVEL_8BIT / max_level(bits))
 
 
 def quantize_bits(height_gray, bits: int):
@@ -59,6 +65,22 @@ def quantize_bits(height_gray, bits: int):
   quantize(height_gray).
   """
   return quantize(to_bits_scale(height_gray, bits), bits)
+
+
+def window_offset(window: np.ndarray) -> float:
+  """The whole number of levels subtracted from a window before the network.
+
+  0 when the window lies in [0, 255] (every 8-bit input: bit-for-bit the
+  network input of the 8-bit model), else round(centre − 127.5) with centre
+  the middle of the window's range, which brings it where the 8-bit model was
+  trained. Used by restore (gdc_jax.restoration.inference, module doc "Bit
+  depth") and by training's deep-bit patches (gdc_jax.training.data), so both
+  shift alike.
+  """
+  low, high = float(window.min()), float(window.max())
+  if low >= 0.0 and high <= MAX_LEVEL_8BIT:
+    return 0.0
+  return float(np.round(0.5 * (low + high) - 0.5 * MAX_LEVEL_8BIT))
 
 
 def residual(height_gray, bits: int = 8):

@@ -1,4 +1,38 @@
-"""Classical comparators for decontouring 8-bit height maps. (split from baselines.py; TODO docstring)."""
+"""Classical comparators for decontouring 8-bit height maps.
+
+Every baseline maps an 8-bit height map h_g (float [H, W], gray levels) to a
+restored float map ĥ (float32 [H, W], gray levels):
+
+  fn(gray, mask=None, **params) -> restored
+
+Conventions shared by all of them:
+  * Parameters are stated in gray levels (``*_gray``), gray levels squared
+    (``*_gray2``) or pixels (``*_px``). The quantization error is uniform on
+    [−0.5, 0.5], so its standard deviation is 1/√12 ≈ 0.289 gray levels: the
+    natural noise level for the denoisers.
+  * scikit-image (TV, non-local means, wavelets) and bm3d work on u = (h − min h) / S with
+    S = max(255, max h − min h), so u lies in [0, 1] as those libraries assume
+    (skimage's wavelet denoising clips to it); a parameter given in
+    gray levels is passed as value / S, and the result is mapped back with
+    ĥ = min h + S·u.
+  * ``mask`` [H, W] bool, True = valid. Invalid pixels keep their input value
+    (they may hold NaN) and no valid pixel is influenced by them: Gaussian,
+    bilateral and guided filters use mask-normalized sums, the box-constrained smoothers drop
+    every edge that touches an invalid pixel (a free, Neumann boundary), and
+    the scikit-image / bm3d filters see invalid pixels filled with the nearest
+    valid value.
+  * Bad input (not 2-D, a mask of another shape, non-finite values at valid
+    pixels, no valid pixel) raises ValueError naming the problem.
+
+The registry :data:`BASELINES` holds each method with its default parameters
+and a small grid; :func:`tune` picks parameters on validation pairs (never
+test images) by grid search over that grid with :mod:`gdc_jax.core.metrics`.
+
+The box-constrained smoother is not among the paper's comparators; it is the
+classical answer to Eq. 1: the smoothest surface inside the quantization cell
+h_g − ½ ≤ ĥ ≤ h_g + ½ (solved by gdc_jax.restoration.refine.cell_solve, which
+the refinement after the network shares).
+"""
 
 from __future__ import annotations
 import dataclasses
@@ -10,10 +44,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from scipy import ndimage
 from gdc_jax.core import metrics
+from gdc_jax.core import quantize
 from gdc_jax.restoration import refine
 
 QUANT_STD_GRAY = 1.0 / math.sqrt(12.0)  # std of uniform [−0.5, 0.5]: 0.2887
-UNIT_SCALE_GRAY = 255.0  # S >= 255 gray levels per library intensity unit
+# Least S, gray levels per unit of the libraries' [0, 1] intensities: the 8-bit full scale is 1.
+UNIT_SCALE_GRAY = quantize.MAX_LEVEL_8BIT
 
 BaselineFn = Callable[..., np.ndarray]
 
@@ -40,7 +76,7 @@ def _unit_filter(apply: Callable[[np.ndarray, float], np.ndarray]) -> BaselineFn
     gray, mask = refine.check_inputs(gray, mask)
     u, lo, scale = _to_unit(fill_invalid(gray, mask))
     out = lo + scale * np.asarray(apply(u, scale, **params), np.float64)
-    return refine._finish(out, gray, mask)
+    return refine.finish(out, gray, mask)
 
   functools.update_wrapper(fn, apply)
   return fn
@@ -52,7 +88,7 @@ def _unit_filter(apply: Callable[[np.ndarray, float], np.ndarray]) -> BaselineFn
 def identity(gray, mask=None) -> np.ndarray:
   """The 8-bit input itself, ĥ = h_g (the row every table compares against)."""
   gray, mask = refine.check_inputs(gray, mask)
-  return refine._finish(gray, gray, mask)
+  return refine.finish(gray, gray, mask)
 
 
 # --- linear and edge-aware filters ------------------------------------------------
@@ -78,7 +114,7 @@ def gaussian(gray, mask=None, sigma_px: float = 1.0) -> np.ndarray:
   filt = functools.partial(ndimage.gaussian_filter, sigma=float(sigma_px), mode="reflect")
   offset = float(np.mean(gray if mask is None else gray[mask]))
   out = offset + _masked_mean_filter(filt, gray - offset, mask)
-  return refine._finish(out, gray, mask)
+  return refine.finish(out, gray, mask)
 
 
 def guided(gray, mask=None, radius_px: int = 2, eps_gray2: float = 0.1) -> np.ndarray:
@@ -105,7 +141,7 @@ def guided(gray, mask=None, radius_px: int = 2, eps_gray2: float = 0.1) -> np.nd
   a = var_i / (var_i + float(eps_gray2))
   b = mean_i - a * mean_i
   out = offset + mean(a) * guide + mean(b)
-  return refine._finish(out, gray, mask)
+  return refine.finish(out, gray, mask)
 
 
 def bilateral(gray, mask=None, sigma_color_gray: float = 1.0,
@@ -140,7 +176,7 @@ def bilateral(gray, mask=None, sigma_color_gray: float = 1.0,
       num += w * neighbour
       den += w
   out = offset + num / np.maximum(den, 1e-300)
-  return refine._finish(out, gray, mask)
+  return refine.finish(out, gray, mask)
 
 
 def _tv(u, scale, weight_gray: float = 0.5, max_num_iter: int = 200):
@@ -232,7 +268,7 @@ def box_smoother(gray, mask=None, energy: str = "dirichlet", iterations: int = 3
   steps; every iterate stays in the cell, so round(ĥ) = h_g always (up to
   ties at ±½). Invalid pixels keep h_g and cut their edges (free boundary).
   """
-  return refine._cell_solve(gray, mask, energy=energy, iterations=iterations,
+  return refine.cell_solve(gray, mask, energy=energy, iterations=iterations,
                      half_width_gray=half_width_gray, tv_eps_gray=tv_eps_gray)
 
 

@@ -1,4 +1,12 @@
-"""Evaluation of restored height maps on a test set: tables, histograms, lit close-ups. (split from evaluation.py; TODO docstring)."""
+"""The methods an evaluation compares, and the tuning of the classical ones on val.
+
+A *method* maps (h_g, mask) to ĥ: a trained model (:func:`checkpoint_method`,
+through the one restore, gdc_jax.restoration.pipeline.restore) or a classical
+baseline (:func:`baseline_method`, gdc_jax.evaluation.baselines) whose
+parameters are tuned on the VALIDATION split of a dataset
+(:func:`tune_baselines`, cached as JSON), never on test images. The 8-bit
+input itself (baseline '8bit', ĥ = h_g) is always the first row.
+"""
 
 from __future__ import annotations
 import dataclasses
@@ -13,6 +21,9 @@ from gdc_jax.files import formats
 from gdc_jax.files import input_policy
 from gdc_jax.restoration import registry
 from gdc_jax.files import datasets
+from gdc_jax.core import jpeg
+from gdc_jax.core import metrics
+from gdc_jax.restoration import pipeline
 
 TUNED_PARAMS_JSON = "tuned_params.json"
 
@@ -59,9 +70,6 @@ def checkpoint_method(name: str, path: str | os.PathLike, tile: int | None = Non
   of its quality (gdc_jax.core.jpeg.quantization_table), as `gdc restore`
   does with the file's table.
   """
-  from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (Pillow: start-up time)
-  from gdc_jax.restoration import pipeline  # pylint: disable=g-import-not-at-top  (jax: start-up time)
-
   model = registry.load_model(path)
 
   def restore(gray, mask, bits=8, jpeg_quality=0):
@@ -146,7 +154,8 @@ def tune_baselines(names: Sequence[str], val_images: Sequence[datasets.TestImage
     score = next(row["score"] for row in table if row["params"] == best)
     logging.info("tuned %s on %d val images in %.1f s: %s (%s %.4g)", name, len(pairs),
                  time.perf_counter() - start, best, metric, score)
-    out[name] = {"params": best, "metric": metric, "val_score": float(score),
+    # A mean of per-image PSNRs is +inf when a val image comes out exact: null, as when untuned.
+    out[name] = {"params": best, "metric": metric, "val_score": metrics.finite_or_none(score),
                  "tuned_on": tuned_on, "grid_size": len(table)}
   if cache_path is not None:
     formats.write_json(cache_path, {**cache, **out})

@@ -1,4 +1,10 @@
-"""Evaluation of restored height maps on a test set: tables, histograms, lit close-ups. (split from evaluation.py; TODO docstring)."""
+"""Reports of an evaluation: tables, the PSNR histogram (the paper's Fig. 7), lit close-ups.
+
+:func:`write_report` writes per-image and average tables (Markdown and CSV),
+the PSNR histogram and lit renderings (:mod:`gdc_jax.surfaces.shading`) of
+close-ups where the 8-bit false contours are worst; :func:`run` scores
+(gdc_jax.evaluation.scoring) and reports in one call.
+"""
 
 from __future__ import annotations
 import math
@@ -52,12 +58,13 @@ def per_image_markdown(evaluation: scoring.Evaluation, labels: Mapping[str, str]
 
   Table 1: PSNR (dB), with an average PSNR and an average time row.
   Table 2: max / capped-mean normal error (degrees).
+  The averages are :func:`scoring.summarize`'s (the average PSNR: the PSNR of
+  the mean MSE over images).
   """
   labels = labels or {}
   cell = {(r["image"], r["method"]): r for r in evaluation.rows}
   header = ["image"] + [labels.get(m, m) for m in evaluation.methods]
-  means = {m: {k: np.mean([cell[(i, m)][k] for i in evaluation.images]) for k in scoring.METRIC_KEYS}
-           for m in evaluation.methods}
+  means = {row["method"]: row for row in scoring.summarize(evaluation)}
   psnr_rows = [[i] + [format_cell(cell[(i, m)]["psnr_db"], "psnr_db") for m in evaluation.methods]
                for i in evaluation.images]
   psnr_rows.append(["**Avg PSNR**"] + [format_cell(means[m]["psnr_db"], "psnr_db")

@@ -1,4 +1,19 @@
-"""Evaluation of restored height maps on a test set: tables, histograms, lit close-ups. (split from evaluation.py; TODO docstring)."""
+"""Scoring: every method on every test image, per-image metrics and their aggregation.
+
+Per image and method :func:`evaluate` measures, over the valid pixels / faces
+(:mod:`gdc_jax.core.metrics`):
+  psnr_db          10·log10(255² / MSE)
+  capped_mean_deg  the paper's mean normal error (Eq. 9: θ if θ < 10°, else 90°)
+  mean_deg         the plain mean face angle θ
+  max_deg          the largest θ
+  bad_percent      faces with θ ≥ 10°
+  seconds          wall time of the restoration (jitted methods are compiled on
+                   the first image before the clock starts)
+and :func:`summarize` aggregates them per method with gdc_jax.core.metrics.aggregate,
+the one aggregation training's validation also uses (PSNR of the mean MSE,
+means over images of the others; None where not finite). Restored maps may be cached
+per method and image (Method.cache_dir), so a rerun scores without restoring.
+"""
 
 from __future__ import annotations
 import dataclasses
@@ -158,25 +173,30 @@ def evaluate(images: Sequence[datasets.TestImage], methods: Sequence[comparators
 
 
 def summarize(evaluation: Evaluation) -> list[dict[str, Any]]:
-  """One row per method: the mean over images of each metric, plus 'images' (count)."""
+  """One row per method: metrics.aggregate of its images' rows over METRIC_KEYS, plus 'images'.
+
+  psnr_db is the PSNR of the mean MSE over images, the others are means over
+  images (max_deg: of the per-image maxima); None where not finite.
+  """
   out = []
   for name in evaluation.methods:
     rows = [r for r in evaluation.rows if r["method"] == name]
-    summary = {"method": name, "images": len(rows)}
-    for key in METRIC_KEYS:
-      summary[key] = float(np.mean([r[key] for r in rows]))
-    out.append(summary)
+    out.append({"method": name, "images": len(rows), **metrics.aggregate(rows, METRIC_KEYS)})
   return out
 
 
 def best_method(summary: Sequence[Mapping[str, Any]], exclude: Sequence[str] = (),
                 key: str = "psnr_db") -> Mapping[str, Any] | None:
-  """The summary row with the highest `key` (lowest for the angle metrics), others excluded."""
+  """The summary row with the highest `key` (lowest for the angle metrics), others excluded.
+
+  A None value (not finite, see metrics.aggregate) ranks last.
+  """
   candidates = [row for row in summary if row["method"] not in exclude]
   if not candidates:
     return None
   sign = 1.0 if key == "psnr_db" else -1.0
-  return max(candidates, key=lambda row: sign * row[key])
+  return max(candidates,
+             key=lambda row: -np.inf if row[key] is None else sign * row[key])
 
 def safe_name(name: str) -> str:
   return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)

@@ -1,4 +1,16 @@
-"""Evaluation of restored height maps on a test set: tables, histograms, lit close-ups. (split from evaluation.py; TODO docstring)."""
+"""Test sets and test conditions.
+
+Test images (gdc_jax.files.datasets.TestImage) come from a dataset split
+(datasets.load_split) or from any folder of high-precision height maps
+(:func:`load_folder`: .npy, .exr, 16-bit .png, float .tif), each mapped
+linearly onto the 8-bit range over its valid pixels (NaN marks invalid ones).
+
+A *test condition* (:func:`degrade`) replaces the 8-bit input by another one
+of the same surface: b-bit levels (truth and input in units of the b-bit
+step, the method told `bits=b`) or the decoded JPEG of the 8-bit levels at
+quality q. Every condition is measured in 8-bit gray levels (ĥ·255/(2^b − 1)
+against h_o), so its numbers compare with the 8-bit ones.
+"""
 
 from __future__ import annotations
 import dataclasses
@@ -7,6 +19,7 @@ import os
 from pathlib import Path
 import numpy as np
 from gdc_jax.files import formats
+from gdc_jax.core import jpeg
 from gdc_jax.core import quantize
 from gdc_jax.files import datasets
 
@@ -37,7 +50,6 @@ def degrade(image: datasets.TestImage, bits: int = 8, jpeg_quality: int = 0) -> 
       raise ValueError(f"bits = {bits} with jpeg_quality = {jpeg_quality}: JPEG is 8-bit")
     if not 1 <= jpeg_quality <= 100:
       raise ValueError(f"jpeg_quality = {jpeg_quality}: use 1..100 (0: no JPEG)")
-    from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (Pillow)
     return dataclasses.replace(image, gray=jpeg.degrade(image.truth, jpeg_quality),
                                jpeg_quality=jpeg_quality)
   if bits == 8:

@@ -1,4 +1,16 @@
-"""File formats, read and written in one place. (split from io.py; TODO docstring)."""
+"""Every byte on disk is written atomically: temp + rename for files, sets and folders.
+
+Every writer goes through :func:`atomic_output`: the file is written under a
+temporary name in the destination folder and renamed into place, so a crash
+or a kill never leaves a half-written file under the final name. Several
+outputs of one run are committed together by :func:`atomic_outputs` (all
+renamed, or none), a folder by :func:`atomic_directory`;
+:func:`remove_stale_temporaries` clears what a killed writer left.
+
+:class:`FormatError` (a file that cannot be read or written as asked) is the
+user error of this layer; :func:`check_input_file` and
+:func:`check_output_path` are the path checks every reader and writer shares.
+"""
 
 from __future__ import annotations
 import contextlib
@@ -9,9 +21,10 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
+from gdc_jax import errors
 from typing import Iterator, Sequence
 
-class FormatError(ValueError):
+class FormatError(errors.UserError, ValueError):
   """A file that cannot be read or written as asked (names file and reason)."""
 
 

@@ -1,10 +1,35 @@
-"""Training and validation data: manifest → random patches → batches. (split from data.py; TODO docstring)."""
+"""Dataset folders: the manifest, its samples and splits, and the test images read from them.
+
+A dataset directory (written by ``data_gen``) holds ``manifest.json``::
+
+    {"format": "gdc_jax.dataset/1", "resolution": 512,
+     "samples": [{"id": "s00000_v00", "scene": 0, "view": 0, "split": "train",
+                  "height": "samples/s00000_v00/height.exr",
+                  "gray": "samples/s00000_v00/gray.png",
+                  "mask": "samples/s00000_v00/mask.png",
+                  "record": "samples/s00000_v00/record.json"}, ...]}
+
+with paths relative to the directory; ``height.exr`` is float32 [H, W] in gray
+levels (background 0), ``mask.png`` uint8 with 255 = relief.
+
+A *test image* (:class:`TestImage`) is a triple (h_o, h_g, mask): the float
+truth h_o in gray levels, its 8-bit version h_g = clip(round(h_o), 0, 255)
+and the valid pixels. :func:`load_samples` is the one loader of dataset
+samples as test images, used by training's validation set
+(gdc_jax.training.data.eval_set) and by every test set
+(gdc_jax.evaluation.testsets) alike; :func:`make_test_image` maps any height
+map onto the 8-bit range over its valid pixels,
+    h_o = 255 · (h − min h) / (max h − min h),
+and crops it (top-left, or centred on the mask's centroid) after the mapping,
+so a crop keeps the slopes it has in the full map.
+"""
 
 from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
 import logging
+from gdc_jax import errors
 from typing import Any, Callable, Sequence
 import numpy as np
 from gdc_jax.files import atomic
@@ -14,11 +39,10 @@ from gdc_jax.core import quantize
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "gdc_jax.dataset/1"
 SPLITS = ("train", "val", "test")
-MAX_GRAY = 255.0
 _PATH_FIELDS = ("height", "gray", "mask", "record")
 
 
-class DatasetError(ValueError):
+class DatasetError(errors.UserError, ValueError):
   """A dataset directory or manifest that cannot be used (names file and field)."""
 
 
@@ -198,7 +222,8 @@ def normalize_height(height) -> tuple[np.ndarray, np.ndarray]:
   lo, hi = float(height[mask].min()), float(height[mask].max())
   if not hi > lo:
     raise ValueError(f"height map is flat (all valid values equal {lo})")
-  mapped = np.where(mask, (np.where(mask, height, lo) - lo) * (MAX_GRAY / (hi - lo)), 0.0)
+  scale = quantize.MAX_LEVEL_8BIT / (hi - lo)
+  mapped = np.where(mask, (np.where(mask, height, lo) - lo) * scale, 0.0)
   return mapped.astype(np.float32), mask
 
 
@@ -251,13 +276,11 @@ def load_samples(samples: Sequence[Any], crop: int | None = None, anchor: str = 
   Samples with no relief pixel in the crop, or a flat one, are skipped with a warning;
   `max_images` counts the images kept.
   """
-  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top  (grain is heavy)
-
   images = []
   for sample in samples:
     if max_images and len(images) >= max_images:
       break
-    height, mask = datasets.read_sample(sample)
+    height, mask = read_sample(sample)
     image = make_test_image(sample.id, height, mask, crop, anchor)
     if image is None:
       logging.warning("%s: skipped, no relief (or a flat one) in the crop", sample.id)
@@ -274,9 +297,7 @@ def load_split(dataset_dir: str | os.PathLike, split: str = "test", crop: int | 
   `part`: only the samples of that part of a combined dataset (ids "<part>/…",
   data_gen.dataset.combine_datasets), e.g. 'meshes' or 'meshes_1024'.
   """
-  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top  (grain is heavy)
-
-  manifest = datasets.load_manifest(dataset_dir)
+  manifest = load_manifest(dataset_dir)
   samples = manifest.split(split)
   if part:
     samples = tuple(s for s in samples if s.id.startswith(f"{part}/"))
@@ -291,9 +312,7 @@ def load_split(dataset_dir: str | os.PathLike, split: str = "test", crop: int | 
 
 def split_exists(dataset_dir: str | os.PathLike, split: str) -> bool:
   """Whether the dataset has at least one sample in `split`."""
-  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top
-
-  return bool(datasets.load_manifest(dataset_dir, check_files=False).split(split))
+  return bool(load_manifest(dataset_dir, check_files=False).split(split))
 
 
 # ----------------------------------------------------------------------------

@@ -1,4 +1,30 @@
-"""File formats, read and written in one place. (split from io.py; TODO docstring)."""
+"""File formats, read and written in one place (through gdc_jax.files.atomic).
+
+Height maps are float32 arrays in gray levels (0..255 for an 8-bit source),
+shape [H, W].
+
+Supported height formats (by extension):
+  * ``.exr``  float32, one channel ``Y`` (OpenEXR, ZIP compression)
+  * ``.tif``/``.tiff`` float32 (tifffile)
+  * ``.npy``  float32 (NumPy)
+  * ``.png``  16-bit: value = round(height / 255 * 65535), i.e. gray levels
+    scaled by 257, so an 8-bit level g maps exactly to g * 257.
+
+Units of float heights (:func:`write_height`, ``units=``): ``"levels"``
+writes gray levels (0..255 for an 8-bit source); ``"fraction"`` writes
+height / 255 (quantize.MAX_LEVEL_8BIT), i.e. 0..1 of the source's full scale (8-bit g/255;
+16-bit v/65535 = (v/257)/255), the way Blender, Godot and Unity read 8- and
+16-bit PNGs. EXR and TIFF record the choice (EXR header attributes
+``gdc_units`` and ``gdc_full_scale``; TIFF: the same keys in the JSON
+ImageDescription) and :func:`read_height` turns recorded fractions back into
+gray levels. A .npy file cannot record it: its reader must be told
+(``read_height(path, units="fraction")``); files without a record are read
+as gray levels. 16-bit PNG is always gray·257 (0..65535 = 0..1 of full
+scale in those tools).
+
+Also: pictures (:func:`read_raster`, :func:`read_frames`, :func:`image_header`),
+JSON, JSONL, CSV and text, meshes (trimesh) and figures (matplotlib).
+"""
 
 from __future__ import annotations
 import contextlib
@@ -11,12 +37,12 @@ from pathlib import Path
 from typing import Any, Iterator, NamedTuple
 import numpy as np
 from gdc_jax.files import atomic
+from gdc_jax.core import quantize
 
 HEIGHT_EXTENSIONS = (".exr", ".tif", ".tiff", ".npy", ".png")
 # Units of float height files (module docstring), recorded under these keys in EXR and TIFF.
 HEIGHT_UNITS = ("fraction", "levels")
 UNITS_KEY, FULL_SCALE_KEY = "gdc_units", "gdc_full_scale"
-FULL_SCALE_GRAY = 255.0  # gray levels at fraction 1.0 (8-bit 255; 16-bit 65535 = 255·257)
 MESH_EXTENSIONS = (".stl", ".ply", ".obj", ".off")
 
 # 8-bit data in 16 bits: v = g·257 = g·65535/255, so level 255 is 65535 (16-bit PNG heights).
@@ -310,7 +336,7 @@ def height_record(path: str | os.PathLike) -> HeightRecord | None:
     raise atomic.FormatError(f"{path}: not a readable {ext[1:].upper()} file ({e})") from e
   if UNITS_KEY not in fields:
     return None
-  units, full_scale = fields[UNITS_KEY], fields.get(FULL_SCALE_KEY, FULL_SCALE_GRAY)
+  units, full_scale = fields[UNITS_KEY], fields.get(FULL_SCALE_KEY, quantize.MAX_LEVEL_8BIT)
   if units not in HEIGHT_UNITS:
     raise atomic.FormatError(f"{path}: unknown {UNITS_KEY} {units!r}; expected one of "
                       f"{', '.join(HEIGHT_UNITS)}")
@@ -345,7 +371,7 @@ def read_height(path: str | os.PathLike, *, units: str | None = None) -> np.ndar
     raise atomic.FormatError(f"{path}: file records {UNITS_KEY} {record.units!r}, not the {units!r} "
                       "asked for")
   if record is None:
-    record = HeightRecord(units or "levels", FULL_SCALE_GRAY)
+    record = HeightRecord(units or "levels", quantize.MAX_LEVEL_8BIT)
   if ext == ".npy":
     try:
       array = np.load(path, allow_pickle=False)
@@ -391,8 +417,8 @@ def write_height(path: str | os.PathLike, height_gray: np.ndarray, *,
   ext = atomic._ext(path)
   stored = height_gray
   if units == "fraction" and ext != ".png":
-    stored = (height_gray.astype(np.float64) / FULL_SCALE_GRAY).astype(np.float32)
-  record = {UNITS_KEY: units, FULL_SCALE_KEY: FULL_SCALE_GRAY}
+    stored = (height_gray.astype(np.float64) / quantize.MAX_LEVEL_8BIT).astype(np.float32)
+  record = {UNITS_KEY: units, FULL_SCALE_KEY: quantize.MAX_LEVEL_8BIT}
   if ext == ".exr":
     write_exr(path, stored, attributes=record)
   elif ext in (".tif", ".tiff"):
@@ -410,11 +436,49 @@ def write_height(path: str | os.PathLike, height_gray: np.ndarray, *,
 # JSON and meshes
 
 
+def _nonfinite_at(obj: Any, where: str = "") -> tuple[str, float] | None:
+  """(key path, value) of the first NaN or ±inf float in `obj`'s dicts and lists, or None."""
+  if isinstance(obj, float):
+    return None if np.isfinite(obj) else (where or "the top level", obj)
+  if isinstance(obj, dict):
+    items = ((f"{where}.{k}" if where else str(k), v) for k, v in obj.items())
+  elif isinstance(obj, (list, tuple)):
+    items = ((f"{where}[{i}]", v) for i, v in enumerate(obj))
+  else:
+    return None
+  for key, value in items:
+    found = _nonfinite_at(value, key)
+    if found is not None:
+      return found
+  return None
+
+
+def json_text(obj: Any, path: str | os.PathLike, indent: int | None = None) -> str:
+  """`obj` as strict JSON text (keys sorted), for the file `path`.
+
+  JSON has no NaN or Infinity (Python's default writes them anyway, and
+  strict readers refuse the file): a value that may be missing must be
+  None (null) before it gets here; any other non-finite number is a bug.
+
+  Raises:
+    ValueError: a NaN or ±inf in `obj`, naming `path` and its key.
+  """
+  try:
+    return json.dumps(obj, indent=indent, sort_keys=True, allow_nan=False)
+  except ValueError as e:
+    found = _nonfinite_at(obj)
+    if found is None:
+      raise
+    raise ValueError(f"{path}: non-finite number {found[1]} at key {found[0]!r}; JSON has no "
+                     "NaN or Infinity (write None where a value is missing)") from e
+
+
 def write_json(path: str | os.PathLike, obj: Any) -> None:
+  """Writes `obj` as indented strict JSON (:func:`json_text`), atomically."""
+  text = json_text(obj, path, indent=1) + "\n"  # before the file is opened: no partial file
   with atomic.atomic_output(path) as tmp:
     with open(tmp, "w", encoding="utf-8") as f:
-      json.dump(obj, f, indent=1, sort_keys=True)
-      f.write("\n")
+      f.write(text)
 
 
 def read_json(path: str | os.PathLike) -> Any:

@@ -1,4 +1,18 @@
-"""File formats, read and written in one place. (split from io.py; TODO docstring)."""
+"""The input policy: how a picture (or an array) becomes gray levels to restore.
+
+:func:`read_gray_input` is the whole policy for a file, built from
+:func:`read_input_frames` (size limits before decoding, multi-frame files)
+and :func:`interpret_image` (alpha as the validity mask, RGB with equal
+channels as gray, other RGB refused; the effective bit depth of 16-bit data,
+:func:`detect_depth`; data above 8-bit precision written through unless
+forced; JPEG content marked with its quantization table). :func:`levels_input`
+is the policy for the Python API's arrays of levels.
+
+The policy says *why*: its messages name the caller's choices through a
+:class:`Wording` (the CLI says ``--bits N``, the page its "Bits of the input"
+menu), never a front end's flag by itself. The result, a :class:`GrayInput`,
+is what gdc_jax.restoration.pipeline.restore takes.
+"""
 
 from __future__ import annotations
 import os
@@ -6,6 +20,8 @@ import warnings
 from pathlib import Path
 from typing import Callable, NamedTuple, Sequence
 import numpy as np
+from gdc_jax.core import jpeg as jpeg_lib  # `jpeg` names GrayInput's flag
+from gdc_jax.core import quantize
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
 
@@ -21,6 +37,25 @@ class InputError(atomic.FormatError):
   """An image that the restorer does not take as it is (color, no valid pixel, too large)."""
 
 
+class Wording(NamedTuple):
+  """How a front end names the choices the policy's messages point to (they say why, not which flag).
+
+  Each is a phrase placed into a message: `bits` names a bit depth the user
+  gave ({bits} is the number), `bits_hint` how to give one, `force_hint` how
+  to quantize data above 8-bit precision and restore it ({action} is what
+  that does, e.g. "round it to 8 bits"; empty where the front end has no such
+  choice), `max_pixels` the size limit.
+  """
+
+  bits: str = "bits={bits}"
+  bits_hint: str = "pass bits=N to say otherwise"
+  force_hint: str = "force=True to {action} and restore"
+  max_pixels: str = "max_pixels"
+
+
+LIBRARY_WORDING = Wording()
+
+
 class GrayInput(NamedTuple):
   """An input image as the restorer needs it.
 
@@ -28,7 +63,7 @@ class GrayInput(NamedTuple):
     0..2^b − 1, a step of 1), or float32 heights (gray levels) to write
     through when `passthrough`.
   mask: [H, W] bool validity from an alpha channel, or None (all valid).
-  bits: the effective bit depth b of `levels` (detect_bits, or --bits); 16
+  bits: the effective bit depth b of `levels` (detect_bits, or given by the caller); 16
     for 16-bit data written through, 0 for float data written through.
   jpeg: the file is a JPEG (decoded 8-bit; the JPEG model restores it).
   jpeg_table: its luma quantization table [8, 8] (gdc_jax.core.jpeg.read_luma_table;
@@ -70,8 +105,8 @@ class BitDepth(NamedTuple):
 
 
 def _container_bits(values: np.ndarray) -> int:
-  return 8 if values.dtype == np.uint8 or (values.size and int(values.max()) <= 255
-                                           and values.dtype != np.uint16) else 16
+  return 8 if values.dtype == np.uint8 or (values.size and values.dtype != np.uint16
+                                           and int(values.max()) <= quantize.max_level(8)) else 16
 
 
 def _fits_scaled(unique: np.ndarray, bits: int, container: int) -> bool:
@@ -119,7 +154,7 @@ def detect_bits(levels: np.ndarray) -> int:
 
 
 def depth_for_bits(values: np.ndarray, bits: int, container: int) -> BitDepth:
-  """The BitDepth of data that the caller says holds `bits` bits (--bits), in `container` bits.
+  """The BitDepth of data that the caller says holds `bits` bits, in `container` bits.
 
   Shifted (v = level · 2^(C − b)) when every value is a multiple of
   2^(C − b), the detected depth when it has these bits, else full-range
@@ -142,16 +177,17 @@ def _to_levels(values: np.ndarray, depth: BitDepth) -> np.ndarray:
 
 
 def _gray_input(values: np.ndarray, depth: BitDepth, mask, jpeg: bool = False) -> GrayInput:
-  full_scale = formats.FULL_SCALE_GRAY / (2**depth.container - 1)  # gray levels per container value
+  full_scale = quantize.MAX_LEVEL_8BIT / (2**depth.container - 1)  # gray levels per container value
   return GrayInput(_to_levels(values, depth), mask, False, depth.bits, jpeg,
                    depth.step * full_scale, depth.offset * full_scale)
 
 
-def check_bits(bits: int | None, container: int, name: str) -> None:
-  """Refuses --bits below 1 or above the container's depth (InputError naming the file)."""
+def check_bits(bits: int | None, container: int, name: str,
+               wording: Wording = LIBRARY_WORDING) -> None:
+  """Refuses given bits below 1 or above the container's depth (InputError naming the file)."""
   if bits is not None and not 1 <= int(bits) <= container:
-    raise InputError(f"{name}: --bits {bits} is outside 1..{container}, the depth of this "
-                     f"{container}-bit image")
+    raise InputError(f"{name}: {wording.bits.format(bits=bits)} is outside 1..{container}, the "
+                     f"depth of this {container}-bit image")
 
 
 def _warn(message: str) -> None:
@@ -159,7 +195,8 @@ def _warn(message: str) -> None:
 
 
 def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
-                    bits: int | None = None, warn: Callable[[str], None] = _warn) -> GrayInput:
+                    bits: int | None = None, warn: Callable[[str], None] = _warn,
+                    wording: Wording = LIBRARY_WORDING) -> GrayInput:
   """Turns a decoded image [H, W] or [H, W, C] into gray levels, mask and a mode.
 
   * 1 channel: gray. 2 (LA) or 4 (RGBA) channels: the last is alpha, and
@@ -179,9 +216,10 @@ def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
     name: the file name, for messages.
     image: the decoded array (see read_input_frames).
     force: round data above 8-bit precision to 8 bits and restore it.
-    bits: the effective bits the caller says the data has (--bits), 1..the
+    bits: the effective bits the caller says the data has, 1..the
       container's depth (8 for uint8, 16 otherwise); None: detected.
     warn: called with each warning (default: warnings.warn).
+    wording: how the messages name the caller's choices (Wording).
 
   Raises:
     InputError: a color image, no valid pixel, an unsupported layout or
@@ -218,15 +256,15 @@ def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
     raise InputError(f"{name}: unsupported image of shape {image.shape}")
 
   if image.dtype == np.bool_:
-    image = image.astype(np.uint8) * 255
+    image = image.astype(np.uint8) * quantize.max_level(8)
   if image.dtype == np.uint8:
-    check_bits(bits, 8, name)
+    check_bits(bits, 8, name, wording)
     if bits is None or bits == 8:
       return GrayInput(image, mask, False)
     return _gray_input(image, depth_for_bits(image, bits, 8), mask)
   if image.dtype == np.uint16 or (np.issubdtype(image.dtype, np.integer)
                                   and image.min() >= 0 and image.max() <= 65535):
-    check_bits(bits, 16, name)
+    check_bits(bits, 16, name, wording)
     values = image.astype(np.int64)
     depth = detect_depth(values, 16) if bits is None else depth_for_bits(values, bits, 16)
     if depth.bits < 16:
@@ -234,22 +272,22 @@ def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
         warn(f"{name}: 16-bit image holds 8-bit data (all values multiples of 257), restoring it")
       elif bits is None:
         warn(f"{name}: 16-bit image holds {depth.bits}-bit data ({_depth_evidence(depth)}), "
-             f"restoring it as {depth.bits}-bit (--bits N to say otherwise)")
+             f"restoring it as {depth.bits}-bit ({wording.bits_hint})")
       return _gray_input(values, depth, mask)
     heights = values.astype(np.float32) / formats.LEVELS_PER_16BIT
     kind = "16-bit"
   elif np.issubdtype(image.dtype, np.floating):
-    check_bits(bits, 16, name)
+    check_bits(bits, 16, name, wording)
     heights = image.astype(np.float32)
     if not np.all(np.isfinite(heights)):
       raise InputError(f"{name}: image contains NaN or Inf values")
     whole = bool(np.all(heights == np.round(heights)))
-    top = 255 if bits is None else 2**bits - 1
+    top = quantize.max_level(8) if bits is None else 2**bits - 1
     if whole and heights.min() >= 0 and heights.max() <= top:
       if bits is None or bits == 8:
         return GrayInput(heights.astype(np.uint8), mask, False)
       return GrayInput(heights.astype(np.uint16 if bits > 8 else np.uint8), mask, False, bits,
-                       False, formats.FULL_SCALE_GRAY / top, 0.0)
+                       False, quantize.MAX_LEVEL_8BIT / top, 0.0)
     kind = "floating-point"
   else:
     raise InputError(f"{name}: unsupported sample type {image.dtype}")
@@ -261,12 +299,11 @@ def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
     what = f"{kind} image is already above 8-bit precision"
     to_8bit = ("round", "rounding", "to 8 bits")
   if not force:
-    warn(f"{name}: {what}; writing it through unchanged (use --force to {to_8bit[0]} it "
-         f"{to_8bit[2]} and restore)")
+    action = f"{to_8bit[0]} it {to_8bit[2]}"
+    hint = f" ({wording.force_hint.format(action=action)})" if wording.force_hint else ""
+    warn(f"{name}: {what}; writing it through unchanged{hint}")
     return GrayInput(heights, mask, True, 16 if kind == "16-bit" else 0)
-  warn(f"{name}: --force: {to_8bit[1]} the {kind} image {to_8bit[2]} before restoring")
-  from gdc_jax.core import quantize  # pylint: disable=g-import-not-at-top  (imports jax)
-
+  warn(f"{name}: {to_8bit[1]} the {kind} image {to_8bit[2]} before restoring, as asked")
   return GrayInput(quantize.to_uint(heights), mask, False)
 
 
@@ -276,17 +313,16 @@ def _depth_evidence(depth: BitDepth) -> str:
   return f"at most {2**depth.bits} levels spread over the {depth.container}-bit range"
 
 
-def check_jpeg_input(path: str | os.PathLike, bits: int | None = None) -> None:
+def check_jpeg_input(path: str | os.PathLike, bits: int | None = None,
+                     wording: Wording = LIBRARY_WORDING) -> None:
   """Refuses what the JPEG path cannot restore, from the file's frame header (gdc_jax.core.jpeg).
 
   A 12-bit (or other non-8-bit) JPEG, a CMYK JPEG, and a JPEG given
   `bits` other than 8 are InputErrors naming the file; non-JPEG files pass.
   """
-  from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (numpy only)
-
   path = check_input_path(path)
   with open(path, "rb") as f:
-    header = jpeg.frame_header(f.read(1 << 20))
+    header = jpeg_lib.frame_header(f.read(1 << 20))
   if header is None:
     return
   precision, components = header
@@ -296,7 +332,8 @@ def check_jpeg_input(path: str | os.PathLike, bits: int | None = None) -> None:
   if components == 4:
     raise InputError(f"{path}: CMYK JPEG is not a height map; save it as grayscale")
   if bits is not None and bits != 8:
-    raise InputError(f"{path}: --bits {bits} does not apply to a JPEG, which is always 8-bit")
+    raise InputError(f"{path}: {wording.bits.format(bits=bits)} does not apply to a JPEG, which "
+                     "is always 8-bit")
 
 
 def check_input_path(path: str | os.PathLike) -> Path:
@@ -316,7 +353,7 @@ class InputFrames(NamedTuple):
 
 
 def read_input_frames(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIXELS, *,
-                      limit_name: str = "max_pixels") -> InputFrames:
+                      wording: Wording = LIBRARY_WORDING) -> InputFrames:
   """Decoded frames of an input picture (one for still images), size-checked before decoding.
 
   Multi-frame files (animated GIF and APNG, multi-page TIFF) give every frame.
@@ -325,7 +362,7 @@ def read_input_frames(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIX
     path: a file with one of INPUT_EXTENSIONS.
     max_pixels: refuse a larger frame (a decompression bomb?), from the header;
       all frames together may have MAX_FRAMES_PIXELS_FACTOR times as many.
-    limit_name: how messages name `max_pixels` (the CLI says --max-pixels).
+    wording: how messages name `max_pixels` (Wording.max_pixels).
 
   Raises:
     FormatError: a missing, unreadable or unsupported file; InputError: too large.
@@ -337,16 +374,16 @@ def read_input_frames(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIX
     raise atomic.FormatError(f"{path}: zero-size image ({width}x{height})")
   if height * width > max_pixels:
     raise InputError(f"{path}: image of {width}x{height} = {height * width} pixels exceeds "
-                     f"{limit_name} {max_pixels} (raise it if the file is trusted)")
+                     f"{wording.max_pixels} {max_pixels} (raise it if the file is trusted)")
   if frames * height * width > MAX_FRAMES_PIXELS_FACTOR * max_pixels:
     raise InputError(f"{path}: {frames} frames of {width}x{height} exceed "
-                     f"{MAX_FRAMES_PIXELS_FACTOR} x {limit_name} {max_pixels}")
+                     f"{MAX_FRAMES_PIXELS_FACTOR} x {wording.max_pixels} {max_pixels}")
   return InputFrames(formats.read_frames(path, max_pixels=max_pixels), header.format)
 
 
 def read_gray_input(path: str | os.PathLike, *, force: bool = False,
                     max_pixels: int = DEFAULT_MAX_PIXELS, warn: Callable[[str], None] = _warn,
-                    limit_name: str = "max_pixels", bits: int | None = None) -> list[GrayInput]:
+                    wording: Wording = LIBRARY_WORDING, bits: int | None = None) -> list[GrayInput]:
   """The whole input policy: a picture file read as gray levels to restore, per frame.
 
   Reads the frames (read_input_frames), interprets each (interpret_image)
@@ -358,7 +395,8 @@ def read_gray_input(path: str | os.PathLike, *, force: bool = False,
   JPEG, is refused.
 
   Args:
-    bits: the effective bits of the data (--bits); None: detected (interpret_image).
+    bits: the effective bits of the data the caller gives; None: detected (interpret_image).
+    wording: how the messages name the caller's choices (Wording).
 
   Returns:
     One GrayInput per frame, all of one shape [H, W].
@@ -366,8 +404,8 @@ def read_gray_input(path: str | os.PathLike, *, force: bool = False,
   Raises:
     FormatError, InputError: see read_input_frames and interpret_image.
   """
-  check_jpeg_input(path, bits)
-  frames, fmt = read_input_frames(path, max_pixels, limit_name=limit_name)
+  check_jpeg_input(path, bits, wording)
+  frames, fmt = read_input_frames(path, max_pixels, wording=wording)
   record = formats.height_record(path) if fmt == "TIFF" else None
   if record is not None and record.units == "fraction":  # our own float output, back in levels
     frames = [np.asarray(f, np.float64) * record.full_scale for f in frames]
@@ -377,18 +415,19 @@ def read_gray_input(path: str | os.PathLike, *, force: bool = False,
     if message not in given:
       given.add(message)
       warn(message)
-  gray_inputs = [interpret_image(str(path), f, force=force, bits=bits, warn=warn_once)
+  gray_inputs = [interpret_image(str(path), f, force=force, bits=bits, warn=warn_once,
+                                 wording=wording)
                  for f in frames]
   if is_jpeg:
-    from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top  (numpy, Pillow)
-    table = jpeg.read_luma_table(path) if len(gray_inputs) == 1 else None
+    table = jpeg_lib.read_luma_table(path) if len(gray_inputs) == 1 else None
     gray_inputs = [g._replace(jpeg=True, jpeg_table=table) for g in gray_inputs]
   shapes = {g.levels.shape for g in gray_inputs}
   if len(shapes) != 1:
     raise InputError(f"{path}: frames differ in size: {sorted(shapes)}")
   if len({g.passthrough for g in gray_inputs}) != 1:
-    raise InputError(f"{path}: frames mix 8-bit data with data above 8-bit precision; "
-                     "use --force to round them all to 8 bits")
+    action = "round them all to 8 bits"
+    hint = f" ({wording.force_hint.format(action=action)})" if wording.force_hint else ""
+    raise InputError(f"{path}: frames mix 8-bit data with data above 8-bit precision{hint}")
   return gray_inputs
 
 
@@ -441,7 +480,7 @@ def levels_input(gray, *, bits: int | None = None, mask=None, jpeg: bool = False
       gray = np.round((gray.astype(np.float64) - depth.offset) / depth.step)
   elif bits is None:
     top = float(gray.max(initial=0)) if gray.size else 0.0
-    bits = 8 if top <= 255 else min(16, int(np.ceil(np.log2(top + 1))))
+    bits = 8 if top <= quantize.max_level(8) else min(16, int(np.ceil(np.log2(top + 1))))
   top_level = 2**int(bits) - 1
   if gray.size and (gray.min() < 0 or gray.max() > top_level):
     raise InputError(f"gray of dtype {gray.dtype} has values {gray.min():g}..{gray.max():g}, "

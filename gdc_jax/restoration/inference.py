@@ -67,7 +67,7 @@ Bit depth. Heights are in units of the quantization step: a b-bit input
 has levels 0..2^b − 1 (quantizing h with step q is quantizing h/q with step
 1). The network's normalization (h − 127.5)/32 and its zero padding are not
 offset-invariant, so each window is shifted by a whole number of levels
-before the network (:func:`window_offset`): 0 when the window lies in
+before the network (gdc_jax.core.quantize.window_offset): 0 when the window lies in
 [0, 255] (so every 8-bit input gives bit-for-bit the network input, and the
 tiling argument above, unchanged), else round(centre − 127.5). The
 residual does not depend on the shift, and windows are still restored
@@ -113,7 +113,7 @@ from gdc_jax.core import quantize
 DEFAULT_TILE = 1024
 DEFAULT_BATCH_SIZE = 1
 # Window side for data deeper than 8 bits. A window is shifted by one whole number of
-# levels (window_offset), so the levels far from its centre lie outside the range the
+# levels (quantize.window_offset), so the levels far from its centre lie outside the range the
 # network was trained on (64² patches): a 10-bit map spans up to 1023 levels. Smaller
 # windows keep them near it. Test split, 10-bit, the bit-depth model (runs of
 # `python -m experiments.evaluate --bits 10 --tile T`): the 8 full real maps 72.38 dB at
@@ -127,8 +127,6 @@ DEEP_TILE = 128
 HALO_MARGIN = 0
 # The bounded residual is clipped to ±RESIDUAL_CLIP so h_g + Φ never ties.
 RESIDUAL_CLIP = models.RESIDUAL_BOUND - 1e-3
-# Levels of the range the shipped networks are trained on (8-bit); see window_offset.
-MAX_8BIT = 255.0
 # Smallest image side the restorer accepts: a height map needs two pixels in
 # each direction for a slope (normals, meshes); smaller inputs are refused.
 MIN_SIDE = 2
@@ -255,26 +253,13 @@ def clip_residual(residual, config: models.ModelConfig, bits: int = 8) -> np.nda
   return np.clip(residual, -clip, clip)
 
 
-def window_offset(window: np.ndarray) -> float:
-  """The whole number of levels subtracted from a window before the network (module doc, "Bit depth").
-
-  0 when the window lies in [0, MAX_8BIT] (every 8-bit input: bit-for-bit
-  today's network input), else round(centre − 127.5) with centre the middle
-  of the window's range, which brings it where the 8-bit model was trained.
-  """
-  low, high = float(window.min()), float(window.max())
-  if low >= 0.0 and high <= MAX_8BIT:
-    return 0.0
-  return float(np.round(0.5 * (low + high) - 0.5 * MAX_8BIT))
-
-
 def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
                    progress: bool = False) -> np.ndarray:
   """Φ of float32 images [N, H, W], window by window as `plan` says, [N, H, W] float32.
 
   apply_fn(params, windows [B, win_h, win_w, 1] float32) → Φ [B, win_h, win_w, 1]
   is called once per batch of plan.batch_size windows, each window shifted
-  by its window_offset; each window's kept region is written into the
+  by its quantize.window_offset; each window's kept region is written into the
   result (module doc, "Tiling").
   """
   win_h, win_w, batch_size = plan.win_h, plan.win_w, plan.batch_size
@@ -289,7 +274,7 @@ def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
     stack = np.empty((batch_size, win_h, win_w, 1), np.float32)
     for k, (i, r, c) in enumerate(batch):
       window = images[i, r.start:r.start + win_h, c.start:c.start + win_w]
-      stack[k, ..., 0] = window - np.float32(window_offset(window))
+      stack[k, ..., 0] = window - np.float32(quantize.window_offset(window))
     stack[len(batch):] = stack[0]  # fixed batch shape: one compilation
     out = np.asarray(apply_fn(params, stack))
     for k, (i, r, c) in enumerate(batch):

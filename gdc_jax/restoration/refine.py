@@ -1,4 +1,17 @@
-"""Classical comparators for decontouring 8-bit height maps. (split from baselines.py; TODO docstring)."""
+"""Refinement inside the quantization cell: the smoothest surface that rounds back to the input.
+
+    ĥ = argmin E(h) + (λ/2)‖h − ĥ₀‖²  subject to  h_g − w ≤ h ≤ h_g + w
+
+E one of :data:`BOX_ENERGIES` (Dirichlet, thin-plate, smoothed TV), solved by
+projected FISTA with restart (:func:`cell_solve`); every iterate stays in the
+cell, so round(ĥ) = h_g. With ĥ₀ the network's output and λ > 0 it is the
+refinement after the network at low bit depths (:func:`box_refine`, called
+by gdc_jax.restoration.pipeline); with λ = 0 from h_g it is the classical
+box-constrained smoother (gdc_jax.evaluation.baselines.box_smoother).
+
+:func:`check_inputs` is the validation of a height map and mask that every
+cell method and baseline shares.
+"""
 
 from __future__ import annotations
 import functools
@@ -46,7 +59,7 @@ def check_inputs(gray, mask=None) -> tuple[np.ndarray, np.ndarray | None]:
   return gray, mask
 
 
-def _finish(restored: np.ndarray, gray: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+def finish(restored: np.ndarray, gray: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
   """Puts the input back at invalid pixels; float32 out."""
   if mask is not None:
     restored = np.where(mask, restored, gray)
@@ -185,7 +198,7 @@ def _box_solve(lower, upper, ops, *, energy: str, iterations: int, tv_eps_gray: 
   return r
 
 
-def _cell_solve(gray, mask, *, energy: str, iterations: int, half_width_gray: float,
+def cell_solve(gray, mask, *, energy: str, iterations: int, half_width_gray: float,
                 tv_eps_gray: float, restored=None, weight: float = 0.0) -> np.ndarray:
   """argmin E(h) + (λ/2)‖h − ĥ₀‖² in the cell |h − h_g| ≤ w (:func:`_box_solve`), from ĥ₀.
 
@@ -215,7 +228,7 @@ def _cell_solve(gray, mask, *, energy: str, iterations: int, half_width_gray: fl
   residual = _box_solve(-bound, bound, _box_operators(base, valid, energy), energy=energy,
                         iterations=int(iterations), tv_eps_gray=float(tv_eps_gray), start=start,
                         data_weight=jnp.float32(weight))
-  return _finish(base + np.asarray(residual, np.float64), gray, mask)
+  return finish(base + np.asarray(residual, np.float64), gray, mask)
 
 
 def box_refine(restored, gray, mask=None, weight: float = 0.1, energy: str = "thin_plate",
@@ -231,6 +244,6 @@ def box_refine(restored, gray, mask=None, weight: float = 0.1, energy: str = "th
   256² relief is 16 times wider than an 8-bit one, wider than the network's
   receptive field, and the smoother bends the flats that the network leaves.
   """
-  return _cell_solve(gray, mask, energy=energy, iterations=iterations,
+  return cell_solve(gray, mask, energy=energy, iterations=iterations,
                      half_width_gray=half_width_gray, tv_eps_gray=0.5, restored=restored,
                      weight=weight)

@@ -40,6 +40,7 @@ from __future__ import annotations
 import numpy as np
 
 from gdc_jax.core import geometry
+from gdc_jax.core import quantize
 
 # pydelatin works in float32: its bound is tightened by this fraction of the
 # largest |height| (about 8 float32 ulps) so the float64 surface honours it.
@@ -229,5 +230,5 @@ def displace(vertices, faces, uv, height_gray, *, amount: float = 1.0,
         vertices, faces, vertex_attributes={"uv": uv})
     uv = attributes["uv"]
   normal = shared_vertex_normals(vertices, faces)
-  offset = amount * bilinear_sample(height, uv) / 255.0
+  offset = amount * bilinear_sample(height, uv) / quantize.MAX_LEVEL_8BIT
   return vertices + offset[:, None] * normal, faces, uv

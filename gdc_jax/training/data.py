@@ -1,4 +1,39 @@
-"""Training and validation data: manifest → random patches → batches. (split from data.py; TODO docstring)."""
+"""Training and validation data: dataset samples → random patches → batches.
+
+Training patches (:func:`make_patch`) are a pure function of (seed, k), k the
+global index of the patch in the stream: patch k belongs to step
+k // global_batch. So a batch depends only on (seed, step), a run resumed at
+step s reads exactly the batches an uninterrupted run reads, and the data
+position to checkpoint is the step itself. For each patch:
+
+  1. image   i ~ U{0..N−1} (shared by ``patches_per_image`` consecutive
+             patches, which lets one decoded image serve several patches),
+  2. centre  a pixel drawn from the relief mask with probability
+             ``mask_fraction`` (else from the whole image), placed at a random
+             position inside a P × P window clipped to the image,
+  3. augment k₉₀ ~ U{0..3} rotations by 90°, a left-right flip with
+             probability ½, then heights h' = clip(s·h + o, 0, 255) with
+             s ~ U[scale_min, scale_max] (lowered if needed so that
+             s·max(h) + o stays ≤ 255) and a sub-level offset o ~ U[−o_max, o_max],
+  4. quantize g = clip(round(h'), 0, 255) on the fly (gdc_jax.core.quantize),
+  4b. bits    (when config.bits_max > 0) the patch at b ~ U{bits_min..bits_max}
+             bits instead: h'·(2^b − 1)/255 quantized with step 1, shifted by
+             its whole-level window offset (_bits_patch),
+  5. JPEG     (when config.jpeg_quality_max > 0) g = D(E_q(g)), g encoded as
+             JPEG at quality q ~ U{jpeg_quality_min..jpeg_quality_max} and
+             decoded (gdc_jax.core.jpeg.jpeg_roundtrip, Pillow).
+
+The offset moves the rounding residual r = h' − g without changing the
+surface's shape, and the scale changes slopes, so the network cannot learn
+the dataset's particular height values.
+
+Batches are dicts of float32 numpy arrays [B, P, P, 1]: 'gray' (h_g),
+'truth' (h_o) and 'mask' ({0, 1}). The stream runs on grain: a MapDataset of
+patch indices, mapped by worker threads with a prefetch buffer, then batched;
+each process of a multi-host run reads its own slice of every global batch.
+The validation set (:func:`eval_set`) is fixed crops of the dataset's val
+samples (gdc_jax.files.datasets.load_samples).
+"""
 
 from __future__ import annotations
 import dataclasses
@@ -9,6 +44,7 @@ import numpy as np
 from gdc_jax.core import jpeg
 from gdc_jax.core import quantize
 from gdc_jax.files import datasets
+from gdc_jax.training import patch_store
 
 class ImageSource:
   """Random access to the (height, mask, mask pixel indices) of some samples.
@@ -114,8 +150,9 @@ def make_patch(source: ImageSource, options: PatchOptions, seed: int, index: int
   offset = rng.uniform(-options.height_offset_max, options.height_offset_max)
   peak = float(truth.max())
   if peak > 0.0:
-    scale = min(scale, (datasets.MAX_GRAY - max(offset, 0.0)) / peak)
-  truth = np.clip(scale * truth.astype(np.float32) + np.float32(offset), 0.0, datasets.MAX_GRAY)
+    scale = min(scale, (quantize.MAX_LEVEL_8BIT - max(offset, 0.0)) / peak)
+  truth = np.clip(scale * truth.astype(np.float32) + np.float32(offset), 0.0,
+                  quantize.MAX_LEVEL_8BIT)
   truth = truth.astype(np.float32)
   gray = quantize.quantize(truth).astype(np.float32)
   if options.bits_max:
@@ -135,14 +172,12 @@ def _bits_patch(truth: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray]:
 
   truth_b = h'·(2^b − 1)/255 and gray = quantize(truth_b, b) (gdc_jax.core.quantize,
   in units of the b-bit step), both minus the window's whole-level offset
-  (gdc_jax.restoration.inference.window_offset), so the network sees what it sees at
+  (gdc_jax.core.quantize.window_offset), so the network sees what it sees at
   restore time.
   """
-  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top  (jax, only when asked)
-
   truth = quantize.to_bits_scale(truth.astype(np.float64), bits)
   gray = quantize.quantize(truth, bits)
-  offset = inference.window_offset(gray)
+  offset = quantize.window_offset(gray)
   return (truth - offset).astype(np.float32), (gray - offset).astype(np.float32)
 
 
@@ -209,8 +244,6 @@ def open_source(manifest: datasets.Manifest, samples: Sequence[datasets.Sample],
   image per access (host memory independent of the dataset size), the
   EXR/PNG one decodes it (kept in a cache of `cache_size` images, 0: all).
   """
-  from gdc_jax.training import patch_store  # pylint: disable=g-import-not-at-top  (patch_store reads data)
-
   if patch_store.has_packed(manifest.root):
     return patch_store.PackedSource(manifest.root, samples)
   return ImageSource(samples, cache_size=cache_size)
@@ -242,8 +275,6 @@ def eval_set(manifest: datasets.Manifest, split: str = "val", crop: int | None =
   Returns:
     dict 'gray', 'truth', 'mask' float32 [N, C, C, 1] and 'ids' (list of str).
   """
-  from gdc_jax.files import datasets  # pylint: disable=g-import-not-at-top  (evaluation reads data)
-
   samples = manifest.split(split) or _no_split(manifest, split)
   images = datasets.load_samples(samples, crop or None, "center", max_images or None)
   if not images:

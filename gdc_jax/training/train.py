@@ -89,7 +89,7 @@ RESULTS_JSON = "results.json"
 SCHEDULES = ("constant", "cosine", "step")
 
 
-class NonFiniteError(FloatingPointError):
+class NonFiniteError(errors.UserError, FloatingPointError):
   """Training met a NaN or Inf loss or gradient and stopped.
 
   Nothing is saved after the bad step, so ``checkpoints/latest`` still holds
@@ -407,13 +407,16 @@ def evaluate(params, eval_data: dict, eval_fn: Callable, batch_size: int,
 
   The set is cut into batches of `batch_size` images (the last one padded by
   repeating an image, not counted). Per image (gdc_jax.core.metrics.evaluate_pair,
-  as in gdc_jax.evaluation): the loss, PSNR of ĥ = h_g + Φ against h_o on the
-  mask (peak 255) and the normal-angle errors of Eq. 8–9; reported as means
-  over images (max_deg: the largest).
+  as in gdc_jax.evaluation): the loss, PSNR of ĥ = h_g + Φ and of the input
+  h_g against h_o on the mask (peak 255) and the normal-angle errors of
+  Eq. 8–9; aggregated over images by gdc_jax.core.metrics.aggregate, as the
+  test reports are (means over images, max_deg included; an exact image's
+  PSNR counts at metrics.PSNR_CEILING_DB).
 
   Returns:
     loss, psnr_db, psnr_gain_db (over the 8-bit input), capped_mean_deg,
-    mean_deg, max_deg, bad_percent, residual_mean, saturated_fraction.
+    mean_deg, max_deg, bad_percent, residual_mean, saturated_fraction; None
+    for a value that is not finite.
   """
   gray, truth, mask = eval_data["gray"], eval_data["truth"], eval_data["mask"]
   n = gray.shape[0]
@@ -426,27 +429,25 @@ def evaluate(params, eval_data: dict, eval_fn: Callable, batch_size: int,
     keep = min(batch_size, n - start)
     residuals.append(out["residual"][:keep])
     image_losses.append(out["loss"][:keep])
-  residual = np.concatenate(residuals)
+  residual, image_loss = np.concatenate(residuals), np.concatenate(image_losses)
   per_image = []
   for i in range(n):
     valid = mask[i, ..., 0] > 0.5
     row = metrics_lib.evaluate_pair(gray[i, ..., 0] + residual[i, ..., 0], truth[i, ..., 0], valid)
     row["psnr_input_db"] = metrics_lib.psnr(gray[i, ..., 0], truth[i, ..., 0], valid)
+    row["loss"] = float(image_loss[i])
     per_image.append(row)
-  mean = lambda key: float(np.mean([row[key] for row in per_image]))
+  val = metrics_lib.aggregate(per_image)
+  psnr_input = val.pop("psnr_input_db")
   relief = mask > 0.5  # Host-side numpy: no extra device programs to compile.
   stats = {"residual_mean": residual[relief].mean() if relief.any() else 0.0,
            "saturated_fraction": (np.abs(residual[relief]) > saturation_threshold).mean()
                                  if relief.any() else 0.0}
   return {
-      "loss": float(np.mean(np.concatenate(image_losses))),
-      "psnr_db": mean("psnr_db"),
-      "psnr_gain_db": mean("psnr_db") - mean("psnr_input_db"),
-      "capped_mean_deg": mean("capped_mean_deg"),
-      "mean_deg": mean("mean_deg"),
-      "max_deg": float(max(row["max_deg"] for row in per_image)),
-      "bad_percent": mean("bad_percent"),
-      **{k: float(v) for k, v in stats.items()},
+      **val,
+      "psnr_gain_db": (None if val["psnr_db"] is None or psnr_input is None
+                       else val["psnr_db"] - psnr_input),
+      **{k: metrics_lib.finite_or_none(v) for k, v in stats.items()},
   }
 
 
@@ -501,8 +502,10 @@ class MetricWriter:
     if not self.enabled:
       return
     for key, value in values.items():
-      self._tb.add_scalar(f"{split}/{key}", value, step)
-    self._jsonl.write(json.dumps({"step": step, "split": split, **values}, sort_keys=True) + "\n")
+      if value is not None:  # None: not finite (metrics_lib.aggregate); null in the log
+        self._tb.add_scalar(f"{split}/{key}", value, step)
+    row = {"step": step, "split": split, **values}
+    self._jsonl.write(formats.json_text(row, self._jsonl.name) + "\n")
     self._jsonl.flush()
 
   def close(self) -> None:
@@ -518,8 +521,12 @@ class MetricWriter:
 
 
 def check_finite(step: int, values: dict, checkpoints: run_state.RunCheckpoints) -> None:
-  """Raises NonFiniteError if values' 'loss' or 'grad_norm' is NaN or Inf (nothing is saved)."""
-  bad = [k for k in ("loss", "grad_norm") if k in values and not math.isfinite(values[k])]
+  """Raises NonFiniteError if values' 'loss' or 'grad_norm' is NaN, Inf or None (nothing is saved).
+
+  None is a validation value that was not finite (metrics_lib.aggregate).
+  """
+  bad = [k for k in ("loss", "grad_norm")
+         if k in values and (values[k] is None or not math.isfinite(values[k]))]
   if bad:
     good = checkpoints.last_good_step()
     raise NonFiniteError(
@@ -597,9 +604,10 @@ class TrainLog:
 
 def validation_line(step: int, val: dict[str, float]) -> str:
   """The one line shown per validation (metrics.jsonl and TensorBoard hold them all)."""
-  return (f"step {step}: val loss {val['loss']:.4g}, PSNR {val['psnr_db']:.3f} dB "
-          f"({val['psnr_gain_db']:+.3f} over the 8-bit input), capped mean normal error "
-          f"{val['capped_mean_deg']:.3f}°")
+  show = lambda key, spec: "n/a" if val[key] is None else format(val[key], spec)
+  return (f"step {step}: val loss {show('loss', '.4g')}, PSNR {show('psnr_db', '.3f')} dB "
+          f"({show('psnr_gain_db', '+.3f')} over the 8-bit input), capped mean normal error "
+          f"{show('capped_mean_deg', '.3f')}°")
 
 
 def progress_bar(config, start_step: int):
@@ -768,7 +776,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
       check_finite(step, {"loss": val["loss"]}, ckpt)
       writer.write(step, "val", val)
       log.report(validation_line(step, val))
-      stop, improved = stopper.update(stop, step, val[config.early_stopping_metric])
+      value = val[config.early_stopping_metric]  # None (not finite): counts as no improvement
+      stop, improved = stopper.update(stop, step, math.nan if value is None else value)
       progress = make_progress(step, stop, val if improved else progress["best_metrics"], val)
       # Ctrl-C waits for the saves: orbax's writer threads would fail inside a removed folder.
       with run_state.interrupts_deferred():

@@ -1,0 +1,64 @@
+"""argparse helpers of the `gdc` command: checked numbers and defaults read lazily from the library.
+
+A bad value is refused at parse time, naming the flag (argparse, exit status 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import math
+
+
+def number(low: float | None = None, high: float | None = None, *, low_open: bool = False,
+            integer: bool = False):
+  """An argparse type: a finite number in [low, high] ((low, high] if low_open), or a whole one.
+
+  Whole numbers may be written in float notation (50e6).
+  """
+  def parse(text: str):
+    try:
+      value = float(text)
+    except ValueError as e:
+      raise argparse.ArgumentTypeError(f"not a number: {text!r}") from e
+    if not math.isfinite(value):
+      raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    if integer and value != int(value):
+      raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}")
+    if low is not None and (value < low or (low_open and value == low)):
+      raise argparse.ArgumentTypeError(f"must be {'>' if low_open else '>='} {low:g}, got {text!r}")
+    if high is not None and value > high:
+      raise argparse.ArgumentTypeError(f"must be <= {high:g}, got {text!r}")
+    return int(value) if integer else value
+  return parse
+
+
+positive = number(0, low_open=True)
+
+
+finite = number()
+
+
+class LibraryDefault:
+  """A flag default that lives in a module importing jax, read only when needed.
+
+  argparse prints it through str() in a command's --help; main() replaces it
+  by its value after parsing. `gdc --help` thus imports no jax.
+  """
+
+  def __init__(self, module: str, name: str):
+    self.module, self.name = module, name
+
+  def value(self):
+    return getattr(importlib.import_module(f"gdc_jax.{self.module}"), self.name)
+
+  def __str__(self) -> str:
+    return str(self.value())
+
+
+def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
+  for key, value in vars(args).items():
+    if isinstance(value, LibraryDefault):
+      setattr(args, key, value.value())
+  return args
+
