@@ -42,7 +42,7 @@ class UserError(Exception):
 
   Subclassed by each layer's own kinds (files.atomic.FormatError,
   files.datasets.DatasetError, restoration.model_folder.CheckpointError,
-  training.train.NonFiniteError, ConfigError, the CLI's and the page's), so
+  training.train_log.NonFiniteError, ConfigError, the CLI's and the page's), so
   one rule, :func:`is_user_error`, tells a front end what to print as one line.
   """
 

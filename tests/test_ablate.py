@@ -15,6 +15,9 @@ from gdc_jax.evaluation import comparators
 from gdc_jax.files import formats
 import tiny_dataset
 
+pytestmark = pytest.mark.slow  # subprocess mains / processes: .ci/run runs them (-m slow)
+
+
 BASELINE_ROWS = ["8bit", "gaussian", "box"]
 
 

@@ -227,6 +227,7 @@ def _upload(driver, server, path: Path) -> None:
   field[0].send_keys(str(path))
 
 
+@pytest.mark.slow
 def test_page_restores_an_upload_and_downloads_the_exact_exr(server, browser, tmp_path):
   from selenium.webdriver.common.by import By  # pylint: disable=g-import-not-at-top
 
@@ -259,6 +260,7 @@ def test_page_restores_an_upload_and_downloads_the_exact_exr(server, browser, tm
     shutil.copyfile(shots[1280], target)
 
 
+@pytest.mark.slow
 def test_truncated_png_gives_a_message_and_the_server_goes_on(server, browser, tmp_path):
   good = tmp_path / "whole.png"
   formats.write_png(good, relief(64))

@@ -389,6 +389,7 @@ def test_animated_gif_to_a_file_is_refused(tmp_path, model_dir, capsys):
 # Real processes
 
 
+@pytest.mark.slow
 def test_gdc_console_script_runs(tmp_path, gray_png, model_dir):
   src, gray = gray_png
   script = VENV_BIN / "gdc"

@@ -398,6 +398,7 @@ def _start_with_workers(out: Path) -> tuple[subprocess.Popen, list[int]]:
   pytest.fail("the workers did not start within 60 s")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc")
 def test_workers_die_with_a_killed_parent(tmp_path):
   proc, workers = _start_with_workers(tmp_path / "ds")
@@ -409,6 +410,7 @@ def test_workers_die_with_a_killed_parent(tmp_path):
   assert not any(_alive(w) for w in workers)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="uses /proc")
 def test_sigterm_stops_workers_and_leaves_no_temporaries(tmp_path):
   import signal  # pylint: disable=g-import-not-at-top

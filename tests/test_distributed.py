@@ -22,8 +22,12 @@ from gdc_jax.restoration import checkpoint
 from gdc_jax.files import formats
 from gdc_jax.training import run_state
 from gdc_jax.training import train
+from gdc_jax.training import train_log
 
 import tiny_dataset
+
+pytestmark = pytest.mark.slow  # subprocess mains / processes: .ci/run runs them (-m slow)
+
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = dict(schedule="constant", lr=1e-3, steps=4, eval_every=2)
@@ -104,7 +108,7 @@ def test_two_processes_match_one_process_with_two_devices(tmp_path):
   workdir = tmp_path / "two"
   assert sorted(p.name for p in (workdir / "checkpoints" / "latest").iterdir()) == ["4"]
   assert len(list((workdir / "checkpoints" / "best").iterdir())) == 1
-  rows = [(r["step"], r["split"]) for r in formats.read_jsonl(workdir / train.METRICS_JSONL)]
+  rows = [(r["step"], r["split"]) for r in formats.read_jsonl(workdir / train_log.METRICS_JSONL)]
   assert rows == [(2, "train"), (2, "val"), (4, "train"), (4, "val")]
   assert not [p for p in workdir.rglob(".*") if p.name.endswith((".tmp", ".old"))]
   params, model_config, metadata = checkpoint.read_model(workdir)

@@ -77,6 +77,7 @@ def _run(args, cwd=REPO, timeout=120, **env):
                         text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_train_main_refuses_an_impossible_config_in_one_line(tmp_path):
   proc = _run(["experiments.train", f"--config={REPO}/experiments/configs/tiny.py",
                f"--workdir={tmp_path / 'w'}", "--config.warmup_steps=2000"])
@@ -90,6 +91,7 @@ def test_train_main_refuses_an_impossible_config_in_one_line(tmp_path):
   assert debug.returncode == 1 and "Traceback" in debug.stderr and "config.batch = 0" in debug.stderr
 
 
+@pytest.mark.slow
 def test_ablation_default_config_resolves_outside_the_repo(tmp_path):
   proc = _run(["experiments.ablate_losses", f"--workdir={tmp_path / 'w'}", "--config.steps=0"],
               cwd=tmp_path)
@@ -97,6 +99,7 @@ def test_ablation_default_config_resolves_outside_the_repo(tmp_path):
   assert "config.steps = 0" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_evaluate_refuses_to_tune_and_score_on_one_split(tmp_path):
   args = ["experiments.evaluate", f"--dataset_dir={tmp_path / 'ds'}", "--split=val",
           "--baselines=box", f"--out_dir={tmp_path / 'eval'}"]

@@ -23,8 +23,12 @@ from gdc_jax.files import formats
 from gdc_jax.core import models
 from gdc_jax.training import patch_store
 from gdc_jax.training import train
+from gdc_jax.training import train_log
 
 import tiny_dataset
+
+pytestmark = pytest.mark.slow  # subprocess mains / processes: .ci/run runs them (-m slow)
+
 
 REPO = Path(__file__).resolve().parents[1]
 RUN = dict(schedule="constant", lr=1e-3, steps=6, eval_every=2)
@@ -53,13 +57,13 @@ train.train_and_evaluate(tiny_dataset.micro_config({dataset!r}, **json.loads({ru
 # its temporary written and not yet renamed (height.exr is in place, the rest is not).
 _KILLED_IN_A_SAMPLE = """
 import os, signal, sys
-from gdc_jax.files import formats
-rename_all = io._rename_all
+from gdc_jax.files import atomic
+rename_all = atomic._rename_all
 def killing_rename_all(temps, finals):
   if finals[0].name == "gray.png":
     os.kill(os.getpid(), signal.SIGKILL)
   rename_all(temps, finals)
-io._rename_all = killing_rename_all
+atomic._rename_all = killing_rename_all
 from data_gen import make_dataset
 from gdc_jax import errors
 sys.argv = ["make_dataset", *{argv!r}]
@@ -95,7 +99,7 @@ def test_sigkill_in_a_checkpoint_write_resumes_to_the_uninterrupted_result(tmp_p
   for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
     np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
   assert sorted(p.name for p in latest.iterdir()) == ["6"]  # the temporary was cleaned up
-  rows = [(r["step"], r["split"]) for r in formats.read_jsonl(killed / train.METRICS_JSONL)]
+  rows = [(r["step"], r["split"]) for r in formats.read_jsonl(killed / train_log.METRICS_JSONL)]
   assert rows == [(s, split) for s in (2, 4, 6) for split in ("train", "val")]
 
 

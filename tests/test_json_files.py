@@ -19,6 +19,7 @@ from gdc_jax.evaluation import testsets
 from gdc_jax.files import datasets
 from gdc_jax.files import formats
 from gdc_jax.training import train
+from gdc_jax.training import train_log
 
 import test_evaluation
 import tiny_dataset
@@ -75,7 +76,7 @@ def test_a_training_run_and_an_evaluation_write_strict_json(tmp_path):
   final = results["final"]
   assert np.isfinite(final["psnr_db"]) and final["psnr_db"] < metrics.PSNR_CEILING_DB
   assert final["psnr_gain_db"] == pytest.approx(final["psnr_db"] - metrics.PSNR_CEILING_DB)
-  assert "n/a" in train.validation_line(2, {**final, "psnr_gain_db": None})
+  assert "n/a" in train_log.validation_line(2, {**final, "psnr_gain_db": None})
 
   folder = tmp_path / "maps"
   folder.mkdir()

@@ -11,6 +11,9 @@ from experiments.recipes import release
 import tiny_dataset
 
 
+pytestmark = pytest.mark.slow  # subprocess mains / processes: .ci/run runs them (-m slow)
+
+
 def micro_release_config(dataset_dir):
   """configs/release.py shrunk to seconds: width 8, depth 2, 2 steps, 32 px crops, 2 baselines."""
   config = release_config.get_config()

@@ -92,8 +92,10 @@ def test_shared_meshes_split(shared_meshes):
   source = shapes.MeshFolder(shared_meshes)
   files = source.train_files + source.test_files
   assert source.split_rule == "hash" and source.disjoint and len(set(files)) == len(files)
-  if len(files) == 109:  # the folder as of issue 13
-    assert (len(source.train_files), len(source.test_files)) == (88, 21)
+  # The split is a pure function of each path (shapes.holdout_split), so it holds whatever else
+  # the folder holds; the held-out share is about HOLDOUT_PERCENT (21 of the 109 meshes of issue 13).
+  assert source.test_files == [f for f in files if shapes.holdout_split(f) == "test"]
+  assert abs(len(source.test_files) / len(files) - shapes.HOLDOUT_PERCENT / 100) < 0.1
   categories = _categories(shared_meshes.parent / "README.md")
   test_categories = " ".join(categories.get(f, "") for f in source.test_files)
   for kind in ("scan", "character", "CAD", "ModelNet", "animal"):

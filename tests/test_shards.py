@@ -33,6 +33,7 @@ def _make_dataset(*args, env=None):
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow
 def test_concurrent_shards_then_merge_equal_one_run(tmp_path):
   dataset.generate_dataset(_config(), tmp_path / "whole", progress=False)
   out = tmp_path / "sharded"

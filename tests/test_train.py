@@ -20,6 +20,7 @@ from gdc_jax.training import data
 from gdc_jax import errors
 from gdc_jax.core import models
 from gdc_jax.training import train
+from gdc_jax.training import train_log
 
 import tiny_dataset
 
@@ -177,6 +178,7 @@ print("RESULT", json.dumps(results["final"]))
 """
 
 
+@pytest.mark.slow
 def test_training_on_four_devices_matches_one(full_run, tmp_path):
   config, full_dir, full_results = full_run
   script = _SHARDED_SCRIPT.format(tests=str(REPO / "tests"), dataset=config.dataset_dir,
@@ -223,7 +225,7 @@ def test_nan_batch_stops_and_keeps_the_last_good_checkpoint(full_run, four_step_
       yield batch
 
   monkeypatch.setattr(train.data, "train_batches", poisoned)
-  with pytest.raises(train.NonFiniteError, match="non-finite loss") as info:
+  with pytest.raises(train_log.NonFiniteError, match="non-finite loss") as info:
     train.train_and_evaluate(config, str(tmp_path))
   assert info.value.step == 6 and info.value.last_good_step == 4
   state, progress = train.load_train_state(tmp_path, config)
@@ -232,6 +234,7 @@ def test_nan_batch_stops_and_keeps_the_last_good_checkpoint(full_run, four_step_
   assert checkpoint.read_model(tmp_path)[2]["step"] == 4
 
 
+@pytest.mark.slow
 def test_the_train_main_makes_its_dataset_then_trains(tmp_path):
   # experiments.train: data_gen makes <workdir>/dataset (dataset_dir empty), the library trains.
   overrides = dict(generate_scenes=5, generate_views=1, generate_resolution=32, width=4, depth=1,
@@ -304,9 +307,9 @@ def test_trim_metrics_log_keeps_rows_up_to_the_step(tmp_path):
   path = tmp_path / "metrics.jsonl"
   path.write_text("".join(json.dumps({"step": s, "split": "train"}) + "\n" for s in (2, 4, 6))
                   + "garbage\n")
-  assert train.trim_metrics_log(path, 4) == 2
+  assert train_log.trim_metrics_log(path, 4) == 2
   assert [json.loads(l)["step"] for l in path.read_text().splitlines()] == [2, 4]
-  assert train.trim_metrics_log(path, 4) == 0
+  assert train_log.trim_metrics_log(path, 4) == 0
 
 
 def _train_main(dataset_dir, workdir, **overrides) -> list[str]:
@@ -321,6 +324,7 @@ def _train_main(dataset_dir, workdir, **overrides) -> list[str]:
 CPU_ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
 
 
+@pytest.mark.slow
 def test_a_30_step_run_of_the_train_main_prints_under_30_lines(dataset_dir, tmp_path):
   cmd = _train_main(dataset_dir, tmp_path, steps=30, eval_every=10, log_every=5)
   proc = subprocess.run(cmd, cwd=REPO, env=CPU_ENV, capture_output=True, text=True, timeout=300)
@@ -331,6 +335,7 @@ def test_a_30_step_run_of_the_train_main_prints_under_30_lines(dataset_dir, tmp_
   assert proc.stderr.count("step 10: val loss") == 1
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_the_train_main_with_130_and_no_traceback(dataset_dir, tmp_path):
   import signal  # pylint: disable=g-import-not-at-top
   import time  # pylint: disable=g-import-not-at-top

@@ -115,7 +115,7 @@ def plot_training_curves(path: str | Path, run_dirs: Mapping[str, Path],
                          labels: Mapping[str, str] | None = None) -> None:
   """Train loss (log scale), val PSNR and val capped-mean normal error against steps.
 
-  Read from each run's metrics.jsonl (gdc_jax.training.train.MetricWriter). The dashed
+  Read from each run's metrics.jsonl (gdc_jax.training.train_log.MetricWriter). The dashed
   line in the PSNR panel is the 8-bit input's val PSNR.
   """
   plt = reports.pyplot()

@@ -49,7 +49,7 @@ from gdc_jax.restoration import registry
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 7860
 DEFAULT_MAX_UPLOAD_MB = 64
-DEFAULT_MAX_PIXELS = 4096 * 4096  # a page restores on the server's CPU: well below io's limit
+DEFAULT_MAX_PIXELS = 4096 * 4096  # a page restores on the server's CPU: well below input_policy.DEFAULT_MAX_PIXELS
 CROP_SIDE = 96  # pixels of the zoomed crop, before enlarging
 CROP_DISPLAY = 384  # about this many screen pixels per crop side (nearest-neighbour enlargement)
 WRITING = "Writing the files…"  # status while on_files runs

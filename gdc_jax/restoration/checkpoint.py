@@ -6,7 +6,7 @@ A *model directory* holds
   * ``params/``     the Flax params pytree, written by orbax's
     ``StandardCheckpointer``.
 Training run directories (``experiments/train.py --workdir``) export their
-best model to ``<workdir>/best_model``; :func:`load_model` accepts either a
+best model to ``<workdir>/best_model``; :func:`read_model` accepts either a
 model directory or a workdir that has one.
 
 Training state (optimizer, rng, data position) is checkpointed separately by
