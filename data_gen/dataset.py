@@ -37,6 +37,12 @@ each other and with config.json, and that every sample they list is
 finished, and writes manifest.json from the records: byte-identical to the
 manifest of one unsharded run. A missing or unfinished shard is an error
 naming it and the command that completes it.
+
+One run at a time (:func:`run_lock`, gdc_jax.files.locks): an unsharded run
+holds <out>/.gdc_jax.lock, shard k of n its own .gdc_jax.shard-0000k-of-0000n.lock
+(the shards of one run write into <out> together); a second run of the same
+folder or shard is refused on one line naming the first's pid and command,
+before it writes anything.
 """
 
 from __future__ import annotations
@@ -62,6 +68,7 @@ from data_gen import scene as scene_lib
 from data_gen import shapes as shapes_lib
 from gdc_jax import errors
 from gdc_jax.files import atomic
+from gdc_jax.files import locks
 from gdc_jax.files import datasets
 from gdc_jax.files import formats
 from gdc_jax.core import quantize
@@ -550,6 +557,19 @@ def remove_sample_leftovers(out: Path, sample_ids) -> None:
     remove_leftovers(out / "samples" / sid)
 
 
+def run_lock(out: Path, shard_index: int = 0, num_shards: int = 1):
+  """The lock of a generation in `out` (gdc_jax.files.locks.hold): the folder's, or a shard's own.
+
+  A second run on the same folder (or on the same shard of it) is refused
+  with a one-line LockedError naming the first; the shards of one sharded
+  run, which write into one folder at once, do not lock each other out.
+  """
+  if num_shards == 1:
+    return locks.hold(out, "data generation")
+  return locks.hold(out, f"data generation, shard {shard_index} of {num_shards}",
+                    name=f"shard-{shard_index:05d}-of-{num_shards:05d}")
+
+
 def start_run(out: Path, config) -> None:
   """Creates <out>/samples, writes or checks config.json (check_config), clears old leftovers.
 
@@ -589,45 +609,47 @@ def generate_dataset(config: GenConfig, out: str | Path, shard_index: int = 0, n
   # Every check before anything is written: the shard, the mesh folder, the config.
   scenes = shard_scenes(config, shard_index, num_shards)
   source = shapes_lib.make_source(config.mesh_dir, config.skip_bad_meshes, config.mesh_resolution)
-  start_run(out, config)
-  total = len(scenes) * config.views
-  done = sum(is_finished(out, sample_id(s, v)) for s in scenes for v in range(config.views))
-  pending = [s for s in scenes if not all(is_finished(out, sample_id(s, v)) for v in range(config.views))]
-  stats = {"generated": 0, "skipped": done, "render_s": 0.0, "relief_s": 0.0}
-  bar = tqdm.tqdm(total=total, initial=done, unit="sample", disable=not progress, smoothing=0.1,
-                  desc=f"shard {shard_index}/{num_shards}")
+  # One run per folder, or per shard of a sharded run (the shards share the folder by design).
+  with run_lock(out, shard_index, num_shards):
+    start_run(out, config)
+    total = len(scenes) * config.views
+    done = sum(is_finished(out, sample_id(s, v)) for s in scenes for v in range(config.views))
+    pending = [s for s in scenes if not all(is_finished(out, sample_id(s, v)) for v in range(config.views))]
+    stats = {"generated": 0, "skipped": done, "render_s": 0.0, "relief_s": 0.0}
+    bar = tqdm.tqdm(total=total, initial=done, unit="sample", disable=not progress, smoothing=0.1,
+                    desc=f"shard {shard_index}/{num_shards}")
 
-  def account(result: SceneResult):
-    stats["generated"] += len(result.finished)
-    stats["render_s"] += result.render_s
-    stats["relief_s"] += result.relief_s
+    def account(result: SceneResult):
+      stats["generated"] += len(result.finished)
+      stats["render_s"] += result.render_s
+      stats["relief_s"] += result.relief_s
 
-  try:
-    if workers <= 1:
-      render_lib.select_variant()
+    try:
+      if workers <= 1:
+        render_lib.select_variant()
 
-      def tick(sid):
-        bar.update(1)
-        if on_sample is not None:
-          on_sample(sid)
+        def tick(sid):
+          bar.update(1)
+          if on_sample is not None:
+            on_sample(sid)
 
-      for s in pending:
-        account(generate_scene(out, config, source, s, on_sample=tick))
-    else:
-      with worker_pool(workers, _worker_init, (config,)) as pool:
-        futures = [pool.submit(_worker_scene, str(out), s) for s in pending]
-        for future in concurrent.futures.as_completed(futures):
-          result = future.result()
-          account(result)
-          bar.update(len(result.finished))
-  except BaseException:
-    remove_sample_leftovers(out, [sample_id(s, v) for s in pending for v in range(config.views)])
-    raise
-  finally:
-    bar.close()
-  manifest = finish_run(out, config, shard_index, num_shards,
-                        [sample_id(s, v) for s in scenes for v in range(config.views)])
-  if stats["generated"]:
-    logging.info("generated %d samples (render %.2f s, relief %.2f s per sample)", stats["generated"],
-                 stats["render_s"] / stats["generated"], stats["relief_s"] / stats["generated"])
-  return dict(stats, manifest=manifest)
+        for s in pending:
+          account(generate_scene(out, config, source, s, on_sample=tick))
+      else:
+        with worker_pool(workers, _worker_init, (config,)) as pool:
+          futures = [pool.submit(_worker_scene, str(out), s) for s in pending]
+          for future in concurrent.futures.as_completed(futures):
+            result = future.result()
+            account(result)
+            bar.update(len(result.finished))
+    except BaseException:
+      remove_sample_leftovers(out, [sample_id(s, v) for s in pending for v in range(config.views)])
+      raise
+    finally:
+      bar.close()
+    manifest = finish_run(out, config, shard_index, num_shards,
+                          [sample_id(s, v) for s in scenes for v in range(config.views)])
+    if stats["generated"]:
+      logging.info("generated %d samples (render %.2f s, relief %.2f s per sample)", stats["generated"],
+                   stats["render_s"] / stats["generated"], stats["relief_s"] / stats["generated"])
+    return dict(stats, manifest=manifest)

@@ -179,28 +179,30 @@ def generate_height_dataset(config: HeightConfig, out: str | Path, shard_index: 
 
   out = Path(out)
   indices = shard_maps(config, shard_index, num_shards)  # checked before anything is written
-  dataset.start_run(out, config)
-  pending = [k for k in indices if not dataset.is_finished(out, dataset.sample_id(k, 0))]
-  stats = {"generated": 0, "skipped": len(indices) - len(pending)}
-  bar = tqdm.tqdm(total=len(indices), initial=stats["skipped"], unit="map", disable=not progress,
-                  desc=f"shard {shard_index}/{num_shards}")
-  try:
-    if workers <= 1:
-      for k in pending:
-        stats["generated"] += write_map(out, config, k)
-        bar.update(1)
-        if on_sample is not None:
-          on_sample(dataset.sample_id(k, 0))
-    else:
-      with dataset.worker_pool(workers) as pool:
-        futures = [pool.submit(_worker_map, str(out), config, k) for k in pending]
-        for future in concurrent.futures.as_completed(futures):
-          stats["generated"] += future.result()
+  # One run per folder, or per shard of a sharded run (the shards share the folder by design).
+  with dataset.run_lock(out, shard_index, num_shards):
+    dataset.start_run(out, config)
+    pending = [k for k in indices if not dataset.is_finished(out, dataset.sample_id(k, 0))]
+    stats = {"generated": 0, "skipped": len(indices) - len(pending)}
+    bar = tqdm.tqdm(total=len(indices), initial=stats["skipped"], unit="map", disable=not progress,
+                    desc=f"shard {shard_index}/{num_shards}")
+    try:
+      if workers <= 1:
+        for k in pending:
+          stats["generated"] += write_map(out, config, k)
           bar.update(1)
-  finally:
-    bar.close()
-  return dict(stats, manifest=dataset.finish_run(out, config, shard_index, num_shards,
-                                               [dataset.sample_id(k, 0) for k in indices]))
+          if on_sample is not None:
+            on_sample(dataset.sample_id(k, 0))
+      else:
+        with dataset.worker_pool(workers) as pool:
+          futures = [pool.submit(_worker_map, str(out), config, k) for k in pending]
+          for future in concurrent.futures.as_completed(futures):
+            stats["generated"] += future.result()
+            bar.update(1)
+    finally:
+      bar.close()
+    return dict(stats, manifest=dataset.finish_run(out, config, shard_index, num_shards,
+                                                 [dataset.sample_id(k, 0) for k in indices]))
 
 
 def write_height_dataset(out: str | Path, families: tuple[str, ...] = DEFAULT_FAMILIES,

@@ -19,7 +19,10 @@ a sharded run takes it from $SLURM_ARRAY_TASK_ID or $JOB_COMPLETION_INDEX
 (a SLURM array task, a Kubernetes indexed job).
 
 A rerun with the same flags resumes: finished samples are skipped. Every
-flag and the mesh folder are checked before anything is written. Errors are
+flag and the mesh folder are checked before anything is written. A second
+run on the same --out (or the same shard of it) while the first runs is
+refused on one line naming the first's pid and command (the folder's lock,
+data_gen.dataset.run_lock; the shards of one run do not lock each other out). Errors are
 one line (exit 1; --debug or GDC_DEBUG=1 for the traceback), Ctrl-C exits
 130; --workers processes end with this one.
 """

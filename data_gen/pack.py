@@ -10,7 +10,9 @@ Run it after the dataset is complete (after --merge for a sharded one). The
 folder appears at once when done: a killed run leaves no partial packed/
 (rerun it). A manifest changed later (more shards merged, samples
 regenerated) makes the packed form stale: training refuses it until it is
-packed again.
+packed again. While it runs it holds DIR's lock (gdc_jax.files.locks, the
+one an unsharded data_gen run holds): a second pack of DIR, or a pack of a
+folder that data_gen is still writing, is refused on one line.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from __future__ import annotations
 from absl import flags
 
 from gdc_jax import errors
+from gdc_jax.files import locks
 from gdc_jax.training import patch_store
 
 _CHUNK_MB = flags.DEFINE_integer("chunk_mb", patch_store.DEFAULT_CHUNK_BYTES >> 20,
@@ -28,7 +31,9 @@ _CHUNK_MB = flags.DEFINE_integer("chunk_mb", patch_store.DEFAULT_CHUNK_BYTES >> 
 def main(argv):
   if len(argv) != 2:
     raise errors.ConfigError("usage: python -m data_gen.pack DIR (one dataset folder)")
-  folder = patch_store.pack_dataset(argv[1], chunk_bytes=_CHUNK_MB.value << 20)
+  # One run per dataset: a second pack, or a data_gen run still writing DIR, is refused.
+  with locks.hold(argv[1], "packing"):
+    folder = patch_store.pack_dataset(argv[1], chunk_bytes=_CHUNK_MB.value << 20)
   index = patch_store.read_index(folder)
   print(f"{folder}: {len(index['samples'])} samples in {len(index['chunks'])} chunks")
 

@@ -23,6 +23,8 @@ from ml_collections import config_flags
 from data_gen import ensure
 from experiments.recipes import ablation
 from gdc_jax import errors
+from gdc_jax.evaluation import baselines
+from gdc_jax.files import datasets
 from gdc_jax.training import train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,11 +32,13 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_OOD_DIR = REPO.parent / "shared" / "data" / "heightmaps"
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for the runs, tables and figures.")
-_CONFIG = config_flags.DEFINE_config_file(
-    "config", str(REPO / "experiments" / "configs" / "ablation_tiny.py"),
-    "Ablation configuration file (default: the repository's ablation_tiny.py, wherever "
-    "the command runs from).",
-    lock_config=True)
+# With a default file, ml_collections applies the --config.<field> overrides here, on import.
+with errors.flag_errors("experiments.ablate_losses"):
+  _CONFIG = config_flags.DEFINE_config_file(
+      "config", str(REPO / "experiments" / "configs" / "ablation_tiny.py"),
+      "Ablation configuration file (default: the repository's ablation_tiny.py, wherever "
+      "the command runs from).",
+      lock_config=True)
 flags.mark_flags_as_required(["workdir"])
 
 
@@ -45,10 +49,48 @@ def resolve_ood_dir(setting: str, default: Path = DEFAULT_OOD_DIR) -> str:
   return setting
 
 
+def _refuse(field: str, value, need: str) -> None:
+  raise errors.ConfigError(f"config.{field} = {value!r}: {need}")
+
+
+def check_config(config) -> None:
+  """Refuses an ablation config that could not reach its report (errors.ConfigError).
+
+  The error names the field and the value. Checked before a dataset is made
+  or a loss trained: the training fields (train.check_config), config.losses
+  (known, each once) and config.ablation: baselines, tuning metric, test
+  split, crops and counts (whole numbers >= 0; closeup_px >= 1) and ood_dir
+  (a folder, '' or 'auto').
+  """
+  train.check_config(config)
+  losses = tuple(config.losses)
+  if not losses or set(losses) - set(ablation.LOSSES) or len(set(losses)) < len(losses):
+    _refuse("losses", losses, f"use some of {ablation.LOSSES}, each once")
+  ab = config.ablation
+  unknown = [name for name in ab.baselines if name not in baselines.BASELINES]
+  if unknown:
+    _refuse("ablation.baselines", tuple(ab.baselines),
+            f"unknown baseline {unknown[0]!r}; known: {', '.join(sorted(baselines.BASELINES))}")
+  if ab.tune_metric not in baselines.METRICS:
+    _refuse("ablation.tune_metric", ab.tune_metric, f"use one of {', '.join(baselines.METRICS)}")
+  if ab.test_split not in datasets.SPLITS:
+    _refuse("ablation.test_split", ab.test_split, f"use one of {', '.join(datasets.SPLITS)}")
+  for field in ("tune_crop", "tune_max_images", "test_crop", "test_max_images", "ood_crop",
+                "ood_max_images", "closeups", "closeup_px", "tile"):
+    least = 1 if field == "closeup_px" else 0
+    value = ab[field]
+    if not isinstance(value, int) or isinstance(value, bool) or value < least:
+      _refuse(f"ablation.{field}", value, f"need a whole number >= {least}")
+  ood_dir = resolve_ood_dir(ab.ood_dir)
+  if ood_dir and not Path(ood_dir).is_dir():
+    _refuse("ablation.ood_dir", ab.ood_dir, "not a folder (give a folder of height maps, '' for "
+            f"none, or {ablation.OOD_AUTO!r})")
+
+
 def run(config, workdir: str | Path) -> dict:
   """Makes the dataset if needed (data_gen), resolves ood_dir, runs the ablation."""
   workdir = Path(workdir).absolute()
-  train.check_config(config)
+  check_config(config)
   dataset_dir = ensure.ensure_dataset(config, workdir / "dataset")
   config = config.copy_and_resolve_references()
   config.dataset_dir = str(dataset_dir)

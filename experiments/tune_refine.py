@@ -22,6 +22,7 @@ temporary name and renamed; every λ's val numbers are in it.
 Val only: the test split is never read here.
 """
 
+import math
 from pathlib import Path
 
 from absl import app
@@ -41,14 +42,54 @@ from gdc_jax.core import metrics
 _CHECKPOINT = flags.DEFINE_string("checkpoint", None, "Model directory or training workdir.")
 _DATASET = flags.DEFINE_string("dataset_dir", None, "A data_gen dataset with a val split.")
 _PARTS = flags.DEFINE_list("parts", [], "Parts of a combined dataset to tune on (all: empty).")
-_MAX_IMAGES = flags.DEFINE_integer("max_images", 8, "Val images per part.")
+_MAX_IMAGES = flags.DEFINE_integer("max_images", 8, "Val images per part (0: all).",
+                                   lower_bound=0)
 _BITS = flags.DEFINE_list("bits", ["2", "3", "4", "5", "6", "7", "8"], "Bit depths to tune.")
 _GRID = flags.DEFINE_list("grid", ["100", "30", "10", "3", "1", "0.3", "0.1", "0.03"],
                           "Weights λ to try (per squared level).")
-_TOLERANCE = flags.DEFINE_float("psnr_tolerance_db", 0.1, "PSNR a refinement may cost on val.")
-_ITERATIONS = flags.DEFINE_integer("iterations", 500, "Solver iterations (box_refine).")
+_TOLERANCE = flags.DEFINE_float("psnr_tolerance_db", 0.1, "PSNR a refinement may cost on val.",
+                                lower_bound=0.0)
+_ITERATIONS = flags.DEFINE_integer("iterations", 500, "Solver iterations (box_refine).",
+                                   lower_bound=1)
 _OUT = flags.DEFINE_string("out", None, "Folder to write refine.json into (the model's).")
 flags.mark_flags_as_required(["checkpoint", "dataset_dir", "out"])
+
+
+# Flag values checked as they are parsed (absl validators: one line, exit 1, before main).
+
+
+def parse_bits(values: list[str]) -> list[int]:
+  """--bits as whole numbers in 1..16 (at least one); flags.ValidationError otherwise."""
+  try:
+    bits = [int(b) for b in values]
+  except ValueError:
+    bits = []
+  if not bits or any(not 1 <= b <= 16 for b in bits):
+    raise flags.ValidationError("need one or more whole numbers in 1..16")
+  return bits
+
+
+def parse_grid(values: list[str]) -> list[float]:
+  """--grid as finite weights > 0; flags.ValidationError otherwise."""
+  try:
+    grid = [float(w) for w in values]
+  except ValueError:
+    grid = [math.nan]
+  if any(not (math.isfinite(w) and w > 0) for w in grid):
+    raise flags.ValidationError("need finite weights > 0")
+  return grid
+
+
+def _finite(value: float) -> bool:
+  if not math.isfinite(value):
+    raise flags.ValidationError("need a finite number >= 0")
+  return True
+
+
+flags.register_validator("bits", parse_bits)
+flags.register_validator("grid", parse_grid)
+flags.register_validator("psnr_tolerance_db", _finite)
+
 
 def choose(rows: list[dict], tolerance_db: float = 0.1) -> float:
   """λ of the lowest capped mean among rows within tolerance_db of the network's PSNR; 0 if none.
@@ -83,12 +124,10 @@ def tune_depth(images, params, config, bits: int, grid, iterations: int) -> list
 def main(argv):
   if len(argv) > 1:
     raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
-  grid = [float(w) for w in _GRID.value]
-  if any(not w > 0 for w in grid):
-    raise app.UsageError(f"--grid weights must be > 0, got {grid}")
-  bits_list = [int(b) for b in _BITS.value]
-  if any(not 1 <= b <= 16 for b in bits_list):
-    raise app.UsageError(f"--bits must lie in 1..16, got {bits_list}")
+  grid, bits_list = parse_grid(_GRID.value), parse_bits(_BITS.value)
+  out = Path(_OUT.value) / model_folder.REFINE_JSON
+  if out.parent.exists() and not out.parent.is_dir():
+    raise errors.ConfigError(f"--out={_OUT.value}: not a folder")
   params, config, _ = checkpoint.read_model(_CHECKPOINT.value)
   images = []
   for part in _PARTS.value or [None]:
@@ -107,7 +146,6 @@ def main(argv):
     best = next((r for r in rows if r["weight"] == weight), net)
     print(f"{bits} bits: network {net['psnr_db']:.2f} dB / {net['capped_mean_deg']:.2f}°, "
           f"λ = {weight:g}: {best['psnr_db']:.2f} dB / {best['capped_mean_deg']:.2f}°", flush=True)
-  out = Path(_OUT.value) / model_folder.REFINE_JSON
   out.parent.mkdir(parents=True, exist_ok=True)
   formats.write_json(out, table)  # atomic, strict JSON (no NaN / Infinity)
   print(f"wrote {out}")

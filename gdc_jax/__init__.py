@@ -45,7 +45,9 @@ def restore(gray, *, model: str | os.PathLike | Model = "auto", bits: int | None
       (b-bit levels 0..2^b − 1, or 16-bit container values whose step is
       detected, e.g. 10-bit data as multiples of 64), or float arrays of
       whole levels (gdc_jax.files.input_policy.levels_input). A trailing
-      channel axis ([H, W, 1]) is refused with a hint rather than read as N images.
+      channel axis of 1, 3 or 4 ([H, W, 1], RGB, RGBA) is refused with a hint
+      rather than read as N images; so are fractions (levels / 255: multiply
+      by 255), other non-whole floats (already heights) and NaN/inf.
     model: "auto" (:func:`auto_model`: "jpeg" when `jpeg`, "default" at 8
       bits, else "bitdepth"; data deeper than MAX_MODEL_BITS is returned as
       it is, with a warning), a shipped model's name, a model directory /

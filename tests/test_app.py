@@ -150,11 +150,117 @@ def test_page_handlers_relight_and_remesh_without_restoring(tmp_path):
   assert np.array_equal(relit[1], app.lit(state["restored"], azimuth_deg=45.0, elevation_deg=60.0,
                                           exaggeration=3.0))
   stl, status = fns["on_mesh"](state, 1.0, -500.0, None, status)
-  assert stl is None and " s. **STL:** base -500 leaves no solid under the lowest" in status
+  assert stl is None and status.endswith(' s. **STL:** "Base thickness" -500 must be >= 0')
   _, error, *rest = fns["on_restore"](str(tmp_path / "missing.png"), "auto", "auto", False,
                                       135.0, 25.0, 1.0, state, progress=lambda *a, **k: None)
   assert error.startswith("**Error:**") and rest == [None] * 7
   assert not Path(state["folder"]).exists()  # the previous result goes with the next upload
+
+
+def _files(folder: Path) -> dict[str, int]:
+  """Every file under folder → its size (what a request must leave as it was)."""
+  return {str(p.relative_to(folder)): p.stat().st_size for p in folder.rglob("*") if p.is_file()}
+
+
+def test_page_refusals_are_one_line_on_the_page_and_the_console(tmp_path, capfd):
+  gr = pytest.importorskip("gradio")
+  root = tmp_path / "app"
+  (root / "upload").mkdir(parents=True)
+  good = root / "upload" / "dome.png"
+  formats.write_png(good, relief(32))
+  notes = root / "upload" / "notes.txt"
+  notes.write_text("not an image")
+  fns = {f.fn.__name__: f.fn for f in app.build_app(root).fns.values()}
+  payload = {"path": str(good), "orig_name": "dome.png"}  # as the browser sends an upload
+  settings = dict(model="auto", bits="auto", ensemble=False, azimuth=135.0, elevation=25.0,
+                  exaggeration=1.0)
+  cases = [
+      (dict(path={"path": str(notes), "orig_name": "notes.txt"}),
+       "notes.txt: unsupported input format '.txt'; use one of .png"),
+      (dict(path={"path": 7}), "the upload is not a file (got int)"),
+      (dict(bits="99"), '"Bits of the input" is one of auto, 1, 2,'),
+      (dict(model="nosuch"), '"Model" is one of auto, '),
+      (dict(ensemble="yes"), '"Self-ensemble" is on or off (true or false), not \'yes\''),
+      (dict(azimuth=999), '"Light azimuth" 999 must lie in 0..360'),
+      (dict(exaggeration="abc"), '"Height exaggeration" must be a number, not \'abc\''),
+      (dict(elevation=float("nan")), '"Light elevation" nan is not a finite number'),
+  ]
+  before = _files(root)
+  capfd.readouterr()
+  for change, message in cases:
+    call = dict(dict(path=payload, **settings), **change)
+    _, status, *rest = fns["on_restore"](*call.values(), None, progress=lambda *a, **k: None)
+    assert status.startswith(f"**Error:** {message}") and rest == [None] * 7, (change, status)
+    err = capfd.readouterr().err
+    assert err.startswith(f"gdc app: refused: {message}") and err.count("\n") == 1, err
+    assert _files(root) == before  # nothing written, no temporary left
+  *_, state = fns["on_restore"](payload, *settings.values(), None, progress=lambda *a, **k: None)
+  before = _files(root)
+  capfd.readouterr()
+  for z_scale, base, max_error, message in [("abc", 10.0, None, '"z-scale" must be a number'),
+                                            (1.0, 10.0, -1, '"Max error" -1 must be >= 0'),
+                                            (1.0, True, None, '"Base thickness" must be a number')]:
+    stl, status = fns["on_mesh"](state, z_scale, base, max_error, "Restored in 1.0 s.")
+    assert stl is None and status.startswith(f"Restored in 1.0 s. **STL:** {message}")
+    err = capfd.readouterr().err
+    assert err.startswith(f"gdc app: refused: {message}") and err.count("\n") == 1, err
+  assert fns["on_light"](state, 135.0, 0.0, 1.0) == (gr.skip(), gr.skip())  # pictures stay
+  assert capfd.readouterr().err == (
+      'gdc app: refused: "Light elevation" 0 must lie in 1..90\n')
+  assert _files(root) == before
+
+
+def test_mesh_budget_refuses_before_writing_and_names_the_max_error_that_fits(tmp_path,
+                                                                             monkeypatch):
+  rng = np.random.default_rng(0)
+  noise = rng.uniform(0, 255, (48, 48)).astype(np.float32)  # full grid: 2·47² + 3·188 faces
+  path = tmp_path / "relief.stl"
+  with pytest.raises(app.PageError) as refused:
+    app.write_stl(path, noise, max_triangles=1500)
+  message = str(refused.value)
+  assert message.startswith("the relief would have about 4,") and "over the page's limit of " \
+      "1,500 triangles; a Max error of " in message and "\n" not in message
+  assert list(tmp_path.iterdir()) == []
+  fits = float(message.split("a Max error of ")[1].split()[0])
+  assert fits > 1.0
+  app.write_stl(path, noise, max_error=fits, max_triangles=1500)
+  assert 2 < len(formats.read_mesh(path).faces) <= 1500
+  monkeypatch.setattr(app, "relief_faces_estimate", lambda *a: 0)  # an estimate that was low
+  before = path.read_bytes()
+  with pytest.raises(app.PageError, match=r"the relief has 4,\d{3} triangles .* over the page's"):
+    app.write_stl(path, noise, max_triangles=1500)
+  assert path.read_bytes() == before and list(tmp_path.iterdir()) == [path]
+
+
+def test_relief_faces_estimate_is_exact_on_small_maps_and_close_on_large_ones():
+  from gdc_jax.surfaces import relief as relief_lib  # pylint: disable=g-import-not-at-top
+
+  rng = np.random.default_rng(1)
+  small = relief(40).astype(np.float32)
+  for max_error in (0.0, 0.3):
+    assert app.relief_faces_estimate(small, max_error) == len(
+        relief_lib.relief_solid(small, max_error=max_error)[1])
+  y, x = np.mgrid[0:520, 0:640] / 100.0  # 333 k pixels: the estimate samples 16 crops of 128²
+  large = (100 + 30 * np.sin(x) * np.cos(1.3 * y) + 10 * np.sin(5 * x + y)
+           + rng.normal(0, 0.3, x.shape)).astype(np.float32)
+  actual = len(relief_lib.relief_solid(large, max_error=0.5)[1])
+  assert 0.8 * actual <= app.relief_faces_estimate(large, 0.5) <= 1.25 * actual
+
+
+def test_a_result_goes_with_its_session_state(tmp_path):
+  gr = pytest.importorskip("gradio")
+  demo = app.build_app(tmp_path)
+  (state,) = [b for b in demo.blocks.values() if isinstance(b, gr.State)]
+  assert state.time_to_live == app.RESULT_TTL_S
+  folder = tmp_path / "result-x"
+  folder.mkdir()
+  (folder / "map.stl").write_bytes(b"solid")
+  outside = tmp_path.parent / f"{tmp_path.name}-outside"
+  outside.mkdir()
+  state.delete_callback({"folder": str(outside)})  # never a folder outside the app's
+  state.delete_callback({"folder": str(folder)})  # what Gradio calls when the state expires
+  assert outside.exists() and not folder.exists()
+  state.delete_callback(None)
 
 
 def test_command_line_defaults_bind_loopback():
@@ -302,6 +408,32 @@ def test_uploads_above_the_size_limit_are_refused(server):
   assert not list(server.root.rglob("big.png"))
 
 
+def test_served_refusals_print_one_line_and_uploads_leave_no_temporary(server, tmp_path, capfd):
+  client_lib = pytest.importorskip("gradio_client")
+  rgb = tmp_path / "color.png"
+  image = np.zeros((16, 16, 3), np.uint8)
+  image[..., 0] = 200
+  formats.write_png(rgb, image)
+  notes = tmp_path / "notes.txt"
+  notes.write_text("not an image")
+  gray = tmp_path / "gray.png"
+  formats.write_png(gray, relief(16))
+  client = client_lib.Client(server.url, verbose=False)
+  before = set(_files(server.root))
+  capfd.readouterr()
+  cases = [(rgb, "auto", "color.png: color image"), (notes, "auto", "notes.txt: unsupported"),
+           (gray, "99", '"Bits of the input" is one of')]
+  for path, bits, message in cases:
+    result = client.predict(client_lib.handle_file(str(path)), "auto", bits, False, 135.0, 25.0,
+                            1.0, api_name="/on_restore")
+    assert result[1].startswith(f"**Error:** {message}"), result[1]
+  out = capfd.readouterr()
+  assert "Traceback" not in out.err + out.out
+  assert out.err.count("gdc app: refused: ") == len(cases)
+  added = set(_files(server.root)) - before  # only the uploads themselves, each in its folder
+  assert sorted(Path(name).name for name in added) == sorted(p.name for p, _, _ in cases), added
+
+
 @pytest.mark.parametrize("path", ["/etc/passwd", str(Path(__file__).resolve())])
 def test_files_are_served_only_from_the_app_folder(server, path):
   with pytest.raises(urllib.error.HTTPError) as refused:
@@ -315,3 +447,14 @@ def test_gdc_app_is_a_subcommand_of_the_cli():
 
   args = cli.build_parser([main.APP_COMMAND]).parse_args(["app", "--port", "7999"])
   assert args.func is app.main and args.port == 7999 and args.host == "127.0.0.1"
+
+
+@pytest.mark.slow
+def test_a_page_request_stays_within_its_memory_and_mesh_budget():
+  from benchmarks import page  # pylint: disable=g-import-not-at-top
+
+  (row,) = page.run(["noise"], side=384, max_triangles=100_000)  # full grid: 294 k triangles
+  assert row["peak_rss_mb"] < page.RSS_BOUND_MB
+  assert "over the page's limit of 100,000 triangles; a Max error of" in row["files"]
+  assert row["mesh"].endswith("Files ready.") and 2 < row["stl_triangles"] <= 100_000
+  assert row["stl_mb"] <= (84 + 50 * 100_000) / 1e6 and row["leftovers"] == []

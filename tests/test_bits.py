@@ -170,9 +170,7 @@ def test_auto_picks_the_model_of_the_input():
     assert gdc_jax.load_model(name).config.width == 32
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--bits", "17"], "--bits 17: the effective bits of an image lie in 1..16"),
-    (["--bits", "0"], "--bits 0: the effective bits"),
+@pytest.mark.parametrize("argv, message", [  # --bits outside 1..16: bad usage, see the end
     (["--bits", "9"], "--bits 9 is outside 1..8, the depth of this 8-bit image"),
 ])
 def test_bad_bits_is_one_line_and_writes_nothing(tmp_path, capsys, argv, message):
@@ -190,3 +188,72 @@ def test_jpeg_with_bits_other_than_8_is_an_error(tmp_path, capsys):
   assert cli.main(["restore", str(src), "-o", str(tmp_path / "o.png"), "--bits", "6"]) == 1
   assert "does not apply to a JPEG" in capsys.readouterr().err
   assert not (tmp_path / "o.png").exists()
+
+
+# ----------------------------------------------------------------------------
+# --bits names a layout, it never re-quantizes (issue 25, section 7)
+
+
+def _listing(folder):
+  return sorted(p.name for p in folder.iterdir())
+
+
+def test_bits_below_the_levels_used_is_an_error_naming_them(tmp_path, capsys):
+  src = tmp_path / "a.png"
+  Image.fromarray(np.arange(256, dtype=np.uint8).reshape(16, 16)).save(src)  # 256 levels
+  before = src.read_bytes()
+  assert cli.main(["restore", str(src), "-o", str(tmp_path / "b.png"), "--bits", "1", "-q"]) == 1
+  err = capsys.readouterr().err.strip().splitlines()
+  assert err == [f"gdc: error: {src}: --bits 1 holds 2 levels, but the image uses 256 distinct "
+                 "levels (detected: 8-bit data); restoring it at 1 bits would merge them; give "
+                 "the bits the data has"]
+  assert _listing(tmp_path) == ["a.png"] and src.read_bytes() == before  # no output, no temporary
+
+
+def test_8bit_levels_in_a_16bit_png_with_bits_8_are_kept(tmp_path, capsys):
+  """0..255 stored as they are in 16 bits: --bits 8 reads them as levels of step 1 (not as
+  multiples of 257, which flattened them), and the output is in the file's own scale."""
+  levels = np.round(_surface((48, 48))).astype(np.uint16)  # whole levels 0..255, step 1
+  src = tmp_path / "low.png"
+  Image.fromarray(levels).save(src)
+  assert formats.read_raster(src).dtype == np.uint16
+  assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "--bits", "8",
+                   "-q"]) == 0
+  assert "multiples of 257" not in capsys.readouterr().err
+  raw = formats.read_raster(tmp_path / "out.png").astype(np.float64)
+  assert np.abs(raw - levels).max() <= 0.5 + 1e-6 and np.ptp(raw) > 100  # consistent, not flat
+  assert _listing(tmp_path) == ["low.png", "out.png"]
+
+
+@pytest.mark.parametrize("values, bits, step", [
+    (np.arange(4, dtype=np.uint8), 2, 1.0),  # 2-bit levels stored as they are in 8 bits
+    (np.arange(4, dtype=np.uint8) * 64, 2, 64.0),  # in the high bits
+    (np.arange(4, dtype=np.uint8) * 85, 2, 85.0),  # stretched to 0..255
+])
+def test_depth_for_bits_keeps_every_level(values, bits, step):
+  depth = input_policy.depth_for_bits(values, bits, 8)
+  assert depth.bits == bits and depth.step == step
+  (g,) = [input_policy.interpret_image("x.png", np.tile(values, (4, 1)), bits=bits)]
+  assert np.unique(g.levels).size == 4
+
+
+def test_bits_that_would_merge_values_is_an_error():
+  values = np.array([0, 1000, 1001, 40000], np.uint16)  # 4 values, no 2-bit layout
+  with pytest.raises(input_policy.InputError, match=r"x.png: the image's 4 distinct values are "
+                                                    r"not 2-bit levels .* bits=2 would merge some"):
+    input_policy.depth_for_bits(values, 2, 16, "x.png")
+  with pytest.raises(input_policy.InputError, match=r"bits=4: the image's whole numbers 0..40 are "
+                                                    "outside the 4-bit range 0..15"):
+    input_policy.interpret_image("f.tif", np.linspace(0, 40, 16).round().reshape(4, 4), bits=4)
+
+
+@pytest.mark.parametrize("value", ["0", "17", "1.5", "x"])
+def test_bits_outside_1_to_16_is_bad_usage(tmp_path, capsys, value):
+  src = tmp_path / "g.png"
+  Image.fromarray(np.full((8, 8), 100, np.uint8)).save(src)
+  with pytest.raises(SystemExit) as info:
+    cli.main(["restore", str(src), "-o", str(tmp_path / "o.png"), "--bits", value])
+  assert info.value.code == 2
+  err = capsys.readouterr().err.strip().splitlines()
+  assert err[-1].startswith("gdc restore: error: argument --bits: ") and value in err[-1]
+  assert _listing(tmp_path) == ["g.png"]

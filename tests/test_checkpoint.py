@@ -85,3 +85,52 @@ def test_non_finite_params_are_refused(tmp_path):
   checkpoint.save_model(tmp_path / "m", params, cfg)
   with pytest.raises(model_folder.CheckpointError, match="NaN or Inf"):
     checkpoint.read_model(tmp_path / "m")
+
+
+# ----------------------------------------------------------------------------
+# The architecture is recorded with the params too (issue 25, section 9)
+
+
+def _edit_model_json(folder, **fields):
+  record = json.loads((folder / "model.json").read_text())
+  record["model"].update(fields)
+  (folder / "model.json").write_text(json.dumps(record))
+
+
+def test_model_json_edited_to_another_architecture_of_the_same_shapes_is_refused(tmp_path):
+  cfg = models.ModelConfig(width=4, depth=2)
+  _save(tmp_path / "m", cfg)
+  before = sorted(p.name for p in (tmp_path / "m").rglob("*"))
+  _edit_model_json(tmp_path / "m", architecture="dilated", dilations=[1, 2])
+  dilated = models.ModelConfig(width=4, depth=2, architecture="dilated", dilations=(1, 2))
+  shapes = lambda c: jax.tree_util.tree_map(  # noqa: E731
+      lambda x: x.shape, models.init_params(models.make_model(c), jax.random.key(0)))
+  assert shapes(dilated) == shapes(cfg)  # what made the edit load silently before
+  with pytest.raises(model_folder.CheckpointError) as info:
+    checkpoint.read_model(tmp_path / "m")
+  assert str(info.value) == (
+      f"{tmp_path / 'm' / 'model.json'}: fields do not match the architecture params/ was saved "
+      "with: model.architecture 'dilated' (saved: 'gdcnet'); model.dilations [1, 2] (saved: []) "
+      "(model.json edited after saving? put the saved values back)")
+  _edit_model_json(tmp_path / "m", architecture="gdcnet", dilations=[], residual_bound=0.25)
+  with pytest.raises(model_folder.CheckpointError, match=r"model.residual_bound 0.25 \(saved: 0.5\)"):
+    checkpoint.read_model(tmp_path / "m")
+  assert sorted(p.name for p in (tmp_path / "m").rglob("*")) == before  # reading writes nothing
+
+
+def test_checkpoints_saved_before_the_record_still_load(tmp_path):
+  cfg = models.ModelConfig(width=4, depth=1)
+  params = _save(tmp_path / "m", cfg)
+  meta_path = tmp_path / "m" / "params" / "_CHECKPOINT_METADATA"
+  meta = json.loads(meta_path.read_text())
+  assert meta["custom_metadata"][checkpoint.SAVED_ARCHITECTURE_KEY] == cfg.to_dict() | {
+      "dilations": []}
+  meta["custom_metadata"] = {}  # as the first shipped checkpoints were written
+  meta_path.write_text(json.dumps(meta))
+  loaded, loaded_cfg, _ = checkpoint.read_model(tmp_path / "m")
+  assert loaded_cfg == cfg
+  jax.tree_util.tree_map(np.testing.assert_array_equal, loaded, params)
+  from gdc_jax.restoration import registry  # pylint: disable=g-import-not-at-top
+
+  for name in registry.SHIPPED_MODELS:
+    assert checkpoint.read_model(registry.model_dir(name))[1].width == 32

@@ -856,3 +856,152 @@ def test_batch_names_a_glob_or_folder_that_gives_nothing(tmp_path, model_dir, ca
   assert err[1] == f"gdc: error: {pattern}: no file matches this pattern"
   assert err[2].startswith("gdc: restored 1 of 3 into ")
   assert _listing(tmp_path / "out") == ["map0.png"]
+
+
+# ----------------------------------------------------------------------------
+# Issue 25, sections 7 and 9: paths are paths, one input into a folder, 12-bit JPEG, SIGKILL,
+# a model.json edited to another architecture
+
+
+def test_checkpoint_is_always_a_path_and_model_names_shipped_weights(tmp_path, gray_png,
+                                                                     model_dir, monkeypatch,
+                                                                     capsys):
+  src, _ = gray_png
+  monkeypatch.chdir(tmp_path)
+  shutil.copytree(model_dir, tmp_path / "default")  # a training folder named like shipped weights
+  for name, argv in (("folder.exr", ["--checkpoint", "default"]),
+                     ("by_path.exr", ["--checkpoint", model_dir]),
+                     ("shipped.exr", ["--model", "default"])):
+    assert _run(["restore", src, "-o", tmp_path / name, "-q", *argv]) == 0
+  folder, by_path, shipped = (formats.read_height(tmp_path / n)
+                              for n in ("folder.exr", "by_path.exr", "shipped.exr"))
+  np.testing.assert_array_equal(folder, by_path)  # ./default, not the shipped weights
+  assert not np.allclose(folder, shipped)
+  before = _listing(tmp_path)
+  assert _run(["restore", src, "-o", tmp_path / "o.exr", "--checkpoint", "jpeg"]) == 1
+  assert capsys.readouterr().err.strip().splitlines() == [
+      "gdc: error: jpeg: no such model directory or training workdir (--checkpoint takes a "
+      "folder; --model jpeg picks the shipped weights)"]
+  assert _listing(tmp_path) == before
+
+
+def test_one_input_into_a_folder_names_its_mesh_and_preview_by_format(tmp_path, gray_png,
+                                                                      model_dir, capsys):
+  src, _ = gray_png
+  assert _run(["restore", src, "-o", f"{tmp_path / 'out'}/", "--mesh", "stl", "--preview", "png",
+               "--checkpoint", model_dir, "-q"]) == 0
+  assert _listing(tmp_path / "out") == ["in.png", "in.stl", "in_preview.png"]
+  assert trimesh.load(tmp_path / "out" / "in.stl").is_watertight
+  before = _listing(tmp_path)
+  assert _run(["restore", src, "-o", tmp_path / "h.png", "--mesh", "stl",
+               "--checkpoint", model_dir]) == 1
+  assert capsys.readouterr().err.strip().splitlines() == [
+      f"gdc: error: stl: --mesh takes a file name with -o FILE (such as {tmp_path / 'h.stl'}); "
+      "a format alone names OUTDIR/<stem>.stl with -o OUTDIR/"]
+  assert _listing(tmp_path) == before
+
+
+def test_12bit_jpeg_is_named_as_such_by_the_command(tmp_path, model_dir, capsys):
+  src = tmp_path / "deep.jpg"
+  Image.new("L", (16, 16)).save(src, format="JPEG")
+  data = bytearray(src.read_bytes())
+  data[data.index(b"\xff\xc0") + 4] = 12
+  src.write_bytes(bytes(data))
+  before = _listing(tmp_path)
+  assert _run(["restore", src, "-o", tmp_path / "o.png", "--checkpoint", model_dir]) == 1
+  assert capsys.readouterr().err.strip().splitlines() == [
+      f"gdc: error: {src}: 12-bit JPEG is not supported (only 8-bit JPEG); save it as a 16-bit "
+      "PNG or TIFF"]
+  assert _listing(tmp_path) == before
+
+
+def test_a_sigkilled_runs_temporary_is_gone_after_an_immediate_rerun(tmp_path, gray_png,
+                                                                     model_dir):
+  src, _ = gray_png
+  out = tmp_path / "o.png"
+  code = ("import os, signal, sys\nfrom gdc_jax.files import atomic\n"
+          "with atomic.atomic_output(sys.argv[1]) as tmp:\n"
+          "  tmp.write_bytes(b'half')\n  os.kill(os.getpid(), signal.SIGKILL)\n")
+  assert subprocess.run([sys.executable, "-c", code, str(out)]).returncode == -signal.SIGKILL
+  assert len(_hidden(tmp_path)) == 1 and _hidden(tmp_path)[0].endswith(".tmp.png")
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "-q"]) == 0
+  assert _listing(tmp_path) == ["in.png", "o.png"]
+
+
+def test_model_json_switched_to_another_architecture_is_refused(tmp_path, gray_png, model_dir,
+                                                                capsys):
+  src, _ = gray_png
+  bad = tmp_path / "edited"
+  shutil.copytree(model_dir, bad)
+  record = json.loads((bad / "model.json").read_text())
+  record["model"].update(architecture="dilated", dilations=[1, 2])  # same shapes as gdcnet
+  (bad / "model.json").write_text(json.dumps(record))
+  before = _listing(tmp_path)
+  assert _run(["restore", src, "-o", tmp_path / "o.exr", "--checkpoint", bad]) == 1
+  assert capsys.readouterr().err.strip().splitlines() == [
+      f"gdc: error: {bad / 'model.json'}: fields do not match the architecture params/ was saved "
+      "with: model.architecture 'dilated' (saved: 'gdcnet'); model.dilations [1, 2] (saved: []) "
+      "(model.json edited after saving? put the saved values back)"]
+  assert _listing(tmp_path) == before
+
+
+# ----------------------------------------------------------------------------
+# The pixel limit of the height commands (mesh, shade, displace), from the header
+
+
+def _height_file(path: Path, shape=(30, 40)) -> Path:
+  height = (np.arange(np.prod(shape), dtype=np.float32).reshape(shape) % 200) + 20
+  if path.suffix == ".png":
+    formats.write_png(path, (height * formats.LEVELS_PER_16BIT).astype(np.uint16))
+  else:
+    formats.write_height(path, height, units="levels")
+  return path
+
+
+def _uv_quad(path: Path) -> Path:
+  vertices = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+  formats.write_obj_with_uv(path, vertices, np.array([[0, 1, 2], [0, 2, 3]]), vertices[:, :2])
+  return path
+
+
+@pytest.mark.parametrize("ext", [".exr", ".npy", ".tif", ".png"])
+@pytest.mark.parametrize("command", ["mesh", "shade", "displace"])
+def test_height_commands_refuse_maps_above_max_pixels_before_decoding(tmp_path, capsys,
+                                                                      monkeypatch, command, ext):
+  height = _height_file(tmp_path / f"h{ext}")  # 40 x 30 = 1200 pixels
+  base = [_uv_quad(tmp_path / "quad.obj")] if command == "displace" else []
+  out = tmp_path / ("p.png" if command == "shade" else "m.obj")
+  before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+  decoded = []
+  read_height = formats.read_height
+  monkeypatch.setattr(formats, "read_height",
+                      lambda *a, **k: decoded.append(a) or read_height(*a, **k))
+  assert _run([command, *base, height, "-o", out, "--max-pixels", "1000"]) == 1
+  assert capsys.readouterr().err.splitlines() == [
+      f"gdc: error: {height}: height map of 40x30 = 1200 pixels exceeds --max-pixels 1000 "
+      "(raise it if the file is trusted)"]
+  assert decoded == [] and {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+  assert _run([command, *base, height, "-o", out, "--max-pixels", "1200"]) == 0
+  assert out.is_file() and len(decoded) == 1
+
+
+def test_height_headers_claiming_a_huge_map_are_refused_unread(tmp_path, capsys):
+  bomb = tmp_path / "bomb.npy"  # 128 bytes that claim 8000² float32 (256 MB)
+  with open(bomb, "wb") as f:
+    np.lib.format.write_array_header_1_0(f, {"descr": "<f4", "fortran_order": False,
+                                             "shape": (8000, 8000)})
+  stack = tmp_path / "stack.tif"
+  tifffile.imwrite(stack, np.zeros((3, 20, 20), np.float32), photometric="minisblack")
+  before = _listing(tmp_path)
+  assert _run(["shade", bomb, "-o", tmp_path / "p.png"]) == 1
+  assert _run(["mesh", stack, "-o", tmp_path / "m.stl", "--max-pixels", "1000"]) == 1
+  assert capsys.readouterr().err.splitlines() == [
+      f"gdc: error: {bomb}: height map of 8000x8000 = 64000000 pixels exceeds --max-pixels "
+      f"{input_policy.DEFAULT_MAX_PIXELS} (raise it if the file is trusted)",
+      f"gdc: error: {stack}: height map of shape (3, 20, 20) = 1200 values exceeds --max-pixels "
+      "1000 (raise it if the file is trusted)"]
+  assert _listing(tmp_path) == before
+  with pytest.raises(SystemExit) as exit_info:
+    _run(["mesh", stack, "-o", tmp_path / "m.stl", "--max-pixels", "0"])
+  assert exit_info.value.code == 2 and "argument --max-pixels" in capsys.readouterr().err
+  assert _listing(tmp_path) == before

@@ -111,3 +111,138 @@ def test_evaluate_refuses_to_tune_and_score_on_one_split(tmp_path):
   allowed = _run(args + ["--allow_tuning_on_the_scored_split"])
   assert allowed.returncode == 1 and "manifest" in allowed.stderr
   assert "Traceback" not in allowed.stderr
+
+
+# ----------------------------------------------------------------------------
+# A bad flag or config field is one line before main (errors.parse_flags), and the
+# mains check their flag values and configs before anything is made (issue 25, §8).
+
+
+CONFIG_FILE = """
+import ml_collections
+
+def get_config():
+  return ml_collections.ConfigDict({"batch": 8, "lr": 0.1})
+"""
+
+
+def _flag_values(tmp_path, args, default_config=False):
+  """(FlagValues, argv): --config (a file of {batch, lr}, as the mains') and --bits in 1..16."""
+  from absl import flags  # pylint: disable=g-import-not-at-top
+  from ml_collections import config_flags  # pylint: disable=g-import-not-at-top
+
+  config_file = tmp_path / "config.py"
+  config_file.write_text(CONFIG_FILE)
+  argv = ["prog", *([] if default_config else [f"--config={config_file}"]), *args]
+  flag_values = flags.FlagValues()
+  config_flags.DEFINE_config_file("config", str(config_file) if default_config else None,
+                                  flag_values=flag_values, sys_argv=argv)
+  flags.DEFINE_integer("bits", 8, "bits", lower_bound=1, upper_bound=16, flag_values=flag_values)
+  return flag_values, argv
+
+
+@pytest.mark.parametrize("arg, line", [
+    ("--config.nosuchfield=1", "--config.nosuchfield: the config has no field 'nosuchfield'"),
+    ("--config.bach=4", "--config.bach: the config has no field 'bach'; did you mean "
+                        "--config.batch?"),
+    ("--config.model.width=4", "--config.model.width: the config has no field 'model'"),
+    ("--config.batch.x=4", "--config.batch.x: the config has no field 'batch.x'"),
+    ("--config.batch=abc", "flag --config.batch=abc: invalid literal for int() with base 10: "
+                           "'abc'"),
+    ("--bits=0", "flag --bits=0: 0 is not an integer in the range [1, 16]"),
+    ("--nosuch=1", "Unknown command line flag 'nosuch'")])
+def test_a_bad_flag_or_config_field_is_one_line_and_exit_1(tmp_path, capsys, arg, line):
+  flag_values, argv = _flag_values(tmp_path, [arg])
+  with pytest.raises(SystemExit) as exited:
+    errors.parse_flags(argv, "prog", flag_values)
+  assert exited.value.code == 1
+  assert capsys.readouterr().err.splitlines() == [f"prog: error: {line}"]
+
+
+def test_an_override_of_a_default_config_is_applied_on_import_and_caught_there(tmp_path, capsys):
+  # A DEFINE_config_file with a default file (experiments.ablate_losses) applies the overrides
+  # as it is defined: the main wraps its definition in errors.flag_errors.
+  with pytest.raises(SystemExit) as exited, errors.flag_errors("prog", ["prog", "--config.bach=4"]):
+    _flag_values(tmp_path, ["--config.bach=4"], default_config=True)
+  assert exited.value.code == 1
+  assert capsys.readouterr().err.splitlines() == [
+      "prog: error: --config.bach: the config has no field 'bach'; did you mean --config.batch?"]
+
+
+def test_good_flags_parse_and_debug_adds_the_traceback(tmp_path, capsys):
+  flag_values, argv = _flag_values(tmp_path, ["--config.batch=4", "--bits=10", "rest"])
+  assert errors.parse_flags(argv, "prog", flag_values) == ["prog", "rest"]
+  assert flag_values.config.batch == 4 and flag_values.bits == 10
+  flag_values, argv = _flag_values(tmp_path, ["--config.nosuch=1", "--debug"])
+  with pytest.raises(SystemExit):
+    errors.parse_flags(argv, "prog", flag_values)
+  err = capsys.readouterr().err
+  assert "Traceback" in err and err.splitlines()[-1] == (
+      "prog: error: --config.nosuch: the config has no field 'nosuch'")
+
+
+def test_an_attribute_error_outside_the_config_overrides_is_a_bug_and_keeps_its_traceback(
+    tmp_path):
+  from absl import flags  # pylint: disable=g-import-not-at-top
+
+  flag_values, argv = _flag_values(tmp_path, ["--bits=3"])
+  flags.register_validator("bits", lambda bits: bits.no_such_attribute, flag_values=flag_values)
+  with pytest.raises(AttributeError):
+    errors.parse_flags(argv, "prog", flag_values)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("losses", ("height", "foo"), r"config.losses = \('height', 'foo'\): use some of"),
+    ("losses", ("normal", "normal"), "each once"),
+    ("ablation.baselines", ("box", "nosuch"), "unknown baseline 'nosuch'; known: 8bit"),
+    ("ablation.tune_metric", "psnrr", "config.ablation.tune_metric = 'psnrr': use one of psnr"),
+    ("ablation.test_split", "tests", "config.ablation.test_split = 'tests'"),
+    ("ablation.closeups", -1, "config.ablation.closeups = -1: need a whole number >= 0"),
+    ("ablation.closeup_px", 0, "config.ablation.closeup_px = 0: need a whole number >= 1"),
+    ("ablation.ood_dir", "/no/such/folder", "config.ablation.ood_dir = '/no/such/folder': not a "
+                                            "folder"),
+    ("patch", 0, "config.patch = 0")])
+def test_the_ablation_config_is_checked_before_a_dataset_is_made(tmp_path, field, value, message):
+  from experiments import ablate_losses  # pylint: disable=g-import-not-at-top
+  from experiments.configs import ablation_micro  # pylint: disable=g-import-not-at-top
+
+  config = ablation_micro.get_config()  # dataset_dir '': it would be made in the workdir
+  holder, name = (config.ablation, field.split(".")[1]) if "." in field else (config, field)
+  setattr(holder, name, value)
+  with pytest.raises(errors.ConfigError, match=message):
+    ablate_losses.run(config, tmp_path / "w")
+  assert not (tmp_path / "w").exists()  # no dataset, no run, no tuning: nothing made
+
+
+def test_tune_refine_checks_its_lists_as_they_are_parsed():
+  from absl import flags  # pylint: disable=g-import-not-at-top
+  from experiments import tune_refine  # pylint: disable=g-import-not-at-top
+
+  assert tune_refine.parse_bits(["2", "8"]) == [2, 8]
+  assert tune_refine.parse_grid(["10", "0.3"]) == [10.0, 0.3]
+  for bad in (["0"], ["17"], ["x"], ["2.5"], []):
+    with pytest.raises(flags.ValidationError, match="whole numbers in 1..16"):
+      tune_refine.parse_bits(bad)
+  for bad in (["abc"], ["0"], ["-1"], ["inf"], ["nan"]):
+    with pytest.raises(flags.ValidationError, match="finite weights > 0"):
+      tune_refine.parse_grid(bad)
+
+
+@pytest.mark.slow
+def test_train_main_refuses_an_unknown_config_field_in_one_line(tmp_path):
+  proc = _run(["experiments.train", f"--config={REPO}/experiments/configs/tiny.py",
+               f"--workdir={tmp_path / 'w'}", "--config.nosuchfield=1"])
+  assert proc.returncode == 1
+  assert proc.stderr.strip().splitlines() == [
+      "experiments.train: error: --config.nosuchfield: the config has no field 'nosuchfield'"]
+  assert list(tmp_path.iterdir()) == []  # no workdir, no dataset, no temporary
+
+
+@pytest.mark.slow
+def test_tune_refine_main_refuses_bad_lists_in_one_line(tmp_path):
+  proc = _run(["experiments.tune_refine", f"--checkpoint={tmp_path / 'm'}",
+               f"--dataset_dir={tmp_path / 'ds'}", f"--out={tmp_path / 'out'}", "--grid=1,abc"])
+  assert proc.returncode == 1
+  assert proc.stderr.strip().splitlines() == [
+      "experiments.tune_refine: error: flag --grid=['1', 'abc']: need finite weights > 0"]
+  assert list(tmp_path.iterdir()) == []

@@ -250,3 +250,47 @@ def test_evaluate_main_on_a_folder(tmp_path, npy_folder):
   assert "| 10-bit input |" in proc.stdout  # the input row names its condition
   assert (out / "summary.csv").is_file() and (out / "psnr_histogram.png").is_file()
   assert not (out / comparators.TUNED_PARAMS_JSON).exists()
+
+
+# ----------------------------------------------------------------------------
+# The evaluate main checks its flags and reads every input before its first write (issue 25, §8).
+
+
+def _evaluate_main(*args):
+  return subprocess.run([sys.executable, "-m", "experiments.evaluate", *args], cwd=REPO,
+                        capture_output=True, text=True, timeout=180)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flag, line", [
+    ("--bits=0", "flag --bits=0: 0 is not an integer in the range [1, 16]"),
+    ("--jpeg_quality=101", "flag --jpeg_quality=101: 101 is not an integer in the range [0, 100]"),
+    ("--baselines=box,nosuch", "flag --baselines=['box', 'nosuch']: unknown baseline 'nosuch'; "
+                               f"known: {', '.join(sorted(baselines.BASELINES))}"),
+    ("--crop=-5", "flag --crop=-5: -5 is not a non-negative integer"),
+    ("--bits=10 --jpeg_quality=75", "flags bits=10, jpeg_quality=75: JPEG inputs are 8-bit: give "
+                                    "--bits 8 (the default) with --jpeg_quality")])
+def test_evaluate_main_refuses_a_bad_flag_in_one_line(tmp_path, npy_folder, flag, line):
+  out = tmp_path / "eval"
+  proc = _evaluate_main(f"--folder={npy_folder}", "--notune", f"--out_dir={out}", *flag.split())
+  assert proc.returncode == 1
+  assert proc.stderr.strip().splitlines() == [f"experiments.evaluate: error: {line}"]
+  assert not out.exists()
+
+
+@pytest.mark.slow
+def test_evaluate_main_reads_every_checkpoint_before_its_first_write(tmp_path, npy_folder):
+  import tiny_dataset  # pylint: disable=g-import-not-at-top
+
+  tune = tiny_dataset.make_dataset(tmp_path / "tune", resolution=48)
+  out = tmp_path / "eval"
+  out.mkdir()
+  (out / "notes.txt").write_text("mine")
+  proc = _evaluate_main(f"--folder={npy_folder}", "--crop=24", "--baselines=gaussian",
+                        f"--tune_dataset={tune}", "--tune_crop=32",
+                        f"--checkpoint=m={tmp_path / 'missing'}", f"--out_dir={out}")
+  assert proc.returncode == 1, proc.stderr[-2000:]
+  lines = [l for l in proc.stderr.strip().splitlines() if " evaluate.py:" not in l]  # INFO logs
+  assert len(lines) == 1 and lines[0].startswith(
+      f"experiments.evaluate: error: {tmp_path / 'missing'}: neither a shipped model")
+  assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]  # no tuned_params.json

@@ -336,3 +336,142 @@ def test_our_own_fraction_tiff_is_read_back_in_gray_levels_as_an_input(tmp_path)
   (frame,) = input_policy.read_gray_input(tmp_path / "h.tif", warn=lambda message: None)
   assert frame.passthrough  # above 8-bit precision: written through, in gray levels
   np.testing.assert_allclose(frame.levels, height, rtol=1e-6)
+
+
+# ----------------------------------------------------------------------------
+# Issue 25, section 9: EXIF orientation, 12-bit JPEG headers, long names, killed writers
+
+
+def _with_orientation(path, array, orientation, **save):
+  image = Image.fromarray(array)
+  exif = image.getexif()
+  exif[formats.ORIENTATION_TAG] = orientation
+  image.save(path, exif=exif.tobytes(), **save)
+  return path
+
+
+@pytest.mark.parametrize("orientation", range(1, 9))
+def test_exif_orientation_is_applied_as_pillow_does(tmp_path, orientation):
+  from PIL import ImageOps  # pylint: disable=g-import-not-at-top
+
+  stored = np.arange(12 * 20, dtype=np.uint8).reshape(12, 20)
+  path = _with_orientation(tmp_path / "o.png", stored, orientation)
+  with Image.open(path) as pil:
+    shown = np.asarray(ImageOps.exif_transpose(pil))
+  np.testing.assert_array_equal(formats.read_raster(path), shown)
+  (frame,) = formats.read_frames(path)
+  np.testing.assert_array_equal(frame, shown)
+  (g,) = input_policy.read_gray_input(path)
+  np.testing.assert_array_equal(g.levels, shown)
+  assert formats.image_header(path)[:2] == (12, 20)  # the header: as stored
+
+
+@pytest.mark.parametrize("orientation", [2, 3, 5, 6, 7, 8])
+def test_a_turned_jpeg_keeps_its_dct_projection(tmp_path, orientation):
+  """The table is turned with the picture: projecting the shown picture onto it is the shown
+  form of projecting the stored one (blocks stay blocks when the sides are multiples of 8)."""
+  from gdc_jax.core import jpeg  # pylint: disable=g-import-not-at-top
+
+  stored = (np.add.outer(np.arange(16), 3 * np.arange(24)) % 200).astype(np.uint8)
+  path = _with_orientation(tmp_path / "o.jpg", stored, orientation, quality=60)
+  plain = _with_orientation(tmp_path / "plain.jpg", stored, 1, quality=60)
+  (g,) = input_policy.read_gray_input(path)
+  (ref,) = input_policy.read_gray_input(plain)
+  assert not np.array_equal(ref.jpeg_table, ref.jpeg_table.T)  # the test can tell them apart
+  turn = lambda a: formats.oriented(a, orientation)  # noqa: E731
+  np.testing.assert_array_equal(g.levels, turn(ref.levels))
+  guess = np.random.default_rng(0).uniform(-4, 4, ref.levels.shape) + ref.levels
+  np.testing.assert_allclose(jpeg.project_coefficients(turn(guess), g.levels, g.jpeg_table),
+                             turn(jpeg.project_coefficients(guess, ref.levels, ref.jpeg_table)),
+                             atol=1e-3)
+
+
+def test_a_turn_that_moves_jpeg_blocks_off_the_grid_drops_the_projection(tmp_path):
+  stored = (np.add.outer(np.arange(12), 3 * np.arange(24)) % 200).astype(np.uint8)
+  path = _with_orientation(tmp_path / "o.jpg", stored, 6)  # 12 rows, reversed by the turn
+  notes = []
+  (g,) = input_policy.read_gray_input(path, warn=notes.append)
+  assert g.levels.shape == (24, 12) and g.jpeg and g.jpeg_table is None
+  assert notes == [f"{path}: EXIF orientation 6 turns the JPEG's 8x8 blocks off the picture's "
+                   "grid (a side is not a multiple of 8); restoring it without the DCT-cell "
+                   "projection"]
+
+
+def test_12bit_jpeg_header_is_named_by_every_reader(tmp_path):
+  path = _patched_jpeg(tmp_path, "deep.jpg", precision=12)
+  message = f"{path}: 12-bit JPEG is not supported (only 8-bit JPEG); save it as a 16-bit PNG or TIFF"
+  for read in (formats.image_header, formats.read_raster, formats.read_frames):
+    with pytest.raises(atomic.FormatError) as info:
+      read(path)
+    assert str(info.value) == message
+  with pytest.raises(atomic.FormatError, match="not a readable image"):
+    formats.image_header(_garbage_png(tmp_path))
+
+
+def _garbage_png(tmp_path):
+  (tmp_path / "garbage.png").write_bytes(b"\x89PNG not really")
+  return tmp_path / "garbage.png"
+
+
+def test_a_249_character_name_is_written_and_a_too_long_one_refused(tmp_path):
+  name = "n" * 245 + ".png"
+  assert len(name) == 249
+  formats.write_png(tmp_path / name, np.zeros((4, 4), np.uint8))
+  with atomic.atomic_outputs([tmp_path / name, tmp_path / "b.png"]) as temps:
+    assert all(len(t.name) <= 255 for t in temps)
+    assert atomic.remove_stale_temporaries(tmp_path / name) == []  # a live writer's: kept
+    for temp in temps:
+      temp.write_bytes(b"new")
+  assert _listing(tmp_path) == sorted(["b.png", name])
+  with atomic.atomic_directory(tmp_path / ("d" * 250)) as staging:
+    (staging / "f").write_text("x")
+  assert (tmp_path / ("d" * 250) / "f").read_text() == "x"
+  too_long = tmp_path / ("n" * 252 + ".png")
+  with pytest.raises(atomic.FormatError, match=r"file name too long \(256 bytes; the file system "
+                                               r"takes at most 255\)"):
+    formats.write_png(too_long, np.zeros((4, 4), np.uint8))
+  assert _listing(tmp_path) == sorted(["b.png", "d" * 250, name])
+
+
+def _listing(folder):
+  return sorted(p.name for p in Path(folder).iterdir())
+
+
+def _dead_pid():
+  import subprocess  # pylint: disable=g-import-not-at-top
+  import sys  # pylint: disable=g-import-not-at-top
+
+  done = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                        capture_output=True, text=True, check=True)
+  return int(done.stdout)
+
+
+def test_leftovers_of_a_dead_writer_go_at_once_whatever_their_age(tmp_path):
+  out = tmp_path / "out.png"
+  dead, alive = _dead_pid(), os.getpid()
+  gone = [f".out.{dead}-abcd1234.tmp.png", f".out.{dead}-abcd1234.old.png",
+          f".out.png.{dead}-k3y7_8ab.tmp"]
+  kept = [f".out.{alive}-abcd1234.tmp.png",  # this process: a live writer
+          f".out.{dead}-abcd1234.tmp.exr", f".other.{dead}-abcd1234.tmp.png",  # not ours
+          ".out.abcd1234.tmp.png"]  # an older version's name, fresh: kept for 10 minutes
+  for name in gone + kept:
+    (tmp_path / name).mkdir() if name.endswith(".tmp") else (tmp_path / name).write_bytes(b"x")
+  removed = sorted(p.name for p in atomic.remove_stale_temporaries(out))
+  assert removed == sorted(gone) and _listing(tmp_path) == sorted(kept)
+
+
+def test_a_sigkilled_writers_temporary_goes_on_the_next_run(tmp_path):
+  import subprocess  # pylint: disable=g-import-not-at-top
+  import sys  # pylint: disable=g-import-not-at-top
+
+  out = tmp_path / "out.png"
+  out.write_bytes(b"before")
+  code = ("import os, signal, sys\nfrom gdc_jax.files import atomic\n"
+          "with atomic.atomic_output(sys.argv[1]) as tmp:\n"
+          "  tmp.write_bytes(b'half')\n  os.kill(os.getpid(), signal.SIGKILL)\n")
+  done = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True)
+  assert done.returncode == -9
+  (left,) = [name for name in _listing(tmp_path) if name.startswith(".")]
+  assert left.startswith(".out.") and left.endswith(".tmp.png")
+  assert [p.name for p in atomic.remove_stale_temporaries(out)] == [left]  # at once, not in 10 min
+  assert _listing(tmp_path) == ["out.png"] and out.read_bytes() == b"before"

@@ -381,3 +381,66 @@ def test_init_from_starts_from_a_model_and_refuses_another_architecture(full_run
   wider = tiny_dataset.micro_config(dataset_dir, **{**RUN, "width": 12, "init_from": str(source)})
   with pytest.raises(model_folder.CheckpointError):
     train.train_and_evaluate(wider, str(tmp_path / "wider"))
+
+
+# ----------------------------------------------------------------------------
+# A dataset the run cannot train on is refused before the workdir changes (issue 25, §8).
+
+
+def _listing(folder: Path) -> list[str] | None:
+  """Every path under `folder` (None if it does not exist): the workdir before and after."""
+  return sorted(str(p.relative_to(folder)) for p in folder.rglob("*")) if folder.exists() else None
+
+
+def test_a_patch_larger_than_the_images_fails_before_the_workdir_changes(dataset_dir, tmp_path):
+  config = tiny_dataset.micro_config(dataset_dir, **RUN)
+  config.patch = 100_000
+  message = r"config.patch = 100000: larger than the images of .*manifest.json \(resolution 64\)"
+  with pytest.raises(errors.ConfigError, match=message):
+    train.train_and_evaluate(config, str(tmp_path / "w"))
+  assert _listing(tmp_path / "w") is None
+  kept = tmp_path / "kept"
+  kept.mkdir()
+  (kept / "notes.txt").write_text("mine")
+  with pytest.raises(errors.ConfigError, match=message):
+    train.train_and_evaluate(config, str(kept))
+  assert _listing(kept) == ["notes.txt"]  # no config.json, checkpoints/, tensorboard/, lock
+
+
+def test_a_smaller_training_image_is_named_before_the_workdir_is_made(dataset_dir, tmp_path):
+  dataset = Path(shutil.copytree(dataset_dir, tmp_path / "dataset"))
+  from gdc_jax.files import formats  # pylint: disable=g-import-not-at-top
+
+  formats.write_png(dataset / "samples/s00002_v00/mask.png", np.zeros((40, 40), np.uint8))
+  config = tiny_dataset.micro_config(dataset, **{**RUN, "patch": 48})
+  with pytest.raises(errors.ConfigError, match=r"config.patch = 48: larger than the training "
+                                               r"sample s00002_v00 \(40x40, .*mask.png\)"):
+    train.train_and_evaluate(config, str(tmp_path / "w"))
+  assert _listing(tmp_path / "w") is None
+
+
+@pytest.mark.parametrize("sample, keep_bytes, message", [
+    ("s00000_v00", None, "not a readable OpenEXR file"),  # the first training image: decoded
+    ("s00003_v00", 100, "not a readable EXR file"),  # another: its header is read (cut in it)
+    ("s00004_v00", None, "not a readable OpenEXR file")])  # a validation image: decoded
+def test_a_truncated_exr_fails_before_the_workdir_is_made(dataset_dir, tmp_path, sample,
+                                                          keep_bytes, message):
+  dataset = Path(shutil.copytree(dataset_dir, tmp_path / "dataset"))
+  height = dataset / "samples" / sample / "height.exr"
+  whole = height.read_bytes()
+  height.write_bytes(whole[:keep_bytes or len(whole) // 2])  # None: the first half
+  config = tiny_dataset.micro_config(dataset, **RUN)
+  with pytest.raises(errors.UserError, match=f"{sample}/height.exr: {message}"):
+    train.train_and_evaluate(config, str(tmp_path / "w"))
+  assert _listing(tmp_path / "w") is None
+
+
+@pytest.mark.slow
+def test_the_train_main_refuses_a_patch_larger_than_the_images_in_one_line(dataset_dir, tmp_path):
+  proc = subprocess.run(_train_main(dataset_dir, tmp_path / "w", patch=100_000), cwd=REPO,
+                        env=CPU_ENV, capture_output=True, text=True, timeout=300)
+  assert proc.returncode == 1
+  assert proc.stderr.strip().splitlines() == [
+      f"experiments.train: error: config.patch = 100000: larger than the images of "
+      f"{dataset_dir / 'manifest.json'} (resolution 64)"]
+  assert _listing(tmp_path) == []

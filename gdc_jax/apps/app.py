@@ -1,6 +1,7 @@
 """`gdc app`: a local web page to restore height maps without a terminal.
 
     gdc app [--host 127.0.0.1] [--port 7860] [--max-upload-mb 64] [--max-pixels N]
+            [--max-triangles N]
 
 Drop a picture (8/16-bit PNG, TIFF, JPEG, GIF, BMP); the page says what it
 found (size, bit depth, JPEG or not), restores it with gdc_jax.restore and
@@ -17,12 +18,17 @@ so `import gdc_jax.apps.app` and the core install stay without it.
 What the server promises:
   * it binds 127.0.0.1 unless a host is given; no share link, no analytics;
   * uploads above max_upload_mb are refused (HTTP 413, by Gradio);
-  * a bad file (truncated, RGB, above max_pixels, not an image) gets a
-    one-line message on the page and the server keeps running;
+  * a bad file (truncated, RGB, above max_pixels, not an image) or setting
+    gets a one-line message on the page and one line on the server's
+    console (no traceback), and the server keeps running;
+  * an STL has at most max_triangles (MAX_STL_TRIANGLES, about 100 MB): a
+    larger relief is refused before it is made, naming the max error that fits;
   * files are served only from the app's own temporary folder (Gradio's
     cache, pointed there): uploads and results live in it, each result set
     in a folder of its own that goes when the next result of the session
-    arrives, all of it when the server stops.
+    arrives (or the upload is cleared), an hour after it came
+    (RESULT_TTL_S, also when the visitor has left), all of it when the
+    server stops; an upload leaves no other file.
 """
 
 from __future__ import annotations
@@ -50,6 +56,11 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 7860
 DEFAULT_MAX_UPLOAD_MB = 64
 DEFAULT_MAX_PIXELS = 4096 * 4096  # a page restores on the server's CPU: well below input_policy.DEFAULT_MAX_PIXELS
+# Meshes made on the page: at most this many triangles (binary STL: 50 bytes each, about 100 MB).
+MAX_STL_TRIANGLES = 2_000_000
+STL_BYTES_PER_TRIANGLE = 50
+ESTIMATE_CROP, ESTIMATE_CROPS = 128, 4  # the mesh estimate triangulates 4 x 4 crops of 128²
+RESULT_TTL_S = 3600  # a session's result (and Gradio's cached files) go an hour after they came
 CROP_SIDE = 96  # pixels of the zoomed crop, before enlarging
 CROP_DISPLAY = 384  # about this many screen pixels per crop side (nearest-neighbour enlargement)
 WRITING = "Writing the files…"  # status while on_files runs
@@ -95,7 +106,7 @@ def read_upload(path: str | os.PathLike, *, bits: int | None = None,
   path = Path(path)
   notes: list[str] = []
   try:
-    header = formats.image_header(path)
+    header = formats.image_header(input_policy.check_input_path(path))  # by name first
     if header.frames > 1:
       raise input_policy.InputError(f"{path}: has {header.frames} frames; the page takes one picture "
                           "(restore animations with `gdc restore`)")
@@ -210,12 +221,20 @@ def write_heights(folder: Path, stem: str, restored: np.ndarray) -> dict[str, Pa
   return paths
 
 
+# How the page's mesh fields are named in its messages (relief.ReliefError.parameter).
+MESH_FIELDS = {"z_scale": "z-scale", "base": "base"}
+
+
 def write_stl(path: Path, restored: np.ndarray, *, z_scale: float | None = None,
-              base: float | None = None, max_error: float | None = None) -> Path:
+              base: float | None = None, max_error: float | None = None,
+              max_triangles: int = MAX_STL_TRIANGLES) -> Path:
   """A closed, simplified relief solid of the heights (gdc_jax.surfaces.relief) as STL.
 
   z_scale, base: None: relief's defaults. max_error: mesh z units (gray
   levels × z_scale); None: relief.DEFAULT_MAX_ERROR_LEVELS × z_scale.
+  max_triangles: the page's budget; a larger mesh is refused (PageError naming
+  the max error that fits), by its estimate (check_mesh_budget) before it is
+  made and by its count before it is written.
   """
   from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
@@ -225,8 +244,15 @@ def write_stl(path: Path, restored: np.ndarray, *, z_scale: float | None = None,
   if base + z_scale * lowest <= 0:
     raise PageError(f"base {base:g} leaves no solid under the lowest point "
                     f"(z = {base + z_scale * lowest:g}); raise the base")
-  vertices, faces = relief.relief_solid(restored, z_scale=z_scale, base=base,
-                                        max_error=relief.max_error(max_error, z_scale))
+  check_mesh_budget(restored, z_scale, relief.max_error(max_error, z_scale), max_triangles)
+  try:  # a mesh that float32 cannot hold (a base of 1e308) is refused, naming the field
+    vertices, faces = relief.relief_solid(restored, z_scale=z_scale, base=base,
+                                          max_error=relief.max_error(max_error, z_scale))
+  except relief.ReliefError as e:
+    raise PageError(e.named(MESH_FIELDS.get(e.parameter, e.parameter))) from e
+  if len(faces) > max_triangles:  # the estimate was low: still nothing written
+    raise PageError(_over_budget(restored, z_scale, relief.max_error(max_error, z_scale),
+                                 len(faces), max_triangles, "has"))
   formats.write_mesh(path, vertices, faces)
   return path
 
@@ -236,12 +262,186 @@ def error_message(error: BaseException) -> str:
   return errors.one_line(error, "gdc app")
 
 
+def refusal(error: BaseException) -> str:
+  """The one line of a refused request (error_message), also logged on the server's console.
+
+  One line on stderr instead of Gradio's traceback: the error is the user's.
+  """
+  message = error_message(error)
+  print(f"gdc app: refused: {message}", file=sys.stderr, flush=True)
+  return message
+
+
+# ----------------------------------------------------------------------------
+# The mesh budget: triangles of a relief before it is made
+
+
+def relief_faces_estimate(height_gray: np.ndarray, max_error_gray: float) -> int:
+  """About how many faces relief.relief_solid(height_gray, max_error=max_error_gray·z) has.
+
+  Exact for the full grid (max_error_gray 0: 2·(H − 1)·(W − 1) + 3·B, with
+  B = 2·(H + W) − 4 border points, one wall quad and one floor triangle each)
+  and for maps no larger than the sample; otherwise the top surface's
+  triangles per grid cell in ESTIMATE_CROPS² crops of ESTIMATE_CROP² spread
+  evenly over the map (relief.surface_triangulation of each: its refinement
+  is local), times the map's cells, plus 3·B. A crop's own border adds a few
+  triangles, so the estimate leans high.
+  """
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+
+  height = np.asarray(height_gray)
+  rows, cols = height.shape
+  if min(rows, cols) < 2:  # no relief (relief_solid says why)
+    return 0
+  border = 2 * (rows + cols) - 4
+  cells = (rows - 1) * (cols - 1)
+  if max_error_gray <= 0:
+    return 2 * cells + 3 * border
+  side = min(ESTIMATE_CROP, rows, cols)
+  if rows * cols <= ESTIMATE_CROPS ** 2 * side ** 2:  # small: triangulate it whole
+    points, faces = relief.surface_triangulation(height, max_error_gray)
+    return len(faces) + 3 * len(relief.boundary_ring(points, rows, cols))
+  starts = [np.linspace(0, n - side, ESTIMATE_CROPS).round().astype(int) for n in (rows, cols)]
+  sampled = sum(len(relief.surface_triangulation(height[r:r + side, c:c + side],
+                                                 max_error_gray)[1])
+                for r in starts[0] for c in starts[1])
+  per_cell = sampled / (ESTIMATE_CROPS ** 2 * (side - 1) ** 2)
+  return int(min(2 * cells, np.ceil(per_cell * cells))) + 3 * border
+
+
+def fitting_max_error(height_gray: np.ndarray, z_scale: float, max_error: float,
+                      max_triangles: int) -> float | None:
+  """A max error (mesh z units, two significant digits) above `max_error` whose relief fits
+  max_triangles by relief_faces_estimate; None if none does (the walls alone exceed it).
+
+  Bisects log(max error) between `max_error` (or DEFAULT_MAX_ERROR_LEVELS·z if smaller) and
+  the map's height range (a flat top: two triangles a crop) in six steps: within 13% of the
+  smallest that fits for a range of 0.1..255 levels.
+  """
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+
+  height = np.asarray(height_gray)
+  rows, cols = height.shape
+  if 3 * (2 * (rows + cols) - 4) + 2 > max_triangles:
+    return None
+  low = max(max_error, relief.DEFAULT_MAX_ERROR_LEVELS * z_scale) / z_scale  # gray levels
+  high = max(float(np.ptp(height)), 2.0 * low)
+  if relief_faces_estimate(height, low) <= max_triangles:
+    high = low
+  else:
+    for _ in range(6):
+      middle = float(np.sqrt(low * high))
+      low, high = (low, middle) if relief_faces_estimate(height, middle) <= max_triangles else (
+          middle, high)
+  step = 10.0 ** (np.floor(np.log10(high * z_scale)) - 1)
+  return float(np.ceil(high * z_scale / step) * step)
+
+
+def _over_budget(height_gray, z_scale: float, max_error: float, faces: int, max_triangles: int,
+                 verb: str = "would have about") -> str:
+  """The message of a relief over the page's budget, with the max error that fits."""
+  fits = fitting_max_error(height_gray, z_scale, max_error, max_triangles)
+  advice = (f"a Max error of {fits:g} (mesh z units) fits" if fits is not None
+            else "the image is too large for a mesh on this page")
+  return (f"the relief {verb} {faces:,} triangles (about "
+          f"{faces * STL_BYTES_PER_TRIANGLE / 1e6:,.0f} MB of STL) at max error {max_error:g}, "
+          f"over the page's limit of {max_triangles:,} triangles; {advice}, or mesh the "
+          "downloaded EXR with `gdc mesh --max-error`")
+
+
+def check_mesh_budget(height_gray, z_scale: float, max_error: float,
+                      max_triangles: int = MAX_STL_TRIANGLES) -> None:
+  """Refuses (PageError) a relief whose relief_faces_estimate exceeds max_triangles.
+
+  max_error: mesh z units. A z_scale or max_error that relief itself refuses
+  (not a finite number > 0, resp. >= 0) is left to relief to name.
+  """
+  if not (np.isfinite(z_scale) and z_scale > 0 and np.isfinite(max_error) and max_error >= 0):
+    return
+  if relief_faces_estimate(height_gray, 0.0) <= max_triangles:  # even the full grid fits
+    return
+  estimate = relief_faces_estimate(height_gray, max_error / z_scale)
+  if estimate > max_triangles:
+    raise PageError(_over_budget(height_gray, z_scale, max_error, estimate, max_triangles))
+
+
+# ----------------------------------------------------------------------------
+# The page's inputs as the browser sends them (the events do not preprocess)
+
+# (lowest, highest) of the light sliders, also checked in what the page is sent.
+LIGHT_RANGES = dict(azimuth=(0.0, 360.0), elevation=(1.0, 90.0), exaggeration=(0.1, 10.0))
+LIGHT_LABELS = dict(azimuth="Light azimuth", elevation="Light elevation",
+                    exaggeration="Height exaggeration")
+
+
+def upload_path(value: Any) -> str | None:
+  """The server path of an upload: Gradio's file payload ({"path": ...}), a path, or None."""
+  if isinstance(value, dict):
+    value = value.get("path")
+  if value is None or value == "":
+    return None
+  if not isinstance(value, (str, os.PathLike)):
+    raise PageError(f"the upload is not a file (got {type(value).__name__})")
+  return os.fspath(value)
+
+
+def page_choice(value: Any, choices, label: str) -> str:
+  """`value` if it is one of a menu's choices; else PageError naming the menu."""
+  if not isinstance(value, str) or value not in choices:
+    raise PageError(f"\"{label}\" is one of {', '.join(choices)}, not {value!r}")
+  return value
+
+
+def page_flag(value: Any, label: str) -> bool:
+  """A checkbox's value (a bool); else PageError naming the box."""
+  if not isinstance(value, bool):
+    raise PageError(f"\"{label}\" is on or off (true or false), not {value!r}")
+  return value
+
+
+def page_number(value: Any, label: str, low: float | None = None, high: float | None = None,
+                empty: bool = False) -> float | None:
+  """A number field's or slider's value as a float in [low, high]; None for an empty field
+  where `empty` allows it; else PageError naming the field and the value."""
+  if value is None or (isinstance(value, str) and not value.strip()):
+    if empty:
+      return None
+    raise PageError(f"\"{label}\" needs a number")
+  try:
+    if isinstance(value, bool):
+      raise TypeError
+    number = float(value)
+  except (TypeError, ValueError, OverflowError):
+    raise PageError(f"\"{label}\" must be a number, not {value!r}") from None
+  if not np.isfinite(number):
+    raise PageError(f"\"{label}\" {number:g} is not a finite number")
+  if (low is not None and number < low) or (high is not None and number > high):
+    bounds = f"lie in {low:g}..{high:g}" if high is not None else f"be >= {low:g}"
+    raise PageError(f"\"{label}\" {number:g} must {bounds}")
+  return number
+
+
+def page_light(azimuth: Any, elevation: Any, exaggeration: Any) -> tuple[float, float, float]:
+  """(azimuth, elevation, exaggeration) of the light sliders, checked (page_number, LIGHT_RANGES)."""
+  values = dict(azimuth=azimuth, elevation=elevation, exaggeration=exaggeration)
+  return tuple(page_number(values[k], LIGHT_LABELS[k], *LIGHT_RANGES[k]) for k in values)
+
+
+def page_mesh_settings(z_scale: Any, base: Any, max_error: Any) -> dict[str, float | None]:
+  """write_stl's z_scale, base and max_error from the STL fields: numbers, base and max
+  error >= 0 (relief checks the rest); empty: the defaults."""
+  return dict(z_scale=page_number(z_scale, "z-scale", empty=True),
+              base=page_number(base, "Base thickness", 0.0, empty=True),
+              max_error=page_number(max_error, "Max error", 0.0, empty=True))
+
+
 # ----------------------------------------------------------------------------
 # The page (gradio)
 
 
 def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
-              max_upload_mb: float = DEFAULT_MAX_UPLOAD_MB):
+              max_upload_mb: float = DEFAULT_MAX_UPLOAD_MB,
+              max_triangles: int = MAX_STL_TRIANGLES):
   """The Gradio Blocks of the page; results are written under `root` (the app's own folder).
 
   Events: an upload shows what was detected and restores (the Restore
@@ -255,15 +455,25 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
   root = Path(root)
   accepted = ", ".join(e.lstrip(".").upper() for e in input_policy.INPUT_EXTENSIONS)
 
+  # The events take their inputs as the browser sent them (preprocess=False) and check them
+  # here (page_choice, page_number, ...): a refusal is the page's one line, and one line on
+  # the console (refusal), not the traceback of a gradio.Error; and gr.File's preprocessing,
+  # which leaves an empty temporary file in the cache per call, never runs.
+
   def on_restore(path, model, bits, ensemble, azimuth, elevation, exaggeration, state,
                  progress=gr.Progress(track_tqdm=True)):
     """Reads, restores and lights an upload; the files follow in on_files."""
     _discard(state, root)
     no_result = (None,) * 7  # slider, crop, 4 downloads, state
-    if not path:
-      return ("", "Drop a height map above.") + no_result
     start, info = time.perf_counter(), ""
     try:
+      path = upload_path(path)
+      if path is None:
+        return ("", "Drop a height map above.") + no_result
+      model = page_choice(model, model_choices(), "Model")
+      bits = page_choice(bits, BITS_CHOICES, "Bits of the input")
+      ensemble = page_flag(ensemble, "Self-ensemble")
+      light = page_light(azimuth, elevation, exaggeration)
       progress(0.0, desc="reading")
       upload = read_upload(path, bits=None if bits == "auto" else int(bits),
                            max_pixels=max_pixels)
@@ -271,11 +481,11 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
       progress(0.1, desc="restoring")
       restored = restore_upload(upload, model=model, ensemble=ensemble, progress=True)
       progress(0.9, desc="lighting")
-      before, after = _lit_pair(upload, restored, azimuth, elevation, exaggeration)
+      before, after = _lit_pair(upload, restored, *light)
     except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
       if not errors.is_user_error(e):
         raise
-      return (info, f"**Error:** {error_message(e)}") + no_result
+      return (info, f"**Error:** {refusal(e)}") + no_result
     done = "Written through" if written_through(upload) else "Restored"
     status = f"{done} in {time.perf_counter() - start:.1f} s. {WRITING}"
     state = dict(upload=upload, restored=restored,
@@ -283,11 +493,17 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
     return (info, status, (before, after), zoomed_crop(before, after)) + (None,) * 4 + (state,)
 
   def on_light(state, azimuth, elevation, exaggeration):
-    """Re-lights the last result (no restore)."""
+    """Re-lights the last result (no restore); a refused light leaves the pictures as they are."""
     if not state:
       return None, None
-    before, after = _lit_pair(state["upload"], state["restored"], azimuth, elevation,
-                              exaggeration)
+    try:
+      before, after = _lit_pair(state["upload"], state["restored"],
+                                *page_light(azimuth, elevation, exaggeration))
+    except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
+      if not errors.is_user_error(e):
+        raise
+      refusal(e)
+      return gr.skip(), gr.skip()
     return (before, after), zoomed_crop(before, after)
 
   def on_files(state, z_scale, base, max_error, status):
@@ -300,7 +516,7 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
     except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
       if not errors.is_user_error(e):
         raise
-      return None, None, None, None, f"{status.split(WRITING)[0]}**Error:** {error_message(e)}"
+      return None, None, None, None, f"{str(status or '').split(WRITING)[0]}**Error:** {refusal(e)}"
     stl, status = on_mesh(state, z_scale, base, max_error, status)
     return str(files["exr"]), str(files["png"]), str(files["tif"]), stl, status
 
@@ -308,23 +524,27 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
     """The STL download of a restored upload, per the mesh settings."""
     if not state:
       return None, status
-    status = status.split(WRITING)[0].split(" **STL:**")[0].removesuffix(" Files ready.").rstrip()
+    status = str(status or "").split(WRITING)[0].split(" **STL:**")[0]
+    status = status.removesuffix(" Files ready.").rstrip()
     path = Path(state["folder"]) / f"{safe_stem(state['upload'].name)}_relief.stl"
     try:
-      write_stl(path, state["restored"], z_scale=z_scale, base=base,
-                max_error=None if max_error is None or max_error < 0 else max_error)
+      write_stl(path, state["restored"], **page_mesh_settings(z_scale, base, max_error),
+                max_triangles=max_triangles)
     except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
       if not errors.is_user_error(e):
         raise
-      return None, f"{status} **STL:** {error_message(e)}"
+      return None, f"{status} **STL:** {refusal(e)}"
     return str(path), f"{status} Files ready."
 
   with gr.Blocks(title="gdc: decontour height maps", analytics_enabled=False,
-                 delete_cache=(3600, 3600)) as demo:
+                 delete_cache=(RESULT_TTL_S, RESULT_TTL_S)) as demo:
     gr.Markdown(f"## gdc — restore 8-bit height maps\nDrop a height map ({accepted}, at most "
                 f"{max_upload_mb:g} MB and {max_pixels / 1e6:.1f} megapixels): it is restored at "
                 "once and shown lit, before and after.")
-    state = gr.State(None)
+    # A session's result: its folder goes with the next result, the upload's Clear, or an
+    # hour after it came (also when the visitor has left: Gradio then deletes the state).
+    state = gr.State(None, time_to_live=RESULT_TTL_S,
+                     delete_callback=lambda previous: _discard(previous, root))
     with gr.Row():
       with gr.Column(scale=1, min_width=300):
         upload = gr.File(label="Height map", file_types=list(input_policy.INPUT_EXTENSIONS),
@@ -338,11 +558,12 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
           ensemble = gr.Checkbox(False, label="Self-ensemble (8 flips/rotations, ~8× slower)")
           run = gr.Button("Restore", variant="primary")
         with gr.Accordion("Preview light", open=False):
-          azimuth = gr.Slider(0, 360, value=shading.DEFAULT_AZIMUTH_DEG, step=5,
-                              label="Light azimuth (degrees, counter-clockwise from +x)")
-          elevation = gr.Slider(1, 90, value=shading.DEFAULT_ELEVATION_DEG, step=1,
-                                label="Light elevation (degrees)")
-          exaggeration = gr.Slider(0.1, 10, value=1.0, step=0.1, label="Height exaggeration")
+          azimuth = gr.Slider(*LIGHT_RANGES["azimuth"], value=shading.DEFAULT_AZIMUTH_DEG,
+                              step=5, label="Light azimuth (degrees, counter-clockwise from +x)")
+          elevation = gr.Slider(*LIGHT_RANGES["elevation"], value=shading.DEFAULT_ELEVATION_DEG,
+                                step=1, label="Light elevation (degrees)")
+          exaggeration = gr.Slider(*LIGHT_RANGES["exaggeration"], value=1.0, step=0.1,
+                                   label="Height exaggeration")
         with gr.Accordion("STL mesh", open=False):
           z_scale = gr.Number(relief.DEFAULT_Z_SCALE, minimum=0.001,
                               label="z-scale (mesh units per gray level)")
@@ -364,13 +585,14 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
     restore_outputs = [info, status, slider, crop, exr, png, tif, stl, state]
     mesh_inputs = [state, z_scale, base, max_error, status]
     for trigger in (upload.upload, run.click):
-      trigger(on_restore, restore_inputs, restore_outputs).then(
-          on_files, mesh_inputs, [exr, png, tif, stl, status])
+      trigger(on_restore, restore_inputs, restore_outputs, preprocess=False).then(
+          on_files, mesh_inputs, [exr, png, tif, stl, status], preprocess=False)
     upload.clear(lambda previous: _discard(previous, root), [state], [state])
     for control in (azimuth, elevation, exaggeration):
-      control.release(on_light, [state, azimuth, elevation, exaggeration], [slider, crop])
+      control.release(on_light, [state, azimuth, elevation, exaggeration], [slider, crop],
+                      preprocess=False)
     for control in (z_scale, base, max_error):
-      control.submit(on_mesh, mesh_inputs, [stl, status])
+      control.submit(on_mesh, mesh_inputs, [stl, status], preprocess=False)
   return demo
 
 
@@ -413,7 +635,7 @@ class Server(NamedTuple):
 
 def start(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
           max_upload_mb: float = DEFAULT_MAX_UPLOAD_MB, max_pixels: int = DEFAULT_MAX_PIXELS,
-          warm_up: bool = True) -> Server:
+          max_triangles: int = MAX_STL_TRIANGLES, warm_up: bool = True) -> Server:
   """Starts the page on host:port in a background thread and returns at once.
 
   The app's folder (a new temporary folder) is Gradio's cache
@@ -429,7 +651,8 @@ def start(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
   try:
     if warm_up:
       _warm_up()
-    demo = build_app(root, max_pixels=max_pixels, max_upload_mb=max_upload_mb)
+    demo = build_app(root, max_pixels=max_pixels, max_upload_mb=max_upload_mb,
+                     max_triangles=max_triangles)
     demo.queue(default_concurrency_limit=1)  # one restore at a time: it takes every core
     demo.launch(server_name=host, server_port=port, share=False, prevent_thread_lock=True,
                 quiet=True, max_file_size=f"{max_upload_mb:g}mb", ssr_mode=False,
@@ -487,6 +710,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="refuse larger uploads, MB (default %(default)s)")
   parser.add_argument("--max-pixels", type=int, default=DEFAULT_MAX_PIXELS,
                       help="refuse larger images, pixels (default %(default)s)")
+  parser.add_argument("--max-triangles", type=int, default=MAX_STL_TRIANGLES,
+                      help="refuse larger STL reliefs, triangles (default %(default)s, "
+                           f"{STL_BYTES_PER_TRIANGLE} bytes each)")
   parser.add_argument("--no-warm-up", dest="warm_up", action="store_false",
                       help="start serving before the model is loaded and compiled")
 
@@ -501,10 +727,10 @@ def main(args: argparse.Namespace) -> int:
                          "pip install 'gdc_jax[app]'") from e
   if not 0 < args.port < 65536:
     raise PageError(f"gdc app: --port {args.port} is not a port (1..65535)")
-  if not args.max_upload_mb > 0 or not args.max_pixels > 0:
-    raise PageError("gdc app: --max-upload-mb and --max-pixels must be > 0")
+  if not args.max_upload_mb > 0 or not args.max_pixels > 0 or not args.max_triangles > 0:
+    raise PageError("gdc app: --max-upload-mb, --max-pixels and --max-triangles must be > 0")
   serve(args.host, args.port, max_upload_mb=args.max_upload_mb, max_pixels=args.max_pixels,
-        warm_up=args.warm_up)
+        max_triangles=args.max_triangles, warm_up=args.warm_up)
   return 0
 
 

@@ -44,8 +44,11 @@ levels, is written through unchanged unless --force (then it is rounded to 8
 bits and restored). JPEG files are restored by the JPEG model (--model
 auto; --model default|jpeg|bitdepth overrides), then projected onto the DCT
 coefficient cells of the file's quantization table; a 12-bit or CMYK JPEG, or --bits
-other than 8 for a JPEG, is refused. --bits outside 1..the container's depth
-is an error before anything is written.
+other than 8 for a JPEG, is refused. --bits outside 1..16 is bad usage (exit
+2); outside the container's depth, or fewer bits than the levels the image
+uses (--bits never re-quantizes), it is an error before anything is written.
+--checkpoint is always a path (./default is a folder); --model NAME picks
+shipped weights.
 
 What a run promises about files:
   * every check (flags, inputs, output names and folders) runs before any work;
@@ -113,11 +116,21 @@ def _warn(message: str) -> None:
 # Inputs (the input policy itself is io.read_gray_input)
 
 
-def read_height_input(path: str | os.PathLike, units: str | None = None) -> np.ndarray:
+def read_height_input(path: str | os.PathLike, units: str | None = None,
+                      max_pixels: int = input_policy.DEFAULT_MAX_PIXELS) -> np.ndarray:
   """A height map [H, W] float32 in gray levels (io.read_height), warning on doubtful units.
 
   units: what a file that records none holds (--units); None: gray levels.
+  max_pixels: refuse a larger file (--max-pixels), by its header (formats.height_shape)
+    before anything is decoded.
   """
+  shape = formats.height_shape(path)
+  count = int(np.prod(shape, dtype=object))  # Python ints: a header may claim anything
+  if count > max_pixels:
+    size = (f"{shape[1]}x{shape[0]} = {count} pixels" if len(shape) == 2
+            else f"shape {shape} = {count} values")
+    raise CliError(f"{path}: height map of {size} exceeds {WORDING.max_pixels} {max_pixels} "
+                   "(raise it if the file is trusted)")
   height = formats.read_height(path, units=units)
   if units is None and Path(path).suffix.lower() != ".png" and formats.height_record(path) is None:
     top = float(np.nanmax(height)) if np.isfinite(height).any() else 0.0
@@ -128,9 +141,10 @@ def read_height_input(path: str | os.PathLike, units: str | None = None) -> np.n
   return height
 
 
-def read_finite_height(path: str | os.PathLike, units: str | None = None) -> np.ndarray:
+def read_finite_height(path: str | os.PathLike, units: str | None = None,
+                       max_pixels: int = input_policy.DEFAULT_MAX_PIXELS) -> np.ndarray:
   """A height map [H, W] float32 in gray levels with only finite values (for meshes)."""
-  height = read_height_input(path, units)
+  height = read_height_input(path, units, max_pixels)
   bad = int(np.size(height) - np.count_nonzero(np.isfinite(height)))
   if bad:
     raise CliError(f"{path}: height map has {bad} NaN or Inf values; fill them before meshing")
@@ -152,11 +166,33 @@ def frame_names(stem: str, count: int, fmt: str) -> list[str]:
   return [f"{stem}_{k:04d}.{fmt}" for k in range(count)]
 
 
-def _check_relief_base(source, lowest: float, args) -> None:
-  """The solid's floor must stay below its lowest point: base + z_scale·lowest > 0."""
+# The flags of the parameters that gdc_jax.surfaces names in its errors (ReliefError.parameter).
+RELIEF_FLAGS = {"base": "--base", "pixel_size": "--pixel-size", "z_scale": "--z-scale",
+                "amount": "--amount"}
+SHADE_FLAGS = {"z_scale": "--shade-z-scale"}
+
+
+def _flag_error(source, error, flag_of: dict[str, str]) -> CliError:
+  """A relief.ReliefError (or shading.ShadeError) as '<source>: <flag> <value> <reason>'."""
+  flag = flag_of.get(error.parameter)
+  return CliError(f"{source}: {error.named(flag) if flag else error.reason}")
+
+
+def _check_relief_base(source, lowest: float, args, highest: float | None = None,
+                       shape: tuple[int, int] = (2, 2)) -> None:
+  """Before any work: the solid's floor stays below its lowest point (base + z_scale·lowest
+  > 0), and heights in [lowest, highest] on a `shape` grid fit float32 (relief.check_solid)."""
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+
   if not args.surface_only and args.base + args.z_scale * lowest <= 0:
     raise CliError(f"{source}: --base {args.base:g} leaves no solid under the lowest point "
                    f"(z = {args.base + args.z_scale * lowest:g}); raise --base")
+  try:
+    relief.check_solid(shape, lowest, lowest if highest is None else highest,
+                       z_scale=args.z_scale, base=args.base, pixel_size=args.pixel_size,
+                       surface_only=args.surface_only)
+  except relief.ReliefError as e:
+    raise _flag_error(source, e, RELIEF_FLAGS) from e
 
 
 def write_relief(path, height, args, *, name=None) -> None:
@@ -169,6 +205,8 @@ def write_relief(path, height, args, *, name=None) -> None:
                                           pixel_size=args.pixel_size,
                                           surface_only=args.surface_only,
                                           max_error=relief.max_error(args.max_error, args.z_scale))
+  except relief.ReliefError as e:
+    raise _flag_error(name or path, e, RELIEF_FLAGS) from e
   except ValueError as e:
     raise CliError(f"{name or path}: {e}") from e
   formats.write_mesh(path, vertices, faces)
@@ -247,22 +285,45 @@ def _format_of(value: str, choices: tuple[str, ...], flag: str) -> str:
   return fmt
 
 
+def _bare_format(value: str | None, choices: tuple[str, ...]) -> str | None:
+  """The format that a --mesh / --preview value names by itself ('stl', '.stl'), or None (a file)."""
+  fmt = (value or "").lower().lstrip(".")
+  return fmt if fmt in choices else None
+
+
 def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
   """The job of one input file (`-o FILE`, a folder of frames, or -o OUTDIR/), and a folder to make.
 
-  The folder is -o OUTDIR/ when it does not exist yet (made once every check passed).
+  The folder is -o OUTDIR/ when it does not exist yet (made once every check passed). With
+  -o OUTDIR/, --mesh FORMAT and --preview png name OUTDIR/<stem>.<FORMAT> and
+  OUTDIR/<stem>_preview.png, as in a batch; a file name is taken as it is.
   """
   header = formats.image_header(source)
-  out, new_folder = Path(args.output), None
+  out, new_folder, folder = Path(args.output), None, None
   if header.frames == 1 and _is_folder_name(args.output):
     if not out.exists():
       new_folder = outputs.check_new_folder(out)
-    out = out / f"{source.stem}.{args.format or 'png'}"
+    folder, out = out, out / f"{source.stem}.{args.format or 'png'}"
   to_folder = header.frames > 1 or (header.format == "GIF"
                                     and out.suffix.lower() not in formats.HEIGHT_EXTENSIONS)
   if args.format and not to_folder and out.suffix.lower().replace("tiff", "tif") != f".{args.format}":
     raise CliError(f"{out}: --format {args.format} differs from the output's extension; drop one")
   mesh, preview = (Path(v) if v else None for v in (args.mesh, args.preview))
+  mesh_fmt, preview_fmt = _bare_format(args.mesh, MESH_FORMATS), _bare_format(args.preview, ("png",))
+  named = []  # outputs named here from a format alone: OUTDIR/<stem>.<format>, as in a batch
+  if (mesh_fmt or preview_fmt) and not to_folder:
+    if folder is None:
+      flag, value, example = (("--mesh", args.mesh, f"{out.stem}.{mesh_fmt}") if mesh_fmt else
+                              ("--preview", args.preview, f"{out.stem}_preview.png"))
+      raise CliError(f"{value}: {flag} takes a file name with -o FILE (such as "
+                     f"{out.with_name(example)}); a format alone names OUTDIR/<stem>"
+                     f"{example[len(out.stem):]} with -o OUTDIR/")
+    if mesh_fmt:
+      mesh = folder / f"{source.stem}.{mesh_fmt}"
+      named.append(mesh)
+    if preview_fmt:
+      preview = folder / f"{source.stem}_preview.png"
+      named.append(preview)
   if to_folder:
     if mesh or preview:
       raise CliError(f"{source}: --mesh and --preview take a single image, not {header.frames} "
@@ -271,7 +332,7 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
   elif new_folder is None:
     outputs.check_file_output(out, formats.HEIGHT_EXTENSIONS)
   for path, allowed in ((mesh, formats.MESH_EXTENSIONS), (preview, (".png",))):
-    if path is not None:
+    if path is not None and not (new_folder is not None and path in named):  # (no folder yet)
       outputs.check_file_output(path, allowed)
   return RestoreJob(source, out, to_folder, mesh, preview), new_folder
 
@@ -302,9 +363,10 @@ def _check_job_outputs(job: RestoreJob) -> None:
     outputs.check_file_output(path, None)  # names made of OUTDIR and a checked format
 
 
-def _model_choice(args) -> str:
-  """The model of `gdc restore`: --checkpoint DIR, else --model (auto: by the input's bits and JPEG)."""
-  return args.model if args.checkpoint is None else args.checkpoint
+def _model_choice(args) -> str | Path:
+  """The model of `gdc restore`: --checkpoint DIR (a Path: always a folder, also when it spells a
+  shipped name), else --model (auto: by the input's bits and JPEG)."""
+  return args.model if args.checkpoint is None else Path(args.checkpoint)
 
 
 def _restore(gray: input_policy.GrayInput, args, source: Path, progress: bool,
@@ -318,6 +380,8 @@ def _restore(gray: input_policy.GrayInput, args, source: Path, progress: bool,
                                         batch_size=args.batch_size, progress=progress)
   except (model_folder.CheckpointError, FileNotFoundError) as e:
     hint = " (--checkpoint DIR names another model)" if args.checkpoint is None else ""
+    if isinstance(e, FileNotFoundError) and str(args.checkpoint) in registry.SHIPPED_MODELS:
+      hint = f" (--checkpoint takes a folder; --model {args.checkpoint} picks the shipped weights)"
     raise ModelError(" ".join(str(e).split()) + hint) from e
   except ValueError as e:
     raise CliError(f"{source}: {e}") from e
@@ -344,8 +408,10 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
   gray = input_policy.stack_frames(frames)
   if job.mesh:  # restored heights stay within the residual bound of their levels
     lowest = float(first.to_gray(gray.levels.min()))
+    highest = float(first.to_gray(gray.levels.max()))
     through = pipeline.written_through(first, _model_choice(args))
-    _check_relief_base(source, lowest - (0.0 if through else first.gray_per_level * 0.5), args)
+    margin = 0.0 if through else first.gray_per_level * 0.5
+    _check_relief_base(source, lowest - margin, args, highest + margin, shape)
 
   if job.frames_folder:
     names = frame_names(source.stem, len(frames), args.format or "png")
@@ -363,8 +429,11 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
     if job.preview:
       from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
-      image = shading.before_after(first.to_gray(gray.levels[0]), restored,
-                                   mask=first.mask, **_shade_kwargs(args))
+      try:
+        image = shading.before_after(first.to_gray(gray.levels[0]), restored,
+                                     mask=first.mask, **_shade_kwargs(args))
+      except shading.ShadeError as e:
+        raise _flag_error(job.preview, e, SHADE_FLAGS) from e
       formats.write_png(temp_of["--preview"], image)
 
 
@@ -374,8 +443,6 @@ def _stderr(message: str) -> None:
 
 def cmd_restore(args) -> int:
   """gdc restore IN... -o OUT: restores 8-bit images (or each frame of an animation) to float heights."""
-  if args.bits is not None and not 1 <= args.bits <= 16:
-    raise CliError(f"--bits {args.bits}: the effective bits of an image lie in 1..16")
   if len(args.inputs) == 1 and not _is_glob(args.inputs[0]) and not Path(args.inputs[0]).is_dir():
     source = input_policy.check_input_path(args.inputs[0])
     job, new_folder = _single_job(source, args)
@@ -462,8 +529,8 @@ def cmd_mesh(args) -> int:
   """gdc mesh HEIGHT -o M.stl: a closed printable relief solid, or the surface alone."""
   out = outputs.check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
   outputs.check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
-  height = read_finite_height(args.height, args.units)
-  _check_relief_base(args.height, float(height.min()), args)
+  height = read_finite_height(args.height, args.units, args.max_pixels)
+  _check_relief_base(args.height, float(height.min()), args, float(height.max()), height.shape)
   write_relief(out, height, args)
   return 0
 
@@ -472,7 +539,7 @@ def cmd_displace(args) -> int:
   """gdc displace BASE HEIGHT -o OUT.obj: displaces a base mesh along its normals through its UVs."""
   out = outputs.check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
   outputs.check_outputs([("BASE", Path(args.base)), ("HEIGHT", Path(args.height))], [("-o", out)])
-  height = read_finite_height(args.height, args.units)
+  height = read_finite_height(args.height, args.units, args.max_pixels)
   mesh = formats.read_mesh(args.base)
   uv = getattr(mesh.visual, "uv", None)
   if uv is None or len(uv) != len(mesh.vertices):
@@ -483,11 +550,15 @@ def cmd_displace(args) -> int:
                    f"from {len(mesh.faces)} (at most {MAX_DISPLACED_FACES}); use fewer steps")
   amount = args.amount
   if amount is None:
-    amount = 0.02 * float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
+    with np.errstate(over="ignore"):  # a base mesh beyond float32 is refused by relief.displace
+      amount = 0.02 * float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
   from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
-  vertices, faces, uv = relief.displace(mesh.vertices, mesh.faces, uv, height, amount=amount,
-                                        subdivisions=args.subdivide)
+  try:
+    vertices, faces, uv = relief.displace(mesh.vertices, mesh.faces, uv, height, amount=amount,
+                                          subdivisions=args.subdivide)
+  except relief.ReliefError as e:
+    raise _flag_error(args.base, e, RELIEF_FLAGS) from e
   if out.suffix.lower() == ".obj":
     formats.write_obj_with_uv(out, vertices, faces, uv)
   else:
@@ -501,12 +572,17 @@ def cmd_shade(args) -> int:
 
   out = outputs.check_file_output(Path(args.output), (".png",))
   outputs.check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
-  height = read_height_input(args.height, args.units)
+  height = read_height_input(args.height, args.units, args.max_pixels)
   if min(height.shape) < 2:
     raise CliError(f"{args.height}: height map too small to shade (at least 2x2)")
   finite = np.isfinite(height)
+  if not finite.any():
+    raise CliError(f"{args.height}: height map holds only NaN or Inf values; nothing to shade")
   mask = None if finite.all() else finite
-  intensity = shading.shade(np.where(finite, height, 0.0), mask=mask, **_shade_kwargs(args))
+  try:
+    intensity = shading.shade(np.where(finite, height, 0.0), mask=mask, **_shade_kwargs(args))
+  except shading.ShadeError as e:
+    raise _flag_error(args.height, e, SHADE_FLAGS) from e
   formats.write_png(out, shading.to_uint8(intensity))
   return 0
 
@@ -585,17 +661,19 @@ def build_parser(commands: Sequence[Command] = ()) -> argparse.ArgumentParser:
                  help="float outputs (.exr, .tif, .npy) in fractions 0..1 of the input's full "
                       "scale, as height-map tools read PNGs (default), or in gray levels; "
                       "EXR and TIFF record it, .npy cannot")
-  p.add_argument("--checkpoint", metavar="DIR", help="model directory or training workdir "
-                 "(default: the weights shipped in gdc_jax/weights/default)")
+  p.add_argument("--checkpoint", metavar="DIR", type=Path,
+                 help="model directory or training workdir, always a path (./default is a "
+                      "folder; --model picks shipped weights by name)")
   p.add_argument("--mesh", metavar="M", help="also write a relief mesh (.stl, .ply, .obj, .off); "
                  "with several inputs a format (stl, ...) for OUTDIR/<stem>.<format>")
   p.add_argument("--preview", metavar="P.png", help="also write a lit before/after rendering; "
                  "with several inputs `png`, for OUTDIR/<stem>_preview.png")
   p.add_argument("--force", action="store_true",
                  help="restore inputs above 8-bit precision (rounded to 8 bits first)")
-  p.add_argument("--bits", type=int, default=None, metavar="N",
-                 help="effective bits of the input's levels, 1..its container depth (default: "
-                      "8 for 8-bit files, detected from the levels used for 16-bit ones)")
+  p.add_argument("--bits", type=flags.bits, default=None, metavar="N",
+                 help="effective bits of the input's levels, 1..its container depth, never "
+                      "fewer than the levels it uses (default: 8 for 8-bit files, detected from "
+                      "the levels used for 16-bit ones)")
   p.add_argument("--model", choices=registry.MODEL_CHOICES, default=registry.AUTO,
                  help="shipped weights: 'jpeg' for JPEG inputs, 'default' for 8-bit data and "
                       "'bitdepth' for other depths (auto, the default), or one of them for every "
@@ -649,7 +727,7 @@ def build_parser(commands: Sequence[Command] = ()) -> argparse.ArgumentParser:
 
 def _height_command(sub, common, func, help_text: str, output: tuple[str, str],
                     base: tuple[str, str] | None = None) -> argparse.ArgumentParser:
-  """A subcommand NAME [BASE] HEIGHT -o OUT [--units] that runs func (its docstring describes it)."""
+  """A subcommand NAME [BASE] HEIGHT -o OUT [--units --max-pixels] running func (its docstring)."""
   p = sub.add_parser(func.__name__.removeprefix("cmd_"), help=help_text,
                      description=func.__doc__, parents=[common])
   if base is not None:
@@ -657,6 +735,10 @@ def _height_command(sub, common, func, help_text: str, output: tuple[str, str],
   p.add_argument("height", metavar="HEIGHT", help="height map (.exr, .tif, .npy, .png)")
   p.add_argument("-o", "--output", metavar=output[0], required=True, help=output[1])
   _add_height_units_option(p)
+  p.add_argument("--max-pixels", type=flags.number(1, integer=True),
+                 default=input_policy.DEFAULT_MAX_PIXELS,
+                 help="refuse larger height maps, by the file's header before decoding "
+                      "(decompression bombs; default %(default)s)")
   p.set_defaults(func=func)
   return p
 

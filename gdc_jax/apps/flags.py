@@ -36,6 +36,10 @@ def number(low: float | None = None, high: float | None = None, *, low_open: boo
 positive = number(0, low_open=True)
 
 
+MAX_BITS = 16  # the deepest container of an input (16-bit PNG and TIFF)
+bits = number(1, MAX_BITS, integer=True)  # effective bits of an image's levels
+
+
 finite = number()
 
 

@@ -14,6 +14,7 @@ user error of this layer; :func:`check_input_file` and
 
 from __future__ import annotations
 import contextlib
+import hashlib
 import os
 import re
 import secrets
@@ -45,11 +46,12 @@ def check_input_file(path: str | os.PathLike) -> Path:
 
 
 def check_output_path(path: str | os.PathLike, allowed: tuple[str, ...] | None = None) -> Path:
-  """Returns `path` as a Path after checking its folder exists and its extension."""
+  """Returns `path` as a Path after checking its folder exists, its name's length and extension."""
   path = Path(path)
   parent = path.parent if str(path.parent) else Path(".")
   if not parent.is_dir():
     raise FormatError(f"{path}: output folder {parent} does not exist")
+  _check_name_length(path, parent)
   if allowed is not None and _ext(path) not in allowed:
     raise FormatError(
         f"{path}: unsupported output format {_ext(path)!r}; use one of {', '.join(allowed)}")
@@ -58,7 +60,81 @@ def check_output_path(path: str | os.PathLike, allowed: tuple[str, ...] | None =
 
 # Temporaries of atomic_outputs that are being written (temporary -> final path).
 _TEMPORARIES: dict[Path, Path] = {}
-STALE_TEMPORARY_AGE_S = 600.0  # a leftover older than this is a killed writer's, not a live one's
+# A leftover named without its writer's pid (by gdc_jax before pids were recorded), or on a
+# system where liveness cannot be asked, is a killed writer's once untouched this long.
+STALE_TEMPORARY_AGE_S = 600.0
+
+
+# ----------------------------------------------------------------------------
+# Names of temporaries: .<key>.<pid>-XXXXXXXX.tmp<suffix> beside a file, .<key>.<pid>-XXXXXXXX.tmp
+# beside a folder (.old for what is kept aside). <key> is the file's stem (the folder's name),
+# or, where the name is too long to carry the additions, a prefix of it, '~' and a hash of it;
+# <pid> says whose it is, so a leftover goes as soon as its writer is gone.
+
+_RANDOM_CHARS = 8  # tempfile's random part (and secrets.token_hex(4)'s)
+_PID_ROOM = 10  # digits kept for a pid in a shortened name (Linux pids have at most 7)
+_FALLBACK_NAME_MAX = 255
+
+
+def _name_max(folder: Path) -> int:
+  try:
+    return int(os.pathconf(folder, "PC_NAME_MAX"))
+  except (OSError, ValueError, AttributeError):
+    return _FALLBACK_NAME_MAX
+
+
+def _short_key(name: str, tail: str, folder: Path) -> str:
+  """A prefix of `name`, '~' and a hash of `name`: leaves room for the pid, the random part, `tail`."""
+  digest = hashlib.sha256(os.fsencode(name)).hexdigest()[:8]
+  room = (_name_max(folder) - len(os.fsencode(f"..{'9' * _PID_ROOM}-{'x' * _RANDOM_CHARS}{tail}"))
+          - 1 - len(digest))
+  prefix = name
+  while prefix and len(os.fsencode(prefix)) > room:
+    prefix = prefix[:-1]
+  return f"{prefix}~{digest}"
+
+
+def _writer_key(name: str, tail: str, folder: Path) -> str:
+  """The <key> of this process's temporary for `name` (the whole name when it fits)."""
+  whole = f".{name}.{os.getpid()}-{'x' * _RANDOM_CHARS}{tail}"
+  return name if len(os.fsencode(whole)) <= _name_max(folder) else _short_key(name, tail, folder)
+
+
+def _writer_prefix(name: str, tail: str, folder: Path) -> str:
+  """The start of this process's temporary name for `name`, up to its random part."""
+  return f".{_writer_key(name, tail, folder)}.{os.getpid()}-"
+
+
+def _temporary_patterns(name: str, suffix: str, folder: Path) -> list[tuple[re.Pattern, bool]]:
+  """(regex, names a pid) of the temporaries of `name` + `suffix` (tmp and old), every form."""
+  tail = rf"\.(?:tmp|old){re.escape(suffix)}"
+  keys = dict.fromkeys((name, _short_key(name, f".tmp{suffix}", folder)))
+  return ([(re.compile(rf"\.{re.escape(key)}\.(\d+)-[a-z0-9_]{{{_RANDOM_CHARS}}}{tail}"), True)
+           for key in keys]
+          + [(re.compile(rf"\.{re.escape(name)}\.[a-z0-9_]{{{_RANDOM_CHARS}}}{tail}"), False)])
+
+
+def _check_name_length(path: Path, folder: Path) -> None:
+  """Refuses a name longer than the folder's file system takes (its temporaries always fit)."""
+  length, most = len(os.fsencode(path.name)), _name_max(folder)
+  if length > most:
+    raise FormatError(f"{path}: file name too long ({length} bytes; the file system takes "
+                      f"at most {most})")
+
+
+def _writer_running(pid: int) -> bool:
+  """Whether process `pid` (a temporary's writer) is running on this machine."""
+  if pid == os.getpid():
+    return True
+  if pid <= 0:
+    return False
+  try:
+    os.kill(pid, 0)  # signal 0: asks only whether it exists
+  except (ProcessLookupError, OverflowError):
+    return False
+  except OSError:  # EPERM: another user's process, running
+    return True
+  return True
 
 
 @contextlib.contextmanager
@@ -93,8 +169,9 @@ def atomic_outputs(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
   kept (a hard link) until all renames are done, and on a failure the renames
   done so far are undone. So on any exception every temporary is removed and
   every path is exactly as it was. An OSError names the final path, not the
-  temporary. Temporaries are named .<stem>.XXXXXXXX.tmp<suffix> (see
-  remove_stale_temporaries).
+  temporary. Temporaries are named .<stem>.<pid>-XXXXXXXX.tmp<suffix>, the
+  stem shortened (with a hash of it) where the name would be too long for
+  the file system (see remove_stale_temporaries).
   """
   finals = [check_output_path(p) for p in paths]
   for final in finals:
@@ -104,8 +181,10 @@ def atomic_outputs(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
   try:
     for final in finals:
       try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{final.stem}.", suffix=f".tmp{final.suffix}",
-                                   dir=final.parent if str(final.parent) else ".")
+        folder = final.parent if str(final.parent) else Path(".")
+        tail = f".tmp{final.suffix}"
+        fd, tmp = tempfile.mkstemp(prefix=_writer_prefix(final.stem, tail, folder), suffix=tail,
+                                   dir=folder)
       except OSError as e:
         raise _naming(e, final) from e
       os.close(fd)
@@ -159,8 +238,9 @@ def _rename_all(temps: list[Path], finals: list[Path]) -> None:
 
 def _back_up(path: Path) -> tuple[Path, bool]:
   """Keeps `path` under a hidden name beside it: a hard link, else (no links here) renamed."""
+  prefix = _writer_prefix(path.stem, f".old{path.suffix}", path.parent)
   while True:
-    backup = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.old{path.suffix}")
+    backup = path.with_name(f"{prefix}{secrets.token_hex(_RANDOM_CHARS // 2)}.old{path.suffix}")
     try:
       os.link(path, backup)
       return backup, True
@@ -182,31 +262,43 @@ def remove_stale_temporaries(path: str | os.PathLike,
                              older_than_s: float = STALE_TEMPORARY_AGE_S) -> list[Path]:
   """Removes what killed writers of `path` left beside it; returns what was removed.
 
-  Only hidden entries named as this module names them for `path` go:
-  files .<stem>.XXXXXXXX.tmp<suffix> and .old<suffix> (atomic_output(s)),
-  folders .<name>.XXXXXXXX.tmp and .old (atomic_directory), and only those
-  untouched for `older_than_s` seconds, so a concurrent writer's are safe.
+  Only hidden entries named as this module names them for `path` go: files
+  .<stem>.<pid>-XXXXXXXX.tmp<suffix> and .old<suffix> (atomic_output(s)),
+  folders .<name>.<pid>-XXXXXXXX.tmp and .old (atomic_directory), the
+  shortened forms of long names included, and only those whose writer (the
+  process <pid>) is no longer running: a killed run's leftovers go on the
+  next run at once, a concurrent writer's stay. Names without a pid (older
+  versions), and every name where liveness cannot be asked (Windows), go
+  when untouched for `older_than_s` seconds.
   """
   path = Path(path).absolute()
-  return _remove_stale(path.parent, (
-      rf"\.{re.escape(path.stem)}\.[a-z0-9_]{{8}}\.(tmp|old){re.escape(path.suffix)}",
-      rf"\.{re.escape(path.name)}\.[a-z0-9_]{{8}}\.(tmp|old)"), older_than_s)
+  folder = path.parent
+  patterns = (_temporary_patterns(path.stem, path.suffix, folder)
+              + _temporary_patterns(path.name, "", folder))
+  return _remove_stale(folder, patterns, older_than_s)
 
 
-def _remove_stale(folder: Path, patterns: Sequence[str], older_than_s: float) -> list[Path]:
-  """Removes the entries of `folder` whose names fully match one of `patterns` (regexes)
-  and that are untouched for `older_than_s` seconds; returns them."""
-  compiled = [re.compile(p) for p in patterns]
+def _remove_stale(folder: Path, patterns: Sequence[tuple[re.Pattern, bool]],
+                  older_than_s: float) -> list[Path]:
+  """Removes the entries of `folder` whose names fully match one of `patterns` and whose writer
+  is gone (the pid the pattern's group names is not running; patterns without one: untouched
+  for `older_than_s` seconds); returns them."""
   removed = []
   try:
     entries = list(os.scandir(folder))
   except OSError:
     return removed
+  ask_pid = os.name == "posix"
   for entry in entries:
-    if not any(p.fullmatch(entry.name) for p in compiled):
+    match, by_pid = next(((m, named) for p, named in patterns if (m := p.fullmatch(entry.name))),
+                         (None, False))
+    if match is None:
       continue
     try:
-      if time.time() - entry.stat(follow_symlinks=False).st_mtime < older_than_s:
+      if by_pid and ask_pid:
+        if _writer_running(int(match.group(1))):
+          continue
+      elif time.time() - entry.stat(follow_symlinks=False).st_mtime < older_than_s:
         continue
       if entry.is_dir(follow_symlinks=False):
         shutil.rmtree(entry.path)
@@ -236,7 +328,9 @@ def atomic_directory(path: str | os.PathLike, *, merge: bool = False) -> Iterato
     raise FormatError(f"{path}: output folder {path.parent} does not exist")
   if path.exists() and not path.is_dir():
     raise FormatError(f"{path}: a folder is to be written here, but this is a file")
-  staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+  _check_name_length(path, path.parent)
+  staging = Path(tempfile.mkdtemp(prefix=_writer_prefix(path.name, ".tmp", path.parent),
+                                  suffix=".tmp", dir=path.parent))
   aside = staging.with_suffix(".old")  # unique per call, like the staging name
   try:
     yield staging

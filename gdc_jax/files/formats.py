@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any, Iterator, NamedTuple
 import numpy as np
 from gdc_jax.files import atomic
+from gdc_jax.core import jpeg as jpeg_lib
 from gdc_jax.core import quantize
 
 HEIGHT_EXTENSIONS = (".exr", ".tif", ".tiff", ".npy", ".png")
@@ -139,10 +140,12 @@ def write_tiff(path: str | os.PathLike, image: np.ndarray,
 
 
 def read_tiff(path: str | os.PathLike) -> np.ndarray:
+  """The first image of a TIFF file (tifffile.imread), turned by its Orientation tag (oriented)."""
   import tifffile  # pylint: disable=g-import-not-at-top
 
   try:
-    return np.asarray(tifffile.imread(path))
+    with tifffile.TiffFile(path) as tif:
+      return oriented(np.asarray(tif.asarray()), _tiff_orientation(tif.series[0]))
   except Exception as e:
     raise atomic.FormatError(f"{path}: not a readable TIFF file ({e})") from e
 
@@ -150,12 +153,15 @@ def read_tiff(path: str | os.PathLike) -> np.ndarray:
 def read_raster(path: str | os.PathLike, max_pixels: int | None = None) -> np.ndarray:
   """Reads a raster image with its native dtype: [H, W] or [H, W, C].
 
+  The picture as shown: turned by its EXIF (or TIFF) orientation, as
+  PIL.ImageOps.exif_transpose does (:func:`oriented`).
+
   Args:
     path: PNG, TIFF, BMP or JPEG file (the first frame of a GIF).
     max_pixels: refuse images with more pixels than this (decompression bombs).
 
   Raises:
-    FormatError: unreadable, truncated, zero-size or too large.
+    FormatError: unreadable, truncated, zero-size or too large; a 12-bit JPEG named as such.
   """
   from PIL import Image  # pylint: disable=g-import-not-at-top
 
@@ -169,11 +175,11 @@ def read_raster(path: str | os.PathLike, max_pixels: int | None = None) -> np.nd
     with _pillow_limit_replaced(max_pixels is not None), Image.open(path) as pil:
       _check_size(path, (pil.height, pil.width), max_pixels)
       pil.load()
-      array = _pil_to_array(pil)
+      array = oriented(_pil_to_array(pil), exif_orientation(pil))
   except atomic.FormatError:
     raise
   except Exception as e:  # PIL raises many kinds (OSError, SyntaxError, ...).
-    raise atomic.FormatError(f"{path}: not a readable image ({e})") from e
+    raise _unreadable(path, e) from e
   return array
 
 
@@ -182,7 +188,8 @@ def read_frames(path: str | os.PathLike, max_pixels: int | None = None) -> list[
 
   Animated GIF and APNG frames come composed as shown; a TIFF gives each of
   its pages (and planes of a stack), samples last: a planar RGB TIFF [3, H, W]
-  is one [H, W, 3] frame.
+  is one [H, W, 3] frame. Frames are turned by the file's EXIF orientation
+  (a TIFF series by its Orientation tag), as read_raster does.
   """
   from PIL import Image, ImageSequence  # pylint: disable=g-import-not-at-top
 
@@ -201,11 +208,12 @@ def read_frames(path: str | os.PathLike, max_pixels: int | None = None) -> list[
         if pil.format == "GIF":  # Pillow gives GIF frames after the first as RGB(A)
           array = _gray_if_channels_equal(array)
         frames.append(array)
+      orientation = exif_orientation(pil)  # the file's (EXIF is per file, not per frame)
   except atomic.FormatError:
     raise
   except Exception as e:  # PIL raises many kinds (OSError, SyntaxError, EOFError, ...).
-    raise atomic.FormatError(f"{path}: not a readable image ({e})") from e
-  return frames
+    raise _unreadable(path, e) from e
+  return [oriented(frame, orientation) for frame in frames]
 
 
 def _read_tiff_frames(path: Path) -> list[np.ndarray]:
@@ -213,12 +221,82 @@ def _read_tiff_frames(path: Path) -> list[np.ndarray]:
 
   try:
     with tifffile.TiffFile(path) as tif:
-      return [frame for series in tif.series
+      return [oriented(frame, _tiff_orientation(series)) for series in tif.series
               for frame in _tiff_frames(path, series.axes, series.asarray())]
   except atomic.FormatError:
     raise
   except Exception as e:
     raise atomic.FormatError(f"{path}: not a readable TIFF file ({e})") from e
+
+
+# EXIF Orientation (tag 0x0112, also TIFF's): value → how the stored [H, W(, C)] pixels
+# turn into the picture as shown (PIL.ImageOps.exif_transpose's transposes, in numpy).
+ORIENTATION_TAG = 0x0112
+_ORIENT = {
+    2: lambda a: a[:, ::-1],  # mirrored left-right
+    3: lambda a: a[::-1, ::-1],  # turned 180°
+    4: lambda a: a[::-1],  # mirrored top-bottom
+    5: lambda a: np.swapaxes(a, 0, 1),  # transposed
+    6: lambda a: np.swapaxes(a, 0, 1)[:, ::-1],  # turned 90° clockwise to show
+    7: lambda a: np.swapaxes(a, 0, 1)[::-1, ::-1],  # transverse
+    8: lambda a: np.swapaxes(a, 0, 1)[::-1],  # turned 90° counter-clockwise to show
+}
+
+
+def oriented(array: np.ndarray, orientation: int) -> np.ndarray:
+  """Stored pixels [H, W(, C)] as shown under EXIF `orientation` (1 or unknown: as they are)."""
+  turn = _ORIENT.get(int(orientation))
+  return array if turn is None else np.ascontiguousarray(turn(array))
+
+
+def exif_orientation(pil) -> int:
+  """The EXIF orientation (1..8) of an open Pillow image; 1 when it records none."""
+  try:
+    return int(pil.getexif().get(ORIENTATION_TAG, 1))
+  except (TypeError, ValueError, SyntaxError, OSError):  # a damaged EXIF block: as stored
+    return 1
+
+
+def _tiff_orientation(series) -> int:
+  tag = series.keyframe.tags.get(ORIENTATION_TAG)
+  try:
+    return 1 if tag is None else int(tag.value)
+  except (TypeError, ValueError):
+    return 1
+
+
+def file_orientation(path: str | os.PathLike) -> int:
+  """The EXIF orientation (1..8) of a picture file that Pillow opens (1: none; header only)."""
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+
+  try:
+    with _pillow_limit_replaced(), Image.open(path) as pil:
+      return exif_orientation(pil)
+  except Exception:  # pylint: disable=broad-except  (unreadable: the reader says why)
+    return 1
+
+
+def jpeg_frame_header(path: str | os.PathLike) -> tuple[int, int] | None:
+  """(sample precision, components) of a JPEG file's frame header, or None (core.jpeg.frame_header)."""
+  with open(path, "rb") as f:
+    return jpeg_lib.frame_header(f.read(1 << 20))
+
+
+def jpeg_precision_problem(header: tuple[int, int] | None) -> str | None:
+  """Why a JPEG of this frame header cannot be decoded here (Pillow decodes 8-bit only), or None."""
+  if header is None or header[0] == 8:
+    return None
+  return (f"{header[0]}-bit JPEG is not supported (only 8-bit JPEG); save it as a 16-bit PNG "
+          "or TIFF")
+
+
+def _unreadable(path: Path, error: Exception) -> atomic.FormatError:
+  """The error of a picture the decoder refused: the JPEG's own reason when its header gives one."""
+  try:
+    reason = jpeg_precision_problem(jpeg_frame_header(path))
+  except OSError:
+    reason = None
+  return atomic.FormatError(f"{path}: {reason or f'not a readable image ({error})'}")
 
 
 def _tiff_frames(path: Path, axes: str, array: np.ndarray) -> list[np.ndarray]:
@@ -355,7 +433,8 @@ def read_height(path: str | os.PathLike, *, units: str | None = None) -> np.ndar
 
   A 16-bit PNG is returned in gray levels (value / 257); an 8-bit PNG as is.
   EXR and TIFF files that record fraction units are multiplied by their
-  recorded full scale. NaN values (no data) are preserved.
+  recorded full scale. NaN values (no data) are preserved; complex (or other
+  non-real) values and finite ones beyond float32 are a FormatError naming the file.
 
   Args:
     units: what a file without a record holds (.npy, other tools' EXR or
@@ -394,9 +473,28 @@ def read_height(path: str | os.PathLike, *, units: str | None = None) -> np.ndar
     raise atomic.FormatError(f"{path}: expected a single-channel height map, got shape {array.shape}")
   if array.size == 0:
     raise atomic.FormatError(f"{path}: zero-size height map")
+  if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)
+          or array.dtype == bool):
+    raise atomic.FormatError(f"{path}: holds {array.dtype} values, not real heights"
+                             + ("; keep the real part (np.real) if that is the height"
+                                if np.iscomplexobj(array) else ""))
   if ext != ".png" and record.units == "fraction":
-    return (array.astype(np.float64) * record.full_scale).astype(np.float32)
+    return _float32_heights(path, array.astype(np.float64) * record.full_scale)
+  if array.dtype.kind == "f" and array.dtype.itemsize > 4:  # whole numbers all fit float32
+    return _float32_heights(path, array)
   return array.astype(np.float32)
+
+
+def _float32_heights(path: Path, heights: np.ndarray) -> np.ndarray:
+  """Float heights as float32; refuses finite values beyond float32 (they would turn to inf)."""
+  with np.errstate(invalid="ignore"):  # NaN (no data) compares False
+    beyond = np.abs(heights) > np.finfo(np.float32).max
+  beyond &= np.isfinite(heights)
+  if beyond.any():
+    raise atomic.FormatError(f"{path}: {int(beyond.sum())} heights (up to "
+                             f"{float(np.max(np.abs(heights[beyond]))):g} levels) lie beyond "
+                             "float32's range")
+  return heights.astype(np.float32)
 
 
 def write_height(path: str | os.PathLike, height_gray: np.ndarray, *,
@@ -491,11 +589,27 @@ def read_json(path: str | os.PathLike) -> Any:
     raise atomic.FormatError(f"{path}: invalid JSON ({e})") from e
 
 
+def _check_float32_coordinates(path: Path, name: str, values: np.ndarray) -> None:
+  """Refuses mesh coordinates (vertices, UVs) that are NaN or Inf in float32, naming the file."""
+  values = np.asarray(values, np.float64)
+  with np.errstate(invalid="ignore"):  # NaN compares False
+    bad = ~(np.abs(values) <= np.finfo(np.float32).max)
+  if bad.any():
+    raise atomic.FormatError(f"{path}: {int(bad.sum())} {name} coordinates are NaN, Inf or "
+                             "beyond float32, in which meshes are written; nothing written")
+
+
 def write_mesh(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray, **trimesh_kwargs) -> None:
-  """Writes a triangle mesh (.stl, .ply, .obj, .off) through trimesh."""
+  """Writes a triangle mesh (.stl, .ply, .obj, .off) through trimesh.
+
+  Raises:
+    FormatError: a vertex coordinate that float32 (STL's, and the readers' of PLY and OBJ)
+      cannot hold: NaN, Inf or beyond its range.
+  """
   import trimesh  # pylint: disable=g-import-not-at-top
 
   path = atomic.check_output_path(path, MESH_EXTENSIONS)
+  _check_float32_coordinates(path, "vertex", vertices)
   mesh = trimesh.Trimesh(vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces),
                          process=False, **trimesh_kwargs)
   with atomic.atomic_output(path) as tmp:
@@ -584,10 +698,11 @@ def image_header(path: str | os.PathLike) -> ImageHeader:
 
   Lets callers refuse decompression bombs before reading; TIFFs are
   inspected with tifffile (frames = pages, and planes of stacks), others
-  with Pillow (frames of GIF and APNG animations).
+  with Pillow (frames of GIF and APNG animations). Sizes are as stored,
+  before any EXIF orientation turns them (read_raster).
 
   Raises:
-    FormatError: missing or unreadable file.
+    FormatError: missing or unreadable file (a 12-bit JPEG is named as such).
   """
   path = atomic.check_input_file(path)
   try:
@@ -613,7 +728,58 @@ def image_header(path: str | os.PathLike) -> ImageHeader:
   except atomic.FormatError:
     raise
   except Exception as e:  # PIL / tifffile raise many kinds.
-    raise atomic.FormatError(f"{path}: not a readable image ({e})") from e
+    raise _unreadable(path, e) from e
+
+
+def height_shape(path: str | os.PathLike) -> tuple[int, ...]:
+  """The shape of the array read_height decodes from a height file, from its header alone.
+
+  [H, W] for one channel, else [H, W, C] (EXR), or the file's own shape (a
+  .npy, the first series of a TIFF: [N, H, W] for a stack), so callers can
+  refuse a size before decoding (a ZIP-compressed EXR of zeros is tiny on
+  disk). A PNG gives [H, W] (image_header; read_height takes its first frame).
+
+  Raises:
+    FormatError: a missing, unreadable or unsupported file.
+  """
+  path = atomic.check_input_file(path)
+  ext = atomic._ext(path)
+  if ext not in HEIGHT_EXTENSIONS:
+    raise atomic.FormatError(
+        f"{path}: unsupported height format {ext!r}; use one of {', '.join(HEIGHT_EXTENSIONS)}")
+  if ext == ".png":
+    header = image_header(path)
+    return (header.height, header.width)
+  try:
+    if ext == ".exr":
+      import OpenEXR  # pylint: disable=g-import-not-at-top
+
+      with OpenEXR.File(str(path), header_only=True) as f:
+        fields = dict(f.header())  # the File clears its header when closed
+      (x0, y0), (x1, y1) = (np.asarray(corner, np.int64) for corner in fields["dataWindow"])
+      rows, cols = max(int(y1 - y0 + 1), 0), max(int(x1 - x0 + 1), 0)
+      channels = len(fields["channels"])
+      return (rows, cols) if channels == 1 else (rows, cols, channels)
+    if ext == ".npy":
+      with open(path, "rb") as f:
+        version = np.lib.format.read_magic(f)
+        if version not in ((1, 0), (2, 0), (3, 0)):
+          raise ValueError(f"unknown .npy format version {version}")
+        read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                       else np.lib.format.read_array_header_2_0)  # 3.0: 2.0's, UTF-8 names
+        shape, _, _ = read_header(f)
+      return tuple(int(n) for n in shape)
+    import tifffile  # pylint: disable=g-import-not-at-top
+
+    with tifffile.TiffFile(path) as tif:
+      if not tif.series:
+        raise atomic.FormatError(f"{path}: TIFF file has no image")
+      return tuple(int(n) for n in tif.series[0].shape)  # what tifffile.imread decodes
+  except atomic.FormatError:
+    raise
+  except Exception as e:  # OpenEXR, numpy and tifffile raise many kinds
+    kind = ".npy" if ext == ".npy" else ext[1:].upper()
+    raise atomic.FormatError(f"{path}: not a readable {kind} file ({e})") from e
 
 
 def write_obj_with_uv(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
@@ -621,10 +787,13 @@ def write_obj_with_uv(path: str | os.PathLike, vertices: np.ndarray, faces: np.n
   """Writes a triangle mesh with per-vertex texture coordinates as Wavefront OBJ (v, vt, f).
 
   No material file is written (and none is referenced), so the .obj stands alone.
+  Coordinates are checked as write_mesh checks them (UVs too).
   """
   import trimesh  # pylint: disable=g-import-not-at-top
 
   path = atomic.check_output_path(path, (".obj",))
+  _check_float32_coordinates(path, "vertex", vertices)
+  _check_float32_coordinates(path, "UV", uv)
   mesh = trimesh.Trimesh(vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces),
                          visual=trimesh.visual.TextureVisuals(uv=np.asarray(uv, np.float64)),
                          process=False)

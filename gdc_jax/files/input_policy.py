@@ -153,20 +153,42 @@ def detect_bits(levels: np.ndarray) -> int:
   return detect_depth(levels).bits
 
 
-def depth_for_bits(values: np.ndarray, bits: int, container: int) -> BitDepth:
+def depth_for_bits(values: np.ndarray, bits: int, container: int, name: str = "values",
+                   wording: Wording = LIBRARY_WORDING) -> BitDepth:
   """The BitDepth of data that the caller says holds `bits` bits, in `container` bits.
 
-  Shifted (v = level · 2^(C − b)) when every value is a multiple of
-  2^(C − b), the detected depth when it has these bits, else full-range
-  scaling (values between levels are rounded to the nearest).
+  The detected depth when it has these bits; else shifted (v = level ·
+  2^(C − b)) when every value is a multiple of 2^(C − b); else levels in the
+  low bits (step 1) when every value lies in 0..2^b − 1; else full-range
+  scaling (v ≈ level · (2^C − 1)/(2^b − 1)). Whichever it is, distinct values
+  stay distinct levels: `bits` never re-quantizes the data.
+
+  Raises:
+    InputError: the data uses more than 2^b distinct levels (the message says
+      how many), or no layout keeps its values apart at b bits.
   """
+  values = np.asarray(values).astype(np.int64)
+  unique = np.unique(values)
   detected = detect_depth(values, container)
+  given = wording.bits.format(bits=bits)
+  if unique.size > 2**bits:
+    raise InputError(f"{name}: {given} holds {2**bits} levels, but the image uses {unique.size} "
+                     f"distinct levels (detected: {detected.bits}-bit data); restoring it at "
+                     f"{bits} bits would merge them; give the bits the data has")
   if detected.bits == bits:
     return detected
   shift = 2**(container - bits)
-  if np.all(np.asarray(values).astype(np.int64) % shift == 0):
+  if np.all(unique % shift == 0):
     return BitDepth(bits, container, float(shift), 0.0)
-  return BitDepth(bits, container, (2**container - 1) / (2**bits - 1), 0.0)
+  if unique[-1] <= 2**bits - 1:  # b-bit levels stored as they are (8-bit data in a 16-bit file)
+    return BitDepth(bits, container, 1.0, 0.0)
+  scaled = BitDepth(bits, container, (2**container - 1) / (2**bits - 1), 0.0)
+  if np.unique(_to_levels(unique, scaled)).size != unique.size:
+    raise InputError(f"{name}: the image's {unique.size} distinct values are not {bits}-bit "
+                     f"levels (neither multiples of {shift}, nor within 0..{2**bits - 1}, nor "
+                     f"{bits}-bit levels stretched to 0..{2**container - 1}): {given} would merge "
+                     f"some (detected: {detected.bits}-bit data)")
+  return scaled
 
 
 def _to_levels(values: np.ndarray, depth: BitDepth) -> np.ndarray:
@@ -217,13 +239,16 @@ def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
     image: the decoded array (see read_input_frames).
     force: round data above 8-bit precision to 8 bits and restore it.
     bits: the effective bits the caller says the data has, 1..the
-      container's depth (8 for uint8, 16 otherwise); None: detected.
+      container's depth (8 for uint8, 16 otherwise); None: detected. Never
+      fewer than the data uses (depth_for_bits): it names a layout, it does
+      not re-quantize.
     warn: called with each warning (default: warnings.warn).
     wording: how the messages name the caller's choices (Wording).
 
   Raises:
     InputError: a color image, no valid pixel, an unsupported layout or
-      dtype, or bits outside 1..the container's depth.
+      dtype, bits outside 1..the container's depth, or bits that cannot hold
+      the levels the image uses.
   """
   image = np.asarray(image)
   if image.ndim == 3 and image.shape[-1] == 1:
@@ -261,12 +286,13 @@ def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
     check_bits(bits, 8, name, wording)
     if bits is None or bits == 8:
       return GrayInput(image, mask, False)
-    return _gray_input(image, depth_for_bits(image, bits, 8), mask)
+    return _gray_input(image, depth_for_bits(image, bits, 8, name, wording), mask)
   if image.dtype == np.uint16 or (np.issubdtype(image.dtype, np.integer)
                                   and image.min() >= 0 and image.max() <= 65535):
     check_bits(bits, 16, name, wording)
     values = image.astype(np.int64)
-    depth = detect_depth(values, 16) if bits is None else depth_for_bits(values, bits, 16)
+    depth = (detect_depth(values, 16) if bits is None
+             else depth_for_bits(values, bits, 16, name, wording))
     if depth.bits < 16:
       if depth == BitDepth(8, 16, formats.LEVELS_PER_16BIT, 0.0):
         warn(f"{name}: 16-bit image holds 8-bit data (all values multiples of 257), restoring it")
@@ -288,6 +314,10 @@ def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
         return GrayInput(heights.astype(np.uint8), mask, False)
       return GrayInput(heights.astype(np.uint16 if bits > 8 else np.uint8), mask, False, bits,
                        False, quantize.MAX_LEVEL_8BIT / top, 0.0)
+    if whole and bits is not None:  # the caller's bits cannot hold these levels
+      raise InputError(f"{name}: {wording.bits.format(bits=bits)}: the image's whole numbers "
+                       f"{heights.min():g}..{heights.max():g} are outside the {bits}-bit range "
+                       f"0..{top}")
     kind = "floating-point"
   else:
     raise InputError(f"{name}: unsupported sample type {image.dtype}")
@@ -313,6 +343,32 @@ def _depth_evidence(depth: BitDepth) -> str:
   return f"at most {2**depth.bits} levels spread over the {depth.container}-bit range"
 
 
+# EXIF orientations (formats.oriented) whose turn transposes the stored pixels, and the
+# stored axes (0 rows, 1 columns) it reverses.
+_TRANSPOSING = (5, 6, 7, 8)
+_REVERSED_AXES = {2: (1,), 3: (0, 1), 4: (0,), 5: (), 6: (0,), 7: (0, 1), 8: (1,)}
+
+
+def _oriented_table(name: str, table: np.ndarray, orientation: int, shown_shape: tuple[int, ...],
+                    warn: Callable[[str], None]) -> np.ndarray | None:
+  """The JPEG luma table for the picture as shown (turned by its EXIF orientation), or None.
+
+  The DCT cells are the stored 8×8 blocks': a transposing turn transposes
+  the table (F(Bᵀ) = F(B)ᵀ), a mirror flips signs of odd coefficients (the
+  cells are symmetric, so it keeps the table). The blocks stay the shown
+  picture's blocks from its top-left corner only when every reversed stored
+  side is a multiple of 8; otherwise the projection is dropped (warned).
+  """
+  if orientation not in _REVERSED_AXES:
+    return table
+  stored = shown_shape[::-1] if orientation in _TRANSPOSING else shown_shape
+  if any(stored[axis] % jpeg_lib.BLOCK for axis in _REVERSED_AXES[orientation]):
+    warn(f"{name}: EXIF orientation {orientation} turns the JPEG's 8x8 blocks off the picture's "
+         "grid (a side is not a multiple of 8); restoring it without the DCT-cell projection")
+    return None
+  return table.T.copy() if orientation in _TRANSPOSING else table
+
+
 def check_jpeg_input(path: str | os.PathLike, bits: int | None = None,
                      wording: Wording = LIBRARY_WORDING) -> None:
   """Refuses what the JPEG path cannot restore, from the file's frame header (gdc_jax.core.jpeg).
@@ -321,15 +377,13 @@ def check_jpeg_input(path: str | os.PathLike, bits: int | None = None,
   `bits` other than 8 are InputErrors naming the file; non-JPEG files pass.
   """
   path = check_input_path(path)
-  with open(path, "rb") as f:
-    header = jpeg_lib.frame_header(f.read(1 << 20))
+  header = formats.jpeg_frame_header(path)
   if header is None:
     return
-  precision, components = header
-  if precision != 8:
-    raise InputError(f"{path}: {precision}-bit JPEG is not supported (only 8-bit JPEG); save "
-                     "it as a 16-bit PNG or TIFF")
-  if components == 4:
+  problem = formats.jpeg_precision_problem(header)
+  if problem is not None:
+    raise InputError(f"{path}: {problem}")
+  if header[1] == 4:
     raise InputError(f"{path}: CMYK JPEG is not a height map; save it as grayscale")
   if bits is not None and bits != 8:
     raise InputError(f"{path}: {wording.bits.format(bits=bits)} does not apply to a JPEG, which "
@@ -392,7 +446,10 @@ def read_gray_input(path: str | os.PathLike, *, force: bool = False,
   `gdc restore`) is taken back to gray levels first. Each distinct warning is given once. JPEG
   content (by the decoded format, not the name) is marked ``jpeg`` (the JPEG
   model restores it); a 12-bit or CMYK JPEG, or `bits` other than 8 for a
-  JPEG, is refused.
+  JPEG, is refused. Pictures are read as shown, turned by their EXIF
+  orientation (formats.read_frames); a JPEG's table is turned with them
+  (its projection dropped, with a warning, when the turn moves its blocks
+  off the grid).
 
   Args:
     bits: the effective bits of the data the caller gives; None: detected (interpret_image).
@@ -420,6 +477,9 @@ def read_gray_input(path: str | os.PathLike, *, force: bool = False,
                  for f in frames]
   if is_jpeg:
     table = jpeg_lib.read_luma_table(path) if len(gray_inputs) == 1 else None
+    if table is not None:
+      table = _oriented_table(str(path), table, formats.file_orientation(path),
+                              gray_inputs[0].levels.shape, warn_once)
     gray_inputs = [g._replace(jpeg=True, jpeg_table=table) for g in gray_inputs]
   shapes = {g.levels.shape for g in gray_inputs}
   if len(shapes) != 1:
@@ -445,6 +505,12 @@ def levels_input(gray, *, bits: int | None = None, mask=None, jpeg: bool = False
   whole levels, 8-bit up to 255, else the bits of the largest value. `bits`
   overrides the detection (levels with a step of 1 in 0..2^b − 1).
 
+  Refused with a hint, as what they most often are: a trailing axis of 1, 3
+  or 4 ([H, W, C]: a picture with channels, not N images of W×C pixels; to
+  restore images that narrow, pass each [H, W] image alone); floats that are
+  not whole levels (fractions in 0..1: levels / 255; others: heights already
+  float, nothing to restore); NaN or infinite values.
+
   Returns:
     (GrayInput, depth): depth is the BitDepth of a uint16 array with a
     detected step (restored heights go back to container values as
@@ -454,10 +520,8 @@ def levels_input(gray, *, bits: int | None = None, mask=None, jpeg: bool = False
     InputError: a shape, dtype, bit depth or value that is not levels, named.
   """
   gray = np.asarray(gray)
-  if gray.ndim == 3 and gray.shape[-1] == 1 and gray.shape[0] > 1:
-    raise InputError(f"gray has shape {gray.shape}, which reads as {gray.shape[0]} images of "
-                     f"{gray.shape[1]}x{gray.shape[2]} pixels; for one [H, W, 1] image pass "
-                     "gray[..., 0]")
+  if gray.ndim == 3 and gray.shape[-1] in (1, 3, 4) and gray.shape[0] > 1:
+    _refuse_channels(gray.shape)
   if gray.ndim not in (2, 3):
     raise InputError(f"gray must be [H, W] or [N, H, W], got shape {gray.shape}")
   if gray.dtype == np.bool_ or not (np.issubdtype(gray.dtype, np.integer)
@@ -465,6 +529,8 @@ def levels_input(gray, *, bits: int | None = None, mask=None, jpeg: bool = False
     raise InputError(f"gray must hold numbers (gray levels), got dtype {gray.dtype}")
   if bits is not None and not 1 <= int(bits) <= 16:
     raise InputError(f"bits must be in 1..16, got {bits}")
+  if np.issubdtype(gray.dtype, np.floating):
+    _check_float_levels(gray, bits)
   if jpeg and bits not in (None, 8):
     raise InputError(f"a JPEG is 8-bit; bits={bits} does not apply to it")
   if jpeg_table is not None and not jpeg:
@@ -487,6 +553,42 @@ def levels_input(gray, *, bits: int | None = None, mask=None, jpeg: bool = False
                      f"outside the {bits}-bit range 0..{top_level}")
   table = None if jpeg_table is None else np.asarray(jpeg_table)
   return GrayInput(gray, mask, False, int(bits), bool(jpeg), jpeg_table=table), depth
+
+
+def _refuse_channels(shape: tuple[int, ...]) -> None:
+  """The error for gray [H, W, C] with C in (1, 3, 4): a picture's channels, not N images."""
+  reads_as = (f"gray has shape {shape}, which reads as {shape[0]} images of "
+              f"{shape[1]}x{shape[2]} pixels")
+  if shape[-1] == 1:
+    raise InputError(f"{reads_as}; for one [H, W, 1] image pass gray[..., 0]")
+  kind, alpha = ("RGB", "") if shape[-1] == 3 else ("RGBA", ", and mask=gray[..., 3] > 0 for its alpha")
+  raise InputError(f"{reads_as}; for one {kind} picture convert it to gray first "
+                   f"(Image.open(path).convert('L'), or gray[..., 0] when its channels are "
+                   f"equal{alpha}); for images {shape[2]} pixels wide restore each [H, W] alone")
+
+
+def _check_float_levels(gray: np.ndarray, bits: int | None) -> None:
+  """Refuses float gray that is not levels: NaN or Inf (counted), or values that are not whole."""
+  finite = np.isfinite(gray)
+  if not finite.all():
+    nans = int(np.isnan(gray).sum())
+    counts = [f"{what} at {n}" for what, n in (("NaN", nans),
+                                               ("infinite", gray.size - int(finite.sum()) - nans)) if n]
+    raise InputError(f"gray is {' and '.join(counts)} of its {gray.size} pixels: levels must be "
+                     "finite (set those pixels to any level and pass mask=np.isfinite(gray) to "
+                     "leave them as they are)")
+  fractional = gray != np.round(gray)
+  if not fractional.any():
+    return
+  count, example = int(fractional.sum()), float(gray[fractional].flat[0])
+  if gray.min() >= 0 and gray.max() <= 1:
+    top = quantize.max_level(8) if bits is None else 2**int(bits) - 1
+    raise InputError(f"gray holds fractions in 0..1 ({count} of {gray.size} pixels not whole, "
+                     f"e.g. {example:g}), not gray levels; if they are levels / {top}, multiply "
+                     f"by {top}: restore(np.round(gray * {top}))")
+  raise InputError(f"gray holds {count} of {gray.size} pixels that are not whole levels (e.g. "
+                   f"{example:g}): already float heights, nothing to restore; restore takes "
+                   "quantized levels (whole numbers)")
 
 
 def stack_frames(frames: Sequence[GrayInput]) -> GrayInput:

@@ -37,7 +37,10 @@ def save_model(path: str | os.PathLike, params, model_config: models.ModelConfig
                metadata: dict[str, Any] | None = None) -> Path:
   """Writes params and architecture to `path` (replaced atomically if present).
 
-  Only the calling process writes (in a multi-host run, call it from one
+  The architecture is recorded twice: in model.json, and in the params'
+  own orbax metadata (SAVED_ARCHITECTURE_KEY), so that read_model refuses a
+  model.json edited afterwards to a network whose shapes happen to fit
+  (gdcnet → dilated). Only the calling process writes (in a multi-host run, call it from one
   process; the others do not take part).
   """
   path = Path(path).absolute()
@@ -47,7 +50,8 @@ def save_model(path: str | os.PathLike, params, model_config: models.ModelConfig
     try:
       checkpointer = ocp.StandardCheckpointer(multiprocessing_options=_this_process_only())
       try:
-        checkpointer.save(staging / model_folder.PARAMS_DIR, jax.device_get(params))
+        checkpointer.save(staging / model_folder.PARAMS_DIR, jax.device_get(params),
+                          custom_metadata={SAVED_ARCHITECTURE_KEY: model_config.to_dict()})
       finally:  # close() waits for orbax's writer threads, also when interrupted, so they
         checkpointer.close()  # are done before atomic_directory removes a failed staging folder
       formats.write_json(staging / model_folder.MODEL_JSON, {"model": model_config.to_dict(),
@@ -86,6 +90,22 @@ _FIELD_KINDS = {
     "tuple[int, ...]": ("a list of whole numbers", lambda v: isinstance(v, (list, tuple)) and all(
         isinstance(x, int) and not isinstance(x, bool) for x in v)),
 }
+# Ranges of the numeric fields, so that inference stays finite and meaningful in float32
+# (gray levels). The residual bound c is 0.5 for rounding and jpeg.JPEG_RESIDUAL_BOUND = 8
+# for decoded JPEG; 128, half the 8-bit range, is beyond any model of either. The input map
+# (h − input_offset)·input_scale (127.5 and 1/32 in every shipped model) must not take
+# levels near float32's limit.
+MAX_RESIDUAL_BOUND = 128.0
+MAX_INPUT_SCALE = 1e3
+MAX_INPUT_OFFSET = 1e6
+_FIELD_RANGES = {
+    "residual_bound": (f"in (0, {MAX_RESIDUAL_BOUND:g}] gray levels",
+                       lambda v: 0.0 < v <= MAX_RESIDUAL_BOUND),
+    "input_scale": (f"nonzero and at most {MAX_INPUT_SCALE:g} in size",
+                    lambda v: 0.0 < abs(v) <= MAX_INPUT_SCALE),
+    "input_offset": (f"at most {MAX_INPUT_OFFSET:g} gray levels in size",
+                     lambda v: abs(v) <= MAX_INPUT_OFFSET),
+}
 
 
 def load_model_config(path: str | os.PathLike) -> tuple[models.ModelConfig, dict]:
@@ -93,7 +113,8 @@ def load_model_config(path: str | os.PathLike) -> tuple[models.ModelConfig, dict
 
   Raises:
     model_folder.CheckpointError: naming model.json and the field (missing record, unknown
-      or wrongly typed field, NaN or Inf, a value ModelConfig refuses).
+      or wrongly typed field, NaN or Inf, a value out of _FIELD_RANGES or one ModelConfig
+      refuses).
   """
   model_dir = model_folder.resolve_model_dir(path)
   json_path = model_dir / model_folder.MODEL_JSON
@@ -114,6 +135,10 @@ def load_model_config(path: str | os.PathLike) -> tuple[models.ModelConfig, dict
     kind = _FIELD_KINDS.get(fields[name])
     if kind is not None and not kind[1](value):
       raise model_folder.CheckpointError(f"{json_path}: field model.{name} must be {kind[0]}, got {value!r}")
+    bounds = _FIELD_RANGES.get(name)
+    if bounds is not None and not bounds[1](value):
+      raise model_folder.CheckpointError(f"{json_path}: field model.{name} must be {bounds[0]}, "
+                                         f"got {value!r}")
   try:
     return models.ModelConfig(**record["model"]), dict(metadata)
   except (TypeError, ValueError) as e:
@@ -123,9 +148,12 @@ def load_model_config(path: str | os.PathLike) -> tuple[models.ModelConfig, dict
 def read_model(path: str | os.PathLike, expect: models.ModelConfig | None = None):
   """Returns (params, ModelConfig, metadata) of a saved model.
 
-  The stored array shapes (orbax metadata) are compared with those of a
-  freshly initialized model of the recorded architecture first, so params
-  of another width/depth (or a tampered record) fail as a mismatch; params
+  The architecture in model.json is compared with the one the params were
+  saved with (their orbax metadata; checkpoints written before it was
+  recorded, as the first shipped ones, skip this), then the stored array
+  shapes with those of a freshly initialized model of the recorded
+  architecture, so params of another architecture, width or depth (or a
+  tampered record) fail as a mismatch; params
   that fit but cannot be read (a file missing or truncated) or hold NaN/Inf
   fail as corrupt. Both are CheckpointErrors naming the folder.
 
@@ -152,6 +180,7 @@ def read_model(path: str | os.PathLike, expect: models.ModelConfig | None = None
         getattr(stored, "item_metadata", None), "tree", None)
     if not isinstance(tree, dict):
       raise _corrupt(params_dir, "no readable array metadata")
+    _check_saved_architecture(model_dir, config, getattr(stored, "custom_metadata", None))
     got = jax.tree_util.tree_map(lambda m: tuple(getattr(m, "shape", ())), tree)
     if got != want:
       raise model_folder.CheckpointError(_mismatch(model_dir, config, got, want))
@@ -164,6 +193,35 @@ def read_model(path: str | os.PathLike, expect: models.ModelConfig | None = None
   if not all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(params)):
     raise model_folder.CheckpointError(f"{params_dir}: params hold NaN or Inf values (a corrupt checkpoint?)")
   return params, config, metadata
+
+
+# The key of the architecture (ModelConfig.to_dict()) in the params' orbax custom metadata.
+SAVED_ARCHITECTURE_KEY = "gdc_jax_model"
+
+
+def _check_saved_architecture(model_dir: Path, config: models.ModelConfig, custom) -> None:
+  """Refuses a model.json whose architecture differs from the one params/ was saved with."""
+  saved = (custom or {}).get(SAVED_ARCHITECTURE_KEY) if isinstance(custom, dict) else None
+  if saved is None:  # written before the architecture was recorded with the params
+    return
+  params_dir = model_dir / model_folder.PARAMS_DIR
+  try:
+    saved_config = models.ModelConfig(**saved)
+  except (TypeError, ValueError) as e:
+    raise _corrupt(params_dir, f"unreadable architecture record ({e})") from e
+  if saved_config == config:
+    return
+  saved_fields, fields = saved_config.to_dict(), config.to_dict()
+  diffs = [f"model.{name} {_json_value(fields[name])} (saved: {_json_value(saved_fields[name])})"
+           for name in fields if fields[name] != saved_fields[name]]
+  raise model_folder.CheckpointError(
+      f"{model_dir / model_folder.MODEL_JSON}: fields do not match the architecture "
+      f"{model_folder.PARAMS_DIR}/ was saved with: {'; '.join(diffs)} (model.json edited after "
+      "saving? put the saved values back)")
+
+
+def _json_value(value) -> str:
+  return repr(list(value) if isinstance(value, tuple) else value)
 
 
 def _corrupt(params_dir: Path, error: Exception | str) -> model_folder.CheckpointError:

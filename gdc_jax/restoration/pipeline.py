@@ -32,6 +32,16 @@ cell around each DCT coefficient of each 8×8 block (gdc_jax.core.jpeg). With
 the file's quantization table (``GrayInput.jpeg_table``), ĥ is projected
 onto it after the network: the JPEG model's Φ is bounded by its c = 8
 levels, the projection then keeps only what re-encodes to the same file.
+
+Checked output. Before ĥ is returned (and so before any front end writes
+it), :func:`check_restored` refuses heights that are not finite or that
+leave the model's bound: |ĥ − h_g| ≤ c for a bounded model (the clip keeps
+it to c − 1e-3, the refinement stays in that cell), ≤ 8·c after the JPEG
+projection (nonexpansive per 8×8 block, with h_g in the set it projects
+onto: the L2 distance of a block, hence each of its pixels, stays within
+√64·c). A failure is a RestoreError naming the model: params that overflow
+float32 (finite, so they pass the load check) give NaN here. λ is bounded by
+MAX_REFINE_WEIGHT, where the refinement still computes in float32.
 """
 
 from __future__ import annotations
@@ -41,14 +51,24 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gdc_jax import errors
 from gdc_jax.core import jpeg
 from gdc_jax.core import models
 from gdc_jax.files import input_policy
 from gdc_jax.restoration import inference
+from gdc_jax.restoration import model_folder
 from gdc_jax.restoration import refine as refine_lib
 from gdc_jax.restoration import registry
 
 PASSTHROUGH_REASON = "above 8-bit precision"
+# Largest refinement weight λ (per squared gray level). The solver runs in float32 with the
+# step 1/(L + λ) and the pull λ·(h − ĥ₀); λ = 1e39 is inf there (NaN out). At 1e6 the result
+# is ĥ₀ clipped into the cell to 1e-3 (tests/test_refine.py), so larger λ add nothing.
+MAX_REFINE_WEIGHT = 1e6
+
+
+class RestoreError(errors.UserError, ValueError):
+  """A restore that cannot give finite heights within the model's bound; names the model or option."""
 
 
 class Record(NamedTuple):
@@ -96,7 +116,7 @@ def restore(gray: input_policy.GrayInput, *,
     model: "auto" (registry.auto_model of the input's bits and JPEG-ness), a
       shipped name, a model directory / training workdir, or a loaded Model.
     refine: "auto" (the model's refine.json weight for the input's bits),
-      "off", or a weight λ >= 0.
+      "off", or a weight 0 <= λ <= MAX_REFINE_WEIGHT.
     ensemble: average Φ over the 8 flips and rotations (about 8× the time).
     tile, batch_size: the network's tiling (inference defaults when None).
     progress: a progress bar over the windows of large images.
@@ -107,6 +127,8 @@ def restore(gray: input_policy.GrayInput, *,
 
   Raises:
     ValueError: a shape, value or option the model cannot take, named.
+    RestoreError (a ValueError): heights that are not finite or leave the
+      model's bound, naming the model; a refine weight above MAX_REFINE_WEIGHT.
     CheckpointError / FileNotFoundError: a model that cannot be loaded.
   """
   levels = np.asarray(gray.levels)
@@ -118,6 +140,12 @@ def restore(gray: input_policy.GrayInput, *,
   loaded = registry.load_model(name)
   config = inference.as_model_config(loaded.config)
   weight = registry.resolve_refine(refine, loaded.path, gray.bits)
+  if weight > MAX_REFINE_WEIGHT:
+    source = (f" (the {gray.bits}-bit weight of {loaded.path / model_folder.REFINE_JSON})"
+              if refine == "auto" else "")
+    raise RestoreError(f"refine {weight:g}{source}: the refinement weight must be at most "
+                       f"{MAX_REFINE_WEIGHT:g} (the refinement computes in float32, and a larger "
+                       "weight keeps the network's surface all the same)")
   if weight and config.residual_bound != models.RESIDUAL_BOUND:
     raise ValueError(f"refine weight {weight:g} needs a rounding model (residual bound "
                      f"{models.RESIDUAL_BOUND}), this one has {config.residual_bound}")
@@ -143,4 +171,29 @@ def restore(gray: input_policy.GrayInput, *,
       restored = np.where(masks, restored, images)
   record = Record(_model_label(name, loaded), gray.bits, weight, bool(ensemble),
                   gray.jpeg_table is not None)
+  check_restored(restored, images, config, record)
   return Restoration(restored[0] if single else restored, record)
+
+
+def check_restored(restored: np.ndarray, images: np.ndarray, config: models.ModelConfig,
+                   record: Record) -> None:
+  """Refuses ĥ [N, H, W] of h_g `images` that is not finite or leaves the bound (module doc).
+
+  Raises:
+    RestoreError: naming the model (record.model) and, with a refinement, its λ.
+  """
+  label = f"model {record.model}" + (f" with refine {record.refine_weight:g}"
+                                     if record.refine_weight else "")
+  finite = np.isfinite(restored)
+  if not finite.all():
+    bad = int(finite.size - np.count_nonzero(finite))
+    raise RestoreError(f"{label}: its output holds {bad} NaN or Inf heights of {finite.size} "
+                       "(params or model.json's input_scale/input_offset too large for "
+                       "float32?)")
+  if not config.bounded:
+    return
+  bound = config.residual_bound * (jpeg.BLOCK if record.jpeg_projected else 1)
+  deviation = float(np.max(np.abs(restored.astype(np.float64) - images)))
+  if deviation > bound:
+    raise RestoreError(f"{label}: its output is {deviation:.6g} levels from the input, beyond "
+                       f"the model's residual bound {bound:g}")

@@ -53,6 +53,13 @@ def is_shipped(model: Any) -> bool:
 def model_dir(name_or_path: str | os.PathLike) -> Path:
   """The model directory of shipped weights by name, or of a model directory / workdir by path.
 
+  A pathlib.Path (any os.PathLike but str) is always a path, also when it
+  spells a shipped name: Path("default") is the folder ./default. A str that
+  is a shipped name (SHIPPED_MODELS) means those weights even where a folder
+  of that name exists here; other strs are paths. So `gdc restore
+  --checkpoint default` (which passes a Path) reads ./default, and
+  `--model default` the shipped weights.
+
   Raises:
     FileNotFoundError: neither a shipped name nor an existing path.
     CheckpointError: a path with no model.json (here or in best_model/), or
@@ -67,8 +74,10 @@ def model_dir(name_or_path: str | os.PathLike) -> Path:
     return folder
   path = Path(name_or_path)
   if not path.exists():
-    raise FileNotFoundError(
-        f"{name_or_path}: neither a shipped model ({', '.join(SHIPPED_MODELS)}) nor an existing path")
+    if isinstance(name_or_path, str):
+      raise FileNotFoundError(f"{name_or_path}: neither a shipped model "
+                              f"({', '.join(SHIPPED_MODELS)}) nor an existing path")
+    raise FileNotFoundError(f"{path}: no such model directory or training workdir")
   return model_folder.resolve_model_dir(path.resolve())
 
 
@@ -82,7 +91,7 @@ def _load_cached(folder: str) -> Model:
 def load_model(name_or_path: str | os.PathLike | Model = "default") -> Model:
   """Loads shipped weights by name or a model directory / workdir by path (cached per folder).
 
-  A Model passes through unchanged.
+  A Model passes through unchanged; a Path is always a path (model_dir).
 
   Raises:
     CheckpointError: an unknown name, a missing path, not a model directory, or unreadable.

@@ -33,12 +33,22 @@ image). Midpoint subdivision first (each step ×4 faces, UVs interpolated)
 gives the detail vertices to live on. Normals are area-weighted averages of
 face normals over vertices that share a position, so vertices split at a UV
 seam move together.
+
+Float32. STL stores vertices in float32, and so do the tools that read PLY
+and OBJ. Both functions refuse, as a ReliefError naming the parameter and
+its value, what float32 cannot hold: a coordinate beyond FLOAT32_MAX
+(checked from the extents before any array is made, so numpy warns of no
+overflow) and, for the relief, a face whose area is zero in float32 (a pixel
+size too small, a base too thin); displacement also refuses NaN or Inf UVs.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from gdc_jax import errors
 from gdc_jax.core import geometry
 from gdc_jax.core import quantize
 
@@ -50,6 +60,47 @@ DEFAULT_Z_SCALE = 1.0  # mesh units per gray level
 DEFAULT_BASE = 10.0  # thickness under level 0
 DEFAULT_PIXEL_SIZE = 1.0  # mesh units between pixels
 DEFAULT_MAX_ERROR_LEVELS = 0.1  # simplification bound, gray levels (× z-scale in mesh units)
+FLOAT32_MAX = float(np.finfo(np.float32).max)  # the largest coordinate a written mesh holds
+_AREA_CHUNK = 1 << 20  # faces per step of the float32 area check (bounded memory)
+
+
+class ReliefError(errors.UserError, ValueError):
+  """A parameter (base, pixel_size, z_scale, amount, uv, vertices) whose mesh cannot be made
+  (shading.ShadeError: one that cannot be shaded).
+
+  str() is '<parameter> <value> <reason>'; a front end names the parameter its
+  own way (a flag: ``error.named("--base")``).
+  """
+
+  def __init__(self, parameter: str, value: float | None, reason: str):
+    self.parameter, self.value, self.reason = parameter, value, reason
+    super().__init__(self.named(parameter))
+
+  def named(self, name: str) -> str:
+    """The message with `name` for the parameter."""
+    return f"{name}: {self.reason}" if self.value is None else f"{name} {self.value:g} {self.reason}"
+
+
+def _beyond_float32(reach: float) -> str:
+  return (f"{reach:g}, beyond float32's largest {FLOAT32_MAX:.4g} (meshes are written in "
+          "float32)")
+
+
+def zero_area_faces(vertices, faces) -> np.ndarray:
+  """Whether each face [F] has zero area with its corners in float32 (as a mesh file has them).
+
+  The cross product (v1 − v0) × (v2 − v0) is formed in float32; an overflow
+  to inf counts as an area (the coordinates themselves are checked apart).
+  """
+  corners = np.asarray(vertices, np.float32)
+  faces = np.asarray(faces)
+  zero = np.zeros(len(faces), bool)
+  with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+    for start in range(0, len(faces), _AREA_CHUNK):
+      tri = corners[faces[start:start + _AREA_CHUNK]]
+      cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+      zero[start:start + len(tri)] = ~np.any(cross != 0, axis=-1)
+  return zero
 
 
 def max_error(max_error_mesh: float | None, z_scale: float) -> float:
@@ -138,15 +189,15 @@ def relief_solid(height_gray, *, z_scale: float = DEFAULT_Z_SCALE, base: float =
   if not (np.isfinite(max_error) and max_error >= 0):
     raise ValueError(f"max_error must be a finite number >= 0, got {max_error}")
   rows, cols = height.shape
+  check_solid(height.shape, float(np.min(height)), float(np.max(height)), z_scale=z_scale,
+              base=base, pixel_size=pixel_size, surface_only=surface_only)
   points, faces = surface_triangulation(height, max_error / z_scale)
   i, j = points[:, 0], points[:, 1]
   vertices = np.stack([pixel_size * j, pixel_size * (rows - 1 - i), z_scale * height[i, j]],
                       -1).astype(np.float64)
   if surface_only:
+    _check_face_areas(vertices, faces, len(faces), pixel_size, base)
     return vertices, faces
-  if base + z_scale * np.min(height) <= 0:
-    raise ValueError(f"base thickness {base} leaves no solid under the lowest point "
-                     f"(z = {base + z_scale * np.min(height):g})")
   vertices[:, 2] += base
   ring = boundary_ring(points, rows, cols)
   b, top = len(ring), len(points)
@@ -163,8 +214,59 @@ def relief_solid(height_gray, *, z_scale: float = DEFAULT_Z_SCALE, base: float =
       np.stack([ring[nxt], bottom_idx[nxt], bottom_idx], axis=-1)])
   floor = np.stack([np.full(b, centre_idx), bottom_idx, bottom_idx[nxt]], axis=-1)
   vertices = np.concatenate([vertices, bottom, centre])
+  top_faces = len(faces)
   faces = np.concatenate([faces, walls, floor]).astype(np.int64)
+  _check_face_areas(vertices, faces, top_faces, pixel_size, base, walls=len(walls))
   return vertices, faces
+
+
+def check_solid(shape: tuple[int, int], lowest: float, highest: float, *, z_scale: float,
+                base: float, pixel_size: float, surface_only: bool = False) -> None:
+  """Refuses parameters whose relief of an [H, W] = `shape` map of heights in
+  [lowest, highest] leaves float32 or has no solid (ReliefError naming the parameter).
+
+  From the extents alone, in Python floats (an overflow is inf there, with no warning), so
+  a front end can check before it makes the heights; :func:`relief_solid` checks again.
+  """
+  for name, value in (("z_scale", z_scale), ("base", base), ("pixel_size", pixel_size)):
+    if not math.isfinite(value):
+      raise ReliefError(name, value, "is not a finite number")
+  if not z_scale > 0:
+    raise ReliefError("z_scale", z_scale, "must be > 0")
+  if not pixel_size > 0:
+    raise ReliefError("pixel_size", pixel_size, "must be > 0")
+  rows, cols = shape
+  span = pixel_size * (max(rows, cols) - 1)
+  if not span <= FLOAT32_MAX:
+    raise ReliefError("pixel_size", pixel_size,
+                      f"puts the {cols}x{rows} pixels' vertices up to {_beyond_float32(span)}")
+  lift = z_scale * max(abs(lowest), abs(highest))
+  if not lift <= FLOAT32_MAX:
+    raise ReliefError("z_scale", z_scale, f"lifts heights of up to "
+                      f"{max(abs(lowest), abs(highest)):g} levels to {_beyond_float32(lift)}")
+  if surface_only:
+    return
+  floor = base + z_scale * lowest
+  if floor <= 0:
+    raise ReliefError("base", base, f"leaves no solid under the lowest point (z = {floor:g})")
+  top = base + z_scale * highest
+  if not top <= FLOAT32_MAX:
+    raise ReliefError("base", base, f"puts the top of the solid at z = {_beyond_float32(top)}")
+
+
+def _check_face_areas(vertices, faces, top_faces: int, pixel_size: float, base: float,
+                      walls: int = 0) -> None:
+  """Refuses a relief with faces of zero area in float32: in the top or floor, pixel_size is
+  too small; in the walls (faces[top_faces:top_faces + walls]), the base is too thin."""
+  zero = zero_area_faces(vertices, faces)
+  if not zero.any():
+    return
+  count = (f"{int(zero.sum())} of the {len(faces)} faces would have zero area in float32, in "
+           "which meshes are written")
+  in_walls = zero[top_faces:top_faces + walls]
+  if in_walls.any() and not zero[:top_faces].any() and not zero[top_faces + walls:].any():
+    raise ReliefError("base", base, f"is too thin at the lowest border point: {count}")
+  raise ReliefError("pixel_size", pixel_size, f"is too small: {count}")
 
 
 def bilinear_sample(image, uv) -> np.ndarray:
@@ -225,6 +327,7 @@ def displace(vertices, faces, uv, height_gray, *, amount: float = 1.0,
   uv = np.asarray(uv, np.float64)
   if uv.shape != (len(vertices), 2):
     raise ValueError(f"uv must be [V, 2] = [{len(vertices)}, 2], got {uv.shape}")
+  _check_displacement_reach(vertices, uv, height, amount)
   for _ in range(int(subdivisions)):
     vertices, faces, attributes = trimesh.remesh.subdivide(
         vertices, faces, vertex_attributes={"uv": uv})
@@ -232,3 +335,24 @@ def displace(vertices, faces, uv, height_gray, *, amount: float = 1.0,
   normal = shared_vertex_normals(vertices, faces)
   offset = amount * bilinear_sample(height, uv) / quantize.MAX_LEVEL_8BIT
   return vertices + offset[:, None] * normal, faces, uv
+
+
+def _check_displacement_reach(vertices: np.ndarray, uv: np.ndarray, height: np.ndarray,
+                              amount: float) -> None:
+  """Refuses NaN/Inf UVs, and an amount that moves a vertex beyond float32 (Python floats)."""
+  bad = ~np.all(np.isfinite(uv), axis=-1)
+  if bad.any():
+    raise ReliefError("uv", None, f"the UV (texture) coordinates of {int(bad.sum())} of the "
+                      f"{len(uv)} vertices are NaN or Inf (the first: vertex {int(np.argmax(bad))})")
+  extent = float(np.max(np.abs(vertices), initial=0.0))
+  if not extent <= FLOAT32_MAX:
+    raise ReliefError("vertices", None, f"the base mesh has coordinates up to "
+                      f"{_beyond_float32(extent)}")
+  if not math.isfinite(amount):
+    raise ReliefError("amount", amount, "is not a finite number")
+  deepest = float(np.max(np.abs(height)))
+  reach = abs(amount) * (deepest / quantize.MAX_LEVEL_8BIT)
+  if not extent + reach <= FLOAT32_MAX:
+    raise ReliefError("amount", amount, f"moves vertices by up to {reach:g} (heights of up to "
+                      f"{deepest:g} levels) from coordinates of up to {extent:g}, to "
+                      f"{_beyond_float32(extent + reach)}")

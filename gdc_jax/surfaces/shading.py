@@ -15,15 +15,23 @@ elevation) turns every 1-level step of an 8-bit map into a visible band.
 
 Normals live on the [H − 1, W − 1] grid; the rendering repeats the last row
 and column so it has the map's shape [H, W].
+
+The normals are computed in float32: a slope z_scale·Δh whose square
+overflows it gives a zero or NaN normal, i.e. a black rendering. :func:`shade`
+refuses such a z_scale (ShadeError naming it, checked before computing), and
+a map with no face to shade (every face reads an invalid pixel).
 """
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from gdc_jax.core import geometry
+from gdc_jax.surfaces import relief
 
 DEFAULT_AZIMUTH_DEG = 135.0
 DEFAULT_ELEVATION_DEG = 25.0
@@ -32,6 +40,13 @@ DIFFUSE = 0.82
 SPECULAR = 0.25
 SHININESS = 40.0
 BACKGROUND = 0.0
+# The steepest slope z_scale·Δh shaded: 1 + f_x² + f_y² stays finite in float32 (about 9e18).
+MAX_SLOPE = math.sqrt(relief.FLOAT32_MAX / 4.0)
+
+
+class ShadeError(relief.ReliefError):
+  """A parameter (z_scale, mask, height) that cannot be shaded; names it as ReliefError does
+  (a front end: ``error.named("--shade-z-scale")``)."""
 
 
 def light_direction(azimuth_deg: float = DEFAULT_AZIMUTH_DEG,
@@ -70,13 +85,43 @@ def shade(height_gray, *, z_scale: float = 1.0, azimuth_deg: float = DEFAULT_AZI
   height = np.asarray(height_gray, np.float32)
   if height.ndim != 2 or min(height.shape) < 2:
     raise ValueError(f"shade needs a [H, W] height map with H, W >= 2, got {height.shape}")
+  mask = None if mask is None else np.asarray(mask, bool)
+  _check_slopes(height, mask, z_scale)
   light = light_direction(azimuth_deg, elevation_deg)
   half = light + np.array([0.0, 0.0, 1.0], np.float32)
   half = half / np.linalg.norm(half)
-  mask = None if mask is None else np.asarray(mask, bool)
   intensity = _intensity(height, light, half, np.float32(z_scale), np.float32(ambient),
                          np.float32(diffuse), np.float32(specular), np.float32(shininess), mask)
   return np.asarray(intensity, np.float32)
+
+
+def _check_slopes(height: np.ndarray, mask: np.ndarray | None, z_scale: float) -> None:
+  """Refuses what shade cannot light (module doc): no valid face, NaN/Inf at valid ones, a
+  z_scale whose steepest slope exceeds MAX_SLOPE. Python floats and float64: no warnings."""
+  if mask is not None and mask.shape != height.shape:
+    raise ValueError(f"mask shape {mask.shape} differs from the height map's {height.shape}")
+  if not abs(z_scale) <= relief.FLOAT32_MAX:
+    raise ShadeError("z_scale", z_scale,
+                     f"is not a number within float32's {relief.FLOAT32_MAX:.4g}")
+  forward = lambda m: m[:-1, :-1] & m[:-1, 1:] & m[1:, :-1]  # geometry.forward_mask, in numpy
+  valid = np.ones((height.shape[0] - 1, height.shape[1] - 1), bool)
+  if mask is not None:
+    valid = forward(mask)
+    if not valid.any():
+      raise ShadeError("mask", None, "no pixel is valid with its right and lower neighbours: "
+                       "nothing to shade")
+  bad = valid & ~forward(np.isfinite(height))
+  if bad.any():
+    raise ShadeError("height", None, f"{int(bad.sum())} faces read NaN or Inf heights at valid "
+                     "pixels; mark them invalid with mask")
+  corner = height[:-1, :-1].astype(np.float64)
+  with np.errstate(invalid="ignore"):  # NaN or Inf only at the faces left out by `valid`
+    steps = [np.abs(height[:-1, 1:] - corner), np.abs(height[1:, :-1] - corner)]
+  steepest = max(float(np.max(step, where=valid, initial=0.0)) for step in steps)
+  if not abs(z_scale) * steepest <= MAX_SLOPE:
+    raise ShadeError("z_scale", z_scale, f"makes slopes of up to {abs(z_scale) * steepest:g} "
+                     f"(steps of {steepest:g} levels), too steep for float32 normals (at most "
+                     f"{MAX_SLOPE:.3g}); lower it")
 
 
 def to_uint8(intensity) -> np.ndarray:

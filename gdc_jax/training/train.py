@@ -25,7 +25,8 @@ The run trains on the dataset at ``config.dataset_dir`` (the mains make one
 with data_gen when the config leaves it empty: data_gen/ensure.py).
 
 Before anything in the workdir changes, the config is checked
-(:func:`check_config`: impossible values; :func:`check_resume`: a different
+(:func:`check_config`: impossible values; :func:`check_dataset`: a patch
+larger than the images, unreadable files; :func:`check_resume`: a different
 architecture or dataset than the run already there is refused, a changed
 schedule is a warning), and the newest readable checkpoint is restored
 (gdc_jax.training.run_state). Only then is config.json written, and metrics.jsonl
@@ -40,6 +41,7 @@ Workdir layout (:func:`train_and_evaluate`):
   tensorboard/         TensorBoard event files (train/*, val/*)
   metrics.jsonl        one JSON object per log or validation
   results.json         the return value of train_and_evaluate
+  .gdc_jax.lock        while a run holds the workdir (gdc_jax.files.locks: a second run is refused)
 """
 
 from __future__ import annotations
@@ -74,6 +76,7 @@ from gdc_jax.training import early_stopping
 from gdc_jax import errors
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
+from gdc_jax.files import locks
 from gdc_jax.core import jpeg
 from gdc_jax.core import losses
 from gdc_jax.core import metrics as metrics_lib
@@ -228,6 +231,37 @@ def check_config(config) -> None:
     models.ModelConfig.from_config(config)
   except ValueError as e:
     raise errors.ConfigError(f"config: {e}") from e
+
+
+def check_dataset(config, manifest: datasets.Manifest) -> None:
+  """Refuses a dataset the run could not train on, naming the file (before the workdir changes).
+
+  config.patch must fit the images: the manifest's resolution (the largest
+  side of a combined dataset) and each training sample's own side, read
+  from its mask's header (read_sample holds the mask to the height map's
+  shape). Every training height map's EXR header must read, and the first
+  training image must decode (from the packed form when there is one,
+  data.open_source); the validation images are decoded by data.eval_set.
+  The pixels of the other training images are read as training draws them.
+
+  Raises:
+    errors.ConfigError: config.patch larger than a training image.
+    datasets.DatasetError: no training sample; gdc_jax.files.atomic.FormatError:
+      an unreadable file (named).
+  """
+  listed = manifest.root / datasets.MANIFEST
+  _require(config.patch <= manifest.resolution, "patch", config.patch,
+           f"larger than the images of {listed} (resolution {manifest.resolution})")
+  samples = manifest.split("train")
+  if not samples:
+    raise datasets.DatasetError(f"{listed}: no sample has split 'train'")
+  for sample in samples:
+    formats.height_record(sample.height)  # reads the EXR header: FormatError if unreadable
+    header = formats.image_header(sample.mask)
+    _require(config.patch <= min(header.height, header.width), "patch", config.patch,
+             f"larger than the training sample {sample.id} ({header.width}x{header.height}, "
+             f"{sample.mask})")
+  data.open_source(manifest, samples[:1])[0]  # pylint: disable=expression-not-assigned
 
 
 # Fields that make a checkpoint unusable when changed (the train state's
@@ -533,6 +567,8 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
     errors.ConfigError: an impossible config, or one that does not fit the
       run already in `workdir` (check_config, check_resume); raised before
       anything in `workdir` is written.
+    gdc_jax.files.locks.LockedError: another run holds `workdir` (names its
+      pid and command); raised before anything in `workdir` is written.
     data.DatasetError: an empty config.dataset_dir, a missing or malformed dataset.
     model_folder.CheckpointError: no checkpoint in checkpoints/latest (or best) restores.
   """
@@ -540,9 +576,18 @@ def train_and_evaluate(config: ml_collections.ConfigDict, workdir: str) -> dict[
   datasets.require_dataset_dir(config, "experiments.train")
   workdir = Path(workdir).absolute()
   check_resume(config, workdir)
+  # One run per workdir: a second is refused (locks.LockedError) before it writes anything.
+  # The processes of a multi-process run share the workdir: process 0 holds the lock for all.
+  with locks.hold(workdir, "training") if jax.process_index() == 0 else contextlib.nullcontext():
+    return _train_locked(config, workdir)
+
+
+def _train_locked(config: ml_collections.ConfigDict, workdir: Path) -> dict[str, Any]:
+  """The run of train_and_evaluate (checked, `workdir` locked)."""
   is_chief = jax.process_index() == 0
   stopper = early_stopping.from_config(config)
   manifest = datasets.load_manifest(config.dataset_dir)
+  check_dataset(config, manifest)
   eval_data = data.eval_set(manifest, config.eval_split, config.eval_crop or None,
                             config.eval_max_images or None)
 
