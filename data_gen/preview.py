@@ -17,6 +17,7 @@ import numpy as np
 from gdc_jax.files import datasets
 from gdc_jax.core import geometry
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.surfaces import shading
 
 
@@ -47,7 +48,7 @@ def write_preview(samples: Sequence[tuple[Path, dict]], out_png: str | Path,
   for row, (dataset_dir, entry) in zip(axes, samples):
     sid = entry["id"]
     height = formats.read_height(Path(dataset_dir) / entry["height"])
-    gray = formats.read_raster(Path(dataset_dir) / entry["gray"]).astype(np.float32)
+    gray = pictures.read_raster(Path(dataset_dir) / entry["gray"]).astype(np.float32)
     side = crop or max(height.shape[0] // 4, 16)
     y0, x0 = datasets.crop_origin(height > 0, side, anchor="center")
     zoom = (slice(y0, y0 + side), slice(x0, x0 + side))

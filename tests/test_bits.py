@@ -10,6 +10,7 @@ from gdc_jax.restoration import checkpoint
 from gdc_jax.apps import cli
 from gdc_jax.restoration import inference
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.files import input_policy
 from gdc_jax.core import metrics
 from gdc_jax.core import models
@@ -119,7 +120,7 @@ def test_16bit_png_output_round_trips_at_full_precision(tmp_path):
   formats.write_height(tmp_path / "h.png", heights)
   back = formats.read_height(tmp_path / "h.png")
   assert np.abs(back - heights).max() <= 0.5 / formats.LEVELS_PER_16BIT + 1e-5
-  assert formats.read_raster(tmp_path / "h.png").dtype == np.uint16
+  assert pictures.read_raster(tmp_path / "h.png").dtype == np.uint16
 
 
 def _restore_via_cli(tmp_path, capsys, bits):
@@ -132,7 +133,7 @@ def _restore_via_cli(tmp_path, capsys, bits):
   src = tmp_path / f"in{bits}.png"
   Image.fromarray(_shifted(levels, bits)).save(src)
   assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "-q"]) == 0
-  return (levels, formats.read_raster(tmp_path / "out.png"), capsys.readouterr().err,
+  return (levels, pictures.read_raster(tmp_path / "out.png"), capsys.readouterr().err,
           quantize.to_bits_scale(surface, bits))
 
 
@@ -216,11 +217,11 @@ def test_8bit_levels_in_a_16bit_png_with_bits_8_are_kept(tmp_path, capsys):
   levels = np.round(_surface((48, 48))).astype(np.uint16)  # whole levels 0..255, step 1
   src = tmp_path / "low.png"
   Image.fromarray(levels).save(src)
-  assert formats.read_raster(src).dtype == np.uint16
+  assert pictures.read_raster(src).dtype == np.uint16
   assert cli.main(["restore", str(src), "-o", str(tmp_path / "out.png"), "--bits", "8",
                    "-q"]) == 0
   assert "multiples of 257" not in capsys.readouterr().err
-  raw = formats.read_raster(tmp_path / "out.png").astype(np.float64)
+  raw = pictures.read_raster(tmp_path / "out.png").astype(np.float64)
   assert np.abs(raw - levels).max() <= 0.5 + 1e-6 and np.ptp(raw) > 100  # consistent, not flat
   assert _listing(tmp_path) == ["low.png", "out.png"]
 

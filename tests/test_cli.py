@@ -22,6 +22,7 @@ from PIL import Image
 from gdc_jax.restoration import registry
 from gdc_jax.restoration import checkpoint
 from gdc_jax.apps import cli
+from gdc_jax.apps import flags
 from gdc_jax.restoration import inference
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
@@ -443,7 +444,7 @@ def test_previous_output_survives_a_failing_later_step(tmp_path, gray_png, model
   old.write_bytes(b"the user's previous version")
   def failing_mesh(path, height, args, *, name=None):
     Path(path).write_bytes(b"half a mesh")
-    raise cli.CliError(f"{name}: mesh step failed")
+    raise flags.CliError(f"{name}: mesh step failed")
   monkeypatch.setattr(cli, "write_relief", failing_mesh)
   assert _run(["restore", src, "-o", old, "--checkpoint", model_dir, "--mesh", tmp_path / "m.stl",
                "--preview", tmp_path / "p.png", "-q"]) == 1

@@ -20,6 +20,7 @@ from data_gen import render
 from data_gen import scene as scene_lib
 from data_gen import shapes
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.core import quantize
 
 REPO = Path(__file__).resolve().parents[1]
@@ -124,8 +125,8 @@ def test_dataset_files_and_manifest(tmp_path):
   for s in manifest["samples"]:
     assert set(s) == {"id", "scene", "view", "split", "height", "gray", "mask", "record"}
     height = formats.read_height(tmp_path / s["height"])
-    gray = formats.read_raster(tmp_path / s["gray"])
-    mask = formats.read_raster(tmp_path / s["mask"])
+    gray = pictures.read_raster(tmp_path / s["gray"])
+    mask = pictures.read_raster(tmp_path / s["mask"])
     record = formats.read_json(tmp_path / s["record"])
     assert height.shape == gray.shape == mask.shape == (32, 32)
     assert gray.dtype == np.uint8 and np.array_equal(gray, quantize.to_uint(height))
@@ -300,7 +301,7 @@ def test_preview_picture(tmp_path):
                                          test_scenes=0)
   dataset.generate_dataset(config, tmp_path / "ds", progress=False)
   preview.write_preview(preview.pick_samples(tmp_path / "ds", 2), tmp_path / "preview.png")
-  picture = formats.read_raster(tmp_path / "preview.png")
+  picture = pictures.read_raster(tmp_path / "preview.png")
   assert picture.ndim == 3 and picture.shape[-1] == 3
 
 

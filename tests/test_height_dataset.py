@@ -11,6 +11,7 @@ from data_gen import dataset
 from data_gen import height_dataset
 from gdc_jax.files import datasets
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.core import quantize
 
 REPO = Path(__file__).resolve().parents[1]
@@ -32,7 +33,7 @@ def test_dataset_loads_with_splits_files_and_records(tmp_path):
   for k, sample in enumerate(manifest.samples):
     height, mask = datasets.read_sample(sample)
     assert height.shape == (32, 32) and mask.all()
-    np.testing.assert_array_equal(formats.read_raster(sample.gray), quantize.to_uint(height))
+    np.testing.assert_array_equal(pictures.read_raster(sample.gray), quantize.to_uint(height))
     record = formats.read_json(sample.record)
     assert record["family"] == TINY["families"][k % 4] and record["params"]
     assert record["fit"]["span"] >= 40.0 and record["stats"]["slope_p50"] >= 0.0

@@ -12,6 +12,7 @@ from PIL import Image
 
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.files import input_policy
 
 
@@ -31,7 +32,7 @@ def test_height_round_trip(tmp_path, ext):
 def test_png16_maps_levels_exactly(tmp_path):
   levels = np.arange(256, dtype=np.float32).reshape(16, 16)
   formats.write_height(tmp_path / "h.png", levels)
-  raw = formats.read_raster(tmp_path / "h.png")
+  raw = pictures.read_raster(tmp_path / "h.png")
   assert raw.dtype == np.uint16
   np.testing.assert_array_equal(raw, levels.astype(np.uint16) * 257)
 
@@ -39,7 +40,7 @@ def test_png16_maps_levels_exactly(tmp_path):
 def test_png8_and_rgb_exr(tmp_path):
   img = np.arange(48, dtype=np.uint8).reshape(4, 4, 3)
   formats.write_png(tmp_path / "a.png", img)
-  np.testing.assert_array_equal(formats.read_raster(tmp_path / "a.png"), img)
+  np.testing.assert_array_equal(pictures.read_raster(tmp_path / "a.png"), img)
   rgb = np.random.default_rng(1).random((3, 5, 3)).astype(np.float32)
   formats.write_exr(tmp_path / "a.exr", rgb)
   np.testing.assert_array_equal(formats.read_exr(tmp_path / "a.exr"), rgb)
@@ -70,13 +71,13 @@ def test_errors_name_the_file(tmp_path):
   formats.write_png(trunc, np.zeros((32, 32), np.uint8))
   trunc.write_bytes(trunc.read_bytes()[:40])
   with pytest.raises(atomic.FormatError, match="t.png"):
-    formats.read_raster(trunc)
+    pictures.read_raster(trunc)
 
 
 def test_pixel_limit_and_zero_size(tmp_path):
   formats.write_png(tmp_path / "big.png", np.zeros((20, 30), np.uint8))
   with pytest.raises(atomic.FormatError, match="exceeds the limit"):
-    formats.read_raster(tmp_path / "big.png", max_pixels=100)
+    pictures.read_raster(tmp_path / "big.png", max_pixels=100)
   np.save(tmp_path / "empty.npy", np.zeros((0, 4), np.float32))
   with pytest.raises(atomic.FormatError, match="zero-size"):
     formats.read_height(tmp_path / "empty.npy")
@@ -321,7 +322,7 @@ def test_npy_and_foreign_files_have_no_record_and_take_the_callers_units(tmp_pat
   with pytest.raises(ValueError, match="units must be one of"):
     formats.write_height(tmp_path / "h.exr", height, units="metres")
   formats.write_height(tmp_path / "p.png", height, units="fraction")  # 16-bit PNG: gray·257 always
-  np.testing.assert_array_equal(formats.read_raster(tmp_path / "p.png"), 51 * 257)
+  np.testing.assert_array_equal(pictures.read_raster(tmp_path / "p.png"), 51 * 257)
 
 
 def test_unknown_recorded_units_are_refused(tmp_path):
@@ -345,7 +346,7 @@ def test_our_own_fraction_tiff_is_read_back_in_gray_levels_as_an_input(tmp_path)
 def _with_orientation(path, array, orientation, **save):
   image = Image.fromarray(array)
   exif = image.getexif()
-  exif[formats.ORIENTATION_TAG] = orientation
+  exif[pictures.ORIENTATION_TAG] = orientation
   image.save(path, exif=exif.tobytes(), **save)
   return path
 
@@ -358,12 +359,12 @@ def test_exif_orientation_is_applied_as_pillow_does(tmp_path, orientation):
   path = _with_orientation(tmp_path / "o.png", stored, orientation)
   with Image.open(path) as pil:
     shown = np.asarray(ImageOps.exif_transpose(pil))
-  np.testing.assert_array_equal(formats.read_raster(path), shown)
-  (frame,) = formats.read_frames(path)
+  np.testing.assert_array_equal(pictures.read_raster(path), shown)
+  (frame,) = pictures.read_frames(path)
   np.testing.assert_array_equal(frame, shown)
   (g,) = input_policy.read_gray_input(path)
   np.testing.assert_array_equal(g.levels, shown)
-  assert formats.image_header(path)[:2] == (12, 20)  # the header: as stored
+  assert pictures.image_header(path)[:2] == (12, 20)  # the header: as stored
 
 
 @pytest.mark.parametrize("orientation", [2, 3, 5, 6, 7, 8])
@@ -378,7 +379,7 @@ def test_a_turned_jpeg_keeps_its_dct_projection(tmp_path, orientation):
   (g,) = input_policy.read_gray_input(path)
   (ref,) = input_policy.read_gray_input(plain)
   assert not np.array_equal(ref.jpeg_table, ref.jpeg_table.T)  # the test can tell them apart
-  turn = lambda a: formats.oriented(a, orientation)  # noqa: E731
+  turn = lambda a: pictures.oriented(a, orientation)  # noqa: E731
   np.testing.assert_array_equal(g.levels, turn(ref.levels))
   guess = np.random.default_rng(0).uniform(-4, 4, ref.levels.shape) + ref.levels
   np.testing.assert_allclose(jpeg.project_coefficients(turn(guess), g.levels, g.jpeg_table),
@@ -400,12 +401,12 @@ def test_a_turn_that_moves_jpeg_blocks_off_the_grid_drops_the_projection(tmp_pat
 def test_12bit_jpeg_header_is_named_by_every_reader(tmp_path):
   path = _patched_jpeg(tmp_path, "deep.jpg", precision=12)
   message = f"{path}: 12-bit JPEG is not supported (only 8-bit JPEG); save it as a 16-bit PNG or TIFF"
-  for read in (formats.image_header, formats.read_raster, formats.read_frames):
+  for read in (pictures.image_header, pictures.read_raster, pictures.read_frames):
     with pytest.raises(atomic.FormatError) as info:
       read(path)
     assert str(info.value) == message
   with pytest.raises(atomic.FormatError, match="not a readable image"):
-    formats.image_header(_garbage_png(tmp_path))
+    pictures.image_header(_garbage_png(tmp_path))
 
 
 def _garbage_png(tmp_path):

@@ -49,6 +49,7 @@ import numpy as np
 from gdc_jax import errors
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.files import input_policy
 from gdc_jax.restoration import registry
 
@@ -106,7 +107,7 @@ def read_upload(path: str | os.PathLike, *, bits: int | None = None,
   path = Path(path)
   notes: list[str] = []
   try:
-    header = formats.image_header(input_policy.check_input_path(path))  # by name first
+    header = pictures.image_header(input_policy.check_input_path(path))  # by name first
     if header.frames > 1:
       raise input_policy.InputError(f"{path}: has {header.frames} frames; the page takes one picture "
                           "(restore animations with `gdc restore`)")

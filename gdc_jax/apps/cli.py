@@ -80,78 +80,23 @@ import numpy as np
 from gdc_jax import errors
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.apps import flags
 from gdc_jax.files import input_policy
 from gdc_jax.files import outputs
 from gdc_jax.restoration import model_folder
 from gdc_jax.restoration import registry
+from gdc_jax.apps import height_commands
 
 # Modules that import jax (checkpoint, inference, relief, shading) load inside
 # the commands, so `gdc --help` answers at once.
 
-PROG = "gdc"
-# How the input policy's messages name this command's flags.
-WORDING = input_policy.Wording(bits="--bits {bits}", bits_hint="--bits N to say otherwise",
-                               force_hint="use --force to {action} and restore",
-                               max_pixels="--max-pixels")
 OUTPUT_FORMATS = ("png", "exr", "tif", "npy")  # of folder outputs: a batch, frames
 MESH_FORMATS = tuple(ext[1:] for ext in formats.MESH_EXTENSIONS)
-MAX_SUBDIVIDE = 8  # x4 faces per step: 65536 x the base mesh at most
-MAX_DISPLACED_FACES = 20_000_000  # about 1.5 GB of vertices, faces and UVs
-
-
-class CliError(errors.UserError):
-  """A user-facing failure; str() is '<file>: <reason>'."""
-
-
-class ModelError(CliError):
-  """No model to restore with: ends a whole batch, not one input."""
-
-
-def _warn(message: str) -> None:
-  print(f"{PROG}: warning: {message}", file=sys.stderr)
 
 
 # ----------------------------------------------------------------------------
 # Inputs (the input policy itself is io.read_gray_input)
-
-
-def read_height_input(path: str | os.PathLike, units: str | None = None,
-                      max_pixels: int = input_policy.DEFAULT_MAX_PIXELS) -> np.ndarray:
-  """A height map [H, W] float32 in gray levels (io.read_height), warning on doubtful units.
-
-  units: what a file that records none holds (--units); None: gray levels.
-  max_pixels: refuse a larger file (--max-pixels), by its header (formats.height_shape)
-    before anything is decoded.
-  """
-  shape = formats.height_shape(path)
-  count = int(np.prod(shape, dtype=object))  # Python ints: a header may claim anything
-  if count > max_pixels:
-    size = (f"{shape[1]}x{shape[0]} = {count} pixels" if len(shape) == 2
-            else f"shape {shape} = {count} values")
-    raise CliError(f"{path}: height map of {size} exceeds {WORDING.max_pixels} {max_pixels} "
-                   "(raise it if the file is trusted)")
-  height = formats.read_height(path, units=units)
-  if units is None and Path(path).suffix.lower() != ".png" and formats.height_record(path) is None:
-    top = float(np.nanmax(height)) if np.isfinite(height).any() else 0.0
-    if 0.0 < top <= 1.0:
-      _warn(f"{path}: records no units and its values lie in 0..1; reading them as gray levels "
-            "(pass --units fraction if they are fractions of full scale, as `gdc restore` "
-            "writes .npy by default)")
-  return height
-
-
-def read_finite_height(path: str | os.PathLike, units: str | None = None,
-                       max_pixels: int = input_policy.DEFAULT_MAX_PIXELS) -> np.ndarray:
-  """A height map [H, W] float32 in gray levels with only finite values (for meshes)."""
-  height = read_height_input(path, units, max_pixels)
-  bad = int(np.size(height) - np.count_nonzero(np.isfinite(height)))
-  if bad:
-    raise CliError(f"{path}: height map has {bad} NaN or Inf values; fill them before meshing")
-  if min(height.shape) < 2:
-    raise CliError(f"{path}: height map of {height.shape[1]}x{height.shape[0]} pixels is too "
-                   "small for a mesh (at least 2x2)")
-  return height
 
 
 def _refine_choice(text: str) -> str:
@@ -164,56 +109,6 @@ def _refine_choice(text: str) -> str:
 def frame_names(stem: str, count: int, fmt: str) -> list[str]:
   """<stem>_0000.<fmt>, ...: the files of a restored animation, one per frame."""
   return [f"{stem}_{k:04d}.{fmt}" for k in range(count)]
-
-
-# The flags of the parameters that gdc_jax.surfaces names in its errors (ReliefError.parameter).
-RELIEF_FLAGS = {"base": "--base", "pixel_size": "--pixel-size", "z_scale": "--z-scale",
-                "amount": "--amount"}
-SHADE_FLAGS = {"z_scale": "--shade-z-scale"}
-
-
-def _flag_error(source, error, flag_of: dict[str, str]) -> CliError:
-  """A relief.ReliefError (or shading.ShadeError) as '<source>: <flag> <value> <reason>'."""
-  flag = flag_of.get(error.parameter)
-  return CliError(f"{source}: {error.named(flag) if flag else error.reason}")
-
-
-def _check_relief_base(source, lowest: float, args, highest: float | None = None,
-                       shape: tuple[int, int] = (2, 2)) -> None:
-  """Before any work: the solid's floor stays below its lowest point (base + z_scale·lowest
-  > 0), and heights in [lowest, highest] on a `shape` grid fit float32 (relief.check_solid)."""
-  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
-
-  if not args.surface_only and args.base + args.z_scale * lowest <= 0:
-    raise CliError(f"{source}: --base {args.base:g} leaves no solid under the lowest point "
-                   f"(z = {args.base + args.z_scale * lowest:g}); raise --base")
-  try:
-    relief.check_solid(shape, lowest, lowest if highest is None else highest,
-                       z_scale=args.z_scale, base=args.base, pixel_size=args.pixel_size,
-                       surface_only=args.surface_only)
-  except relief.ReliefError as e:
-    raise _flag_error(source, e, RELIEF_FLAGS) from e
-
-
-def write_relief(path, height, args, *, name=None) -> None:
-  """The relief mesh of `height` (per --z-scale, --base, --pixel-size, --max-error,
-  --surface-only) to `path`."""
-  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
-
-  try:
-    vertices, faces = relief.relief_solid(height, z_scale=args.z_scale, base=args.base,
-                                          pixel_size=args.pixel_size,
-                                          surface_only=args.surface_only,
-                                          max_error=relief.max_error(args.max_error, args.z_scale))
-  except relief.ReliefError as e:
-    raise _flag_error(name or path, e, RELIEF_FLAGS) from e
-  except ValueError as e:
-    raise CliError(f"{name or path}: {e}") from e
-  formats.write_mesh(path, vertices, faces)
-
-
-def _shade_kwargs(args) -> dict:
-  return dict(z_scale=args.shade_z_scale, azimuth_deg=args.azimuth, elevation_deg=args.elevation)
 
 
 # ----------------------------------------------------------------------------
@@ -279,7 +174,7 @@ def _format_of(value: str, choices: tuple[str, ...], flag: str) -> str:
   """A format given as 'stl' or '.stl' to a batch's --mesh / --preview; refuses a file name."""
   fmt = value.lower().lstrip(".")
   if fmt not in choices:
-    raise CliError(f"{value}: with several inputs {flag} takes a format ({', '.join(choices)}), "
+    raise flags.CliError(f"{value}: with several inputs {flag} takes a format ({', '.join(choices)}), "
                    f"not a file name: each input IN gets OUTDIR/{{stem}}"
                    f"{'_preview' if flag == '--preview' else ''}.<format>")
   return fmt
@@ -298,7 +193,7 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
   -o OUTDIR/, --mesh FORMAT and --preview png name OUTDIR/<stem>.<FORMAT> and
   OUTDIR/<stem>_preview.png, as in a batch; a file name is taken as it is.
   """
-  header = formats.image_header(source)
+  header = pictures.image_header(source)
   out, new_folder, folder = Path(args.output), None, None
   if header.frames == 1 and _is_folder_name(args.output):
     if not out.exists():
@@ -307,7 +202,7 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
   to_folder = header.frames > 1 or (header.format == "GIF"
                                     and out.suffix.lower() not in formats.HEIGHT_EXTENSIONS)
   if args.format and not to_folder and out.suffix.lower().replace("tiff", "tif") != f".{args.format}":
-    raise CliError(f"{out}: --format {args.format} differs from the output's extension; drop one")
+    raise flags.CliError(f"{out}: --format {args.format} differs from the output's extension; drop one")
   mesh, preview = (Path(v) if v else None for v in (args.mesh, args.preview))
   mesh_fmt, preview_fmt = _bare_format(args.mesh, MESH_FORMATS), _bare_format(args.preview, ("png",))
   named = []  # outputs named here from a format alone: OUTDIR/<stem>.<format>, as in a batch
@@ -315,7 +210,7 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
     if folder is None:
       flag, value, example = (("--mesh", args.mesh, f"{out.stem}.{mesh_fmt}") if mesh_fmt else
                               ("--preview", args.preview, f"{out.stem}_preview.png"))
-      raise CliError(f"{value}: {flag} takes a file name with -o FILE (such as "
+      raise flags.CliError(f"{value}: {flag} takes a file name with -o FILE (such as "
                      f"{out.with_name(example)}); a format alone names OUTDIR/<stem>"
                      f"{example[len(out.stem):]} with -o OUTDIR/")
     if mesh_fmt:
@@ -326,7 +221,7 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
       named.append(preview)
   if to_folder:
     if mesh or preview:
-      raise CliError(f"{source}: --mesh and --preview take a single image, not {header.frames} "
+      raise flags.CliError(f"{source}: --mesh and --preview take a single image, not {header.frames} "
                      "frames; restore the frames, then run `gdc mesh` / `gdc shade` on one")
     outputs.check_frames_folder(out, source, header.frames)
   elif new_folder is None:
@@ -339,11 +234,11 @@ def _single_job(source: Path, args) -> tuple[RestoreJob, Path | None]:
 
 def _batch_job(source: Path, outdir: Path, args, mesh_fmt: str | None) -> RestoreJob:
   """The job of one input of a batch: outputs named after its stem in OUTDIR."""
-  header = formats.image_header(input_policy.check_input_path(source))
+  header = pictures.image_header(input_policy.check_input_path(source))
   stem = source.stem
   if header.frames > 1:
     if mesh_fmt or args.preview:
-      raise CliError(f"{source}: has {header.frames} frames; --mesh and --preview take single "
+      raise flags.CliError(f"{source}: has {header.frames} frames; --mesh and --preview take single "
                      "images (restore it alone, then run `gdc mesh` / `gdc shade` on a frame)")
     return RestoreJob(source, outdir / stem, True)
   return RestoreJob(source, outdir / f"{stem}.{args.format or 'png'}", False,
@@ -355,7 +250,7 @@ def _check_job_outputs(job: RestoreJob) -> None:
   """Per input of a batch, after OUTDIR exists: no output is a folder (or a file for frames)."""
   if job.frames_folder:
     if job.output.exists() and not job.output.is_dir():
-      raise CliError(f"{job.output}: {job.source} has frames, which restore to a folder, "
+      raise flags.CliError(f"{job.output}: {job.source} has frames, which restore to a folder, "
                      "but this is a file")
     atomic.remove_stale_temporaries(job.output)
     return
@@ -382,9 +277,9 @@ def _restore(gray: input_policy.GrayInput, args, source: Path, progress: bool,
     hint = " (--checkpoint DIR names another model)" if args.checkpoint is None else ""
     if isinstance(e, FileNotFoundError) and str(args.checkpoint) in registry.SHIPPED_MODELS:
       hint = f" (--checkpoint takes a folder; --model {args.checkpoint} picks the shipped weights)"
-    raise ModelError(" ".join(str(e).split()) + hint) from e
+    raise flags.ModelError(" ".join(str(e).split()) + hint) from e
   except ValueError as e:
-    raise CliError(f"{source}: {e}") from e
+    raise flags.CliError(f"{source}: {e}") from e
   if record.written_through and record.written_through != pipeline.PASSTHROUGH_REASON:
     warn(f"{source}: {record.written_through} (README, 'Bit depth and JPEG'); writing it "
          "through at full precision (--checkpoint DIR restores it with another model)")
@@ -397,13 +292,13 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
   from gdc_jax.restoration import pipeline  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
   source = job.source
-  warn = lambda m: say(f"{PROG}: warning: {m}")  # noqa: E731
+  warn = lambda m: say(f"{flags.PROG}: warning: {m}")  # noqa: E731
   frames = input_policy.read_gray_input(source, force=args.force, max_pixels=args.max_pixels,
-                                        warn=warn, wording=WORDING, bits=args.bits)
+                                        warn=warn, wording=flags.WORDING, bits=args.bits)
   first = frames[0]
   shape = first.levels.shape
   if min(shape) < inference.MIN_SIDE:
-    raise CliError(f"{source}: image of {shape[1]}x{shape[0]} pixels is smaller than the "
+    raise flags.CliError(f"{source}: image of {shape[1]}x{shape[0]} pixels is smaller than the "
                    f"minimum {inference.MIN_SIDE}x{inference.MIN_SIDE}")
   gray = input_policy.stack_frames(frames)
   if job.mesh:  # restored heights stay within the residual bound of their levels
@@ -411,7 +306,7 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
     highest = float(first.to_gray(gray.levels.max()))
     through = pipeline.written_through(first, _model_choice(args))
     margin = 0.0 if through else first.gray_per_level * 0.5
-    _check_relief_base(source, lowest - margin, args, highest + margin, shape)
+    height_commands.check_relief_base(source, lowest - margin, args, highest + margin, shape)
 
   if job.frames_folder:
     names = frame_names(source.stem, len(frames), args.format or "png")
@@ -425,15 +320,15 @@ def restore_job(job: RestoreJob, args, say: Callable[[str], None], progress: boo
     restored = _restore(gray, args, source, progress, warn)[0]
     formats.write_height(temp_of["-o"], restored, units=args.units)
     if job.mesh:
-      write_relief(temp_of["--mesh"], restored, args, name=job.mesh)
+      height_commands.write_relief(temp_of["--mesh"], restored, args, name=job.mesh)
     if job.preview:
       from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
       try:
         image = shading.before_after(first.to_gray(gray.levels[0]), restored,
-                                     mask=first.mask, **_shade_kwargs(args))
+                                     mask=first.mask, **height_commands.shade_kwargs(args))
       except shading.ShadeError as e:
-        raise _flag_error(job.preview, e, SHADE_FLAGS) from e
+        raise height_commands.flag_error(job.preview, e, height_commands.SHADE_FLAGS) from e
       formats.write_png(temp_of["--preview"], image)
 
 
@@ -458,15 +353,15 @@ def restore_batch(args) -> int:
   """Many inputs into -o OUTDIR/ (module docstring, "Many inputs"); 1 if any input failed."""
   outdir = Path(args.output)
   if not _is_folder_name(args.output):
-    raise CliError(f"{outdir}: several inputs (or a folder or glob) are written to a folder; "
+    raise flags.CliError(f"{outdir}: several inputs (or a folder or glob) are written to a folder; "
                    f"give -o {args.output}/ "
                    "(an existing folder, or a new one with a trailing slash)")
   if not outdir.exists():
     outputs.check_new_folder(outdir)
   elif not outdir.is_dir():
-    raise CliError(f"{outdir}: is a file, not an output folder")
+    raise flags.CliError(f"{outdir}: is a file, not an output folder")
   elif not os.access(outdir, os.W_OK | os.X_OK):
-    raise CliError(f"{outdir}: output folder is not writable")
+    raise flags.CliError(f"{outdir}: output folder is not writable")
   mesh_fmt = _format_of(args.mesh, MESH_FORMATS, "--mesh") if args.mesh else None
   if args.preview:
     _format_of(args.preview, ("png",), "--preview")
@@ -475,7 +370,7 @@ def restore_batch(args) -> int:
   for source in files:
     try:
       jobs.append(_batch_job(source, outdir, args, mesh_fmt))
-    except (CliError, atomic.FormatError) as e:
+    except (flags.CliError, atomic.FormatError) as e:
       failed.append((str(source), error_message(e, str(source))))
   outputs.check_outputs([("IN " + str(f), f) for f in files],
                 [(f"the {_OUTPUT_NAMES[flag]} of {job.source}", path) for job in jobs
@@ -489,7 +384,7 @@ def restore_batch(args) -> int:
     bar = tqdm(total=len(jobs), desc="restore", unit="image", leave=False)
     say = lambda message: bar.write(message, file=sys.stderr)  # noqa: E731
   for _, message in failed:
-    say(f"{PROG}: error: {message}")
+    say(f"{flags.PROG}: error: {message}")
   done = 0
   try:
     for job in jobs:
@@ -498,10 +393,10 @@ def restore_batch(args) -> int:
         restore_job(job, args, say, progress=False)
         done += 1
       except Exception as e:  # pylint: disable=broad-except  (known kinds only; others re-raised)
-        if not errors.is_user_error(e) or isinstance(e, ModelError):
+        if not errors.is_user_error(e) or isinstance(e, flags.ModelError):
           raise
         failed.append((str(job.source), error_message(e, str(job.source))))
-        say(f"{PROG}: error: {failed[-1][1]}")
+        say(f"{flags.PROG}: error: {failed[-1][1]}")
       if bar is not None:
         bar.update()
   finally:
@@ -510,10 +405,10 @@ def restore_batch(args) -> int:
   total = done + len(failed)
   if failed:
     reasons = "; ".join(f"{name} ({_reason(message, name)})" for name, message in failed)
-    _stderr(f"{PROG}: restored {done} of {total} into {outdir}; failed: {reasons}")
+    _stderr(f"{flags.PROG}: restored {done} of {total} into {outdir}; failed: {reasons}")
     return errors.EXIT_ERROR
   if not args.quiet:
-    _stderr(f"{PROG}: restored {done} of {total} into {outdir}")
+    _stderr(f"{flags.PROG}: restored {done} of {total} into {outdir}")
   return 0
 
 
@@ -523,68 +418,6 @@ _OUTPUT_NAMES = {"-o": "output", "--mesh": "mesh", "--preview": "preview"}
 def _reason(message: str, name: str) -> str:
   """An error message without its leading '<name>: '."""
   return message[len(name) + 2:] if message.startswith(f"{name}: ") else message
-
-
-def cmd_mesh(args) -> int:
-  """gdc mesh HEIGHT -o M.stl: a closed printable relief solid, or the surface alone."""
-  out = outputs.check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
-  outputs.check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
-  height = read_finite_height(args.height, args.units, args.max_pixels)
-  _check_relief_base(args.height, float(height.min()), args, float(height.max()), height.shape)
-  write_relief(out, height, args)
-  return 0
-
-
-def cmd_displace(args) -> int:
-  """gdc displace BASE HEIGHT -o OUT.obj: displaces a base mesh along its normals through its UVs."""
-  out = outputs.check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
-  outputs.check_outputs([("BASE", Path(args.base)), ("HEIGHT", Path(args.height))], [("-o", out)])
-  height = read_finite_height(args.height, args.units, args.max_pixels)
-  mesh = formats.read_mesh(args.base)
-  uv = getattr(mesh.visual, "uv", None)
-  if uv is None or len(uv) != len(mesh.vertices):
-    raise CliError(f"{args.base}: mesh has no UV (texture) coordinates to map the height through")
-  faces_after = len(mesh.faces) * 4 ** args.subdivide
-  if faces_after > MAX_DISPLACED_FACES:
-    raise CliError(f"{args.base}: --subdivide {args.subdivide} would make {faces_after} faces "
-                   f"from {len(mesh.faces)} (at most {MAX_DISPLACED_FACES}); use fewer steps")
-  amount = args.amount
-  if amount is None:
-    with np.errstate(over="ignore"):  # a base mesh beyond float32 is refused by relief.displace
-      amount = 0.02 * float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
-  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
-
-  try:
-    vertices, faces, uv = relief.displace(mesh.vertices, mesh.faces, uv, height, amount=amount,
-                                          subdivisions=args.subdivide)
-  except relief.ReliefError as e:
-    raise _flag_error(args.base, e, RELIEF_FLAGS) from e
-  if out.suffix.lower() == ".obj":
-    formats.write_obj_with_uv(out, vertices, faces, uv)
-  else:
-    formats.write_mesh(out, vertices, faces)
-  return 0
-
-
-def cmd_shade(args) -> int:
-  """gdc shade HEIGHT -o P.png: the lit rendering of a height map."""
-  from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
-
-  out = outputs.check_file_output(Path(args.output), (".png",))
-  outputs.check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
-  height = read_height_input(args.height, args.units, args.max_pixels)
-  if min(height.shape) < 2:
-    raise CliError(f"{args.height}: height map too small to shade (at least 2x2)")
-  finite = np.isfinite(height)
-  if not finite.any():
-    raise CliError(f"{args.height}: height map holds only NaN or Inf values; nothing to shade")
-  mask = None if finite.all() else finite
-  try:
-    intensity = shading.shade(np.where(finite, height, 0.0), mask=mask, **_shade_kwargs(args))
-  except shading.ShadeError as e:
-    raise _flag_error(args.height, e, SHADE_FLAGS) from e
-  formats.write_png(out, shading.to_uint8(intensity))
-  return 0
 
 
 def _add_mesh_options(parser) -> None:
@@ -640,7 +473,7 @@ class Command(NamedTuple):
 
 def build_parser(commands: Sequence[Command] = ()) -> argparse.ArgumentParser:
   parser = argparse.ArgumentParser(
-      prog=PROG, description="Geometric decontouring of 8-bit height maps (GDCNet).")
+      prog=flags.PROG, description="Geometric decontouring of 8-bit height maps (GDCNet).")
   common = argparse.ArgumentParser(add_help=False)
   common.add_argument("--debug", action="store_true",
                       help="print the traceback of an error (also: environment GDC_DEBUG=1)")
@@ -698,22 +531,22 @@ def build_parser(commands: Sequence[Command] = ()) -> argparse.ArgumentParser:
   _add_shade_options(p)
   p.set_defaults(func=cmd_restore)
 
-  p = _height_command(sub, common, cmd_mesh, "relief solid (or surface) of a height map",
+  p = _height_command(sub, common, height_commands.cmd_mesh, "relief solid (or surface) of a height map",
                       ("M", "mesh (.stl, .ply, .obj, .off)"))
   _add_mesh_options(p)
 
-  p = _height_command(sub, common, cmd_displace,
+  p = _height_command(sub, common, height_commands.cmd_displace,
                       "displace a base mesh by a height map through its UVs",
                       ("OUT", "displaced mesh (.obj keeps UVs; .stl, .ply, .off)"),
                       base=("BASE", "base mesh with UVs (.obj)"))
   p.add_argument("--amount", type=flags.positive, default=None,
                  help="displacement of the white level 255, mesh units, > 0 "
                       "(default 2%% of the base mesh's bounding-box diagonal)")
-  p.add_argument("--subdivide", type=flags.number(0, MAX_SUBDIVIDE, integer=True), default=0,
+  p.add_argument("--subdivide", type=flags.number(0, height_commands.MAX_SUBDIVIDE, integer=True), default=0,
                  help=f"midpoint subdivision steps before displacing, x4 faces each, "
-                      f"0..{MAX_SUBDIVIDE} (default 0)")
+                      f"0..{height_commands.MAX_SUBDIVIDE} (default 0)")
 
-  p = _height_command(sub, common, cmd_shade, "lit rendering of a height map",
+  p = _height_command(sub, common, height_commands.cmd_shade, "lit rendering of a height map",
                       ("P.png", "rendering (.png)"))
   _add_shade_options(p)
 
@@ -757,7 +590,7 @@ def _subject(args) -> str:
     value = getattr(args, name, None)
     if value:
       return str(value[0] if isinstance(value, list) else value)
-  return PROG
+  return flags.PROG
 
 
 def error_message(error: BaseException, subject: str) -> str:
@@ -784,7 +617,7 @@ def main(argv: Sequence[str] | None = None, commands: Sequence[Command] = ()) ->
         raise
       raise _Reported(error_message(e, _subject(args))) from e
 
-  return errors.handle(run, PROG, errors.debug_requested(args.debug))
+  return errors.handle(run, flags.PROG, errors.debug_requested(args.debug))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
-"""argparse helpers of the `gdc` command: checked numbers and defaults read lazily from the library.
+"""What the subcommands of `gdc` share: the name, the errors, the wording, the flag types.
 
-A bad value is refused at parse time, naming the flag (argparse, exit status 2).
+A bad flag value is refused at parse time, naming the flag (argparse, exit
+status 2); a failure afterwards is a CliError, one line '<file>: <reason>'.
 """
 
 from __future__ import annotations
@@ -8,6 +9,29 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
+import sys
+
+from gdc_jax import errors
+from gdc_jax.files import input_policy
+
+
+PROG = "gdc"
+# How the input policy's messages name this command's flags.
+WORDING = input_policy.Wording(bits="--bits {bits}", bits_hint="--bits N to say otherwise",
+                               force_hint="use --force to {action} and restore",
+                               max_pixels="--max-pixels")
+
+
+class CliError(errors.UserError):
+  """A user-facing failure; str() is '<file>: <reason>'."""
+
+
+class ModelError(CliError):
+  """No model to restore with: ends a whole batch, not one input."""
+
+
+def warn(message: str) -> None:
+  print(f"{PROG}: warning: {message}", file=sys.stderr)
 
 
 def number(low: float | None = None, high: float | None = None, *, low_open: bool = False,

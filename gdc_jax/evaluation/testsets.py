@@ -19,6 +19,7 @@ import os
 from pathlib import Path
 import numpy as np
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.core import jpeg
 from gdc_jax.core import quantize
 from gdc_jax.files import datasets
@@ -80,7 +81,7 @@ def load_folder(folder: str | os.PathLike, crop: int | None = None, anchor: str 
   for path in height_files(folder):
     if max_images and len(images) >= max_images:
       break
-    if path.suffix.lower() == ".png" and formats.read_raster(path).dtype == np.uint8:
+    if path.suffix.lower() == ".png" and pictures.read_raster(path).dtype == np.uint8:
       logging.warning("%s: skipped, an 8-bit PNG holds no sub-level heights", path)
       continue
     try:

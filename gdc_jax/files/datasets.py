@@ -34,6 +34,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.core import quantize
 
 MANIFEST = "manifest.json"
@@ -161,7 +162,7 @@ def read_sample(sample: Sample) -> tuple[np.ndarray, np.ndarray]:
                        f"got shape {height.shape}")
   if not np.all(np.isfinite(height)):
     raise DatasetError(f"{sample.height}: height map has non-finite values")
-  mask = formats.read_raster(sample.mask)
+  mask = pictures.read_raster(sample.mask)
   if mask.ndim == 3:
     mask = mask[..., 0]
   if mask.shape != height.shape:

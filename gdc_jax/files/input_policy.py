@@ -24,6 +24,7 @@ from gdc_jax.core import jpeg as jpeg_lib  # `jpeg` names GrayInput's flag
 from gdc_jax.core import quantize
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 
 # ----------------------------------------------------------------------------
 # Input policy: how a picture becomes gray levels to restore (used by `gdc restore`)
@@ -343,7 +344,7 @@ def _depth_evidence(depth: BitDepth) -> str:
   return f"at most {2**depth.bits} levels spread over the {depth.container}-bit range"
 
 
-# EXIF orientations (formats.oriented) whose turn transposes the stored pixels, and the
+# EXIF orientations (pictures.oriented) whose turn transposes the stored pixels, and the
 # stored axes (0 rows, 1 columns) it reverses.
 _TRANSPOSING = (5, 6, 7, 8)
 _REVERSED_AXES = {2: (1,), 3: (0, 1), 4: (0,), 5: (), 6: (0,), 7: (0, 1), 8: (1,)}
@@ -377,10 +378,10 @@ def check_jpeg_input(path: str | os.PathLike, bits: int | None = None,
   `bits` other than 8 are InputErrors naming the file; non-JPEG files pass.
   """
   path = check_input_path(path)
-  header = formats.jpeg_frame_header(path)
+  header = pictures.jpeg_frame_header(path)
   if header is None:
     return
-  problem = formats.jpeg_precision_problem(header)
+  problem = pictures.jpeg_precision_problem(header)
   if problem is not None:
     raise InputError(f"{path}: {problem}")
   if header[1] == 4:
@@ -422,7 +423,7 @@ def read_input_frames(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIX
     FormatError: a missing, unreadable or unsupported file; InputError: too large.
   """
   path = check_input_path(path)
-  header = formats.image_header(path)
+  header = pictures.image_header(path)
   height, width, frames = header.height, header.width, header.frames
   if height == 0 or width == 0:
     raise atomic.FormatError(f"{path}: zero-size image ({width}x{height})")
@@ -432,7 +433,7 @@ def read_input_frames(path: str | os.PathLike, max_pixels: int = DEFAULT_MAX_PIX
   if frames * height * width > MAX_FRAMES_PIXELS_FACTOR * max_pixels:
     raise InputError(f"{path}: {frames} frames of {width}x{height} exceed "
                      f"{MAX_FRAMES_PIXELS_FACTOR} x {wording.max_pixels} {max_pixels}")
-  return InputFrames(formats.read_frames(path, max_pixels=max_pixels), header.format)
+  return InputFrames(pictures.read_frames(path, max_pixels=max_pixels), header.format)
 
 
 def read_gray_input(path: str | os.PathLike, *, force: bool = False,
@@ -447,7 +448,7 @@ def read_gray_input(path: str | os.PathLike, *, force: bool = False,
   content (by the decoded format, not the name) is marked ``jpeg`` (the JPEG
   model restores it); a 12-bit or CMYK JPEG, or `bits` other than 8 for a
   JPEG, is refused. Pictures are read as shown, turned by their EXIF
-  orientation (formats.read_frames); a JPEG's table is turned with them
+  orientation (pictures.read_frames); a JPEG's table is turned with them
   (its projection dropped, with a warning, when the turn moves its blocks
   off the grid).
 
@@ -478,7 +479,7 @@ def read_gray_input(path: str | os.PathLike, *, force: bool = False,
   if is_jpeg:
     table = jpeg_lib.read_luma_table(path) if len(gray_inputs) == 1 else None
     if table is not None:
-      table = _oriented_table(str(path), table, formats.file_orientation(path),
+      table = _oriented_table(str(path), table, pictures.file_orientation(path),
                               gray_inputs[0].levels.shape, warn_once)
     gray_inputs = [g._replace(jpeg=True, jpeg_table=table) for g in gray_inputs]
   shapes = {g.levels.shape for g in gray_inputs}

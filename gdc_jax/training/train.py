@@ -76,6 +76,7 @@ from gdc_jax.training import early_stopping
 from gdc_jax import errors
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
+from gdc_jax.files import pictures
 from gdc_jax.files import locks
 from gdc_jax.core import jpeg
 from gdc_jax.core import losses
@@ -257,7 +258,7 @@ def check_dataset(config, manifest: datasets.Manifest) -> None:
     raise datasets.DatasetError(f"{listed}: no sample has split 'train'")
   for sample in samples:
     formats.height_record(sample.height)  # reads the EXR header: FormatError if unreadable
-    header = formats.image_header(sample.mask)
+    header = pictures.image_header(sample.mask)
     _require(config.patch <= min(header.height, header.width), "patch", config.patch,
              f"larger than the training sample {sample.id} ({header.width}x{header.height}, "
              f"{sample.mask})")
