@@ -23,6 +23,7 @@ from gdc_jax.restoration import registry
 from gdc_jax.restoration import checkpoint
 from gdc_jax.apps import cli
 from gdc_jax.apps import flags
+from gdc_jax.apps import height_commands
 from gdc_jax.restoration import inference
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
@@ -445,7 +446,7 @@ def test_previous_output_survives_a_failing_later_step(tmp_path, gray_png, model
   def failing_mesh(path, height, args, *, name=None):
     Path(path).write_bytes(b"half a mesh")
     raise flags.CliError(f"{name}: mesh step failed")
-  monkeypatch.setattr(cli, "write_relief", failing_mesh)
+  monkeypatch.setattr(height_commands, "write_relief", failing_mesh)
   assert _run(["restore", src, "-o", old, "--checkpoint", model_dir, "--mesh", tmp_path / "m.stl",
                "--preview", tmp_path / "p.png", "-q"]) == 1
   assert "mesh step failed" in capsys.readouterr().err
@@ -551,7 +552,7 @@ def test_subdivision_beyond_the_face_budget_is_refused(tmp_path, monkeypatch, ca
   formats.write_obj_with_uv(base, box.vertices, box.faces, np.zeros((len(box.vertices), 2)))
   height = tmp_path / "h.npy"
   formats.write_height(height, np.zeros((4, 4), np.float32))
-  monkeypatch.setattr(cli, "MAX_DISPLACED_FACES", 100)
+  monkeypatch.setattr(height_commands, "MAX_DISPLACED_FACES", 100)
   assert _run(["displace", base, height, "-o", tmp_path / "d.obj", "--subdivide", "2"]) == 1
   assert "would make 192 faces" in capsys.readouterr().err
 
