@@ -7,14 +7,16 @@ named as the flag), and writes its one output atomically.
 """
 
 from __future__ import annotations
+
 import os
 from pathlib import Path
+
 import numpy as np
-from gdc_jax.files import formats
+
 from gdc_jax.apps import flags
+from gdc_jax.files import formats
 from gdc_jax.files import input_policy
 from gdc_jax.files import outputs
-
 
 MAX_SUBDIVIDE = 8  # x4 faces per step: 65536 x the base mesh at most
 

@@ -35,14 +35,17 @@ the refinement after the network shares).
 """
 
 from __future__ import annotations
+
 import dataclasses
 import functools
 import importlib
 import itertools
 import math
 from typing import Any, Callable, Sequence
+
 import numpy as np
 from scipy import ndimage
+
 from gdc_jax.core import metrics
 from gdc_jax.core import quantize
 from gdc_jax.restoration import refine

@@ -9,21 +9,24 @@ input itself (baseline '8bit', ĥ = h_g) is always the first row.
 """
 
 from __future__ import annotations
+
 import dataclasses
 import logging
 import os
-import time
 from pathlib import Path
+import time
 from typing import Any, Mapping, Sequence
+
 import numpy as np
-from gdc_jax.evaluation import baselines
-from gdc_jax.files import formats
-from gdc_jax.files import input_policy
-from gdc_jax.restoration import registry
-from gdc_jax.files import datasets
+
 from gdc_jax.core import jpeg
 from gdc_jax.core import metrics
+from gdc_jax.evaluation import baselines
+from gdc_jax.files import datasets
+from gdc_jax.files import formats
+from gdc_jax.files import input_policy
 from gdc_jax.restoration import pipeline
+from gdc_jax.restoration import registry
 
 TUNED_PARAMS_JSON = "tuned_params.json"
 

@@ -7,16 +7,19 @@ close-ups where the 8-bit false contours are worst; :func:`run` scores
 """
 
 from __future__ import annotations
+
 import math
 import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
+
 import numpy as np
-from gdc_jax.files import formats
-from gdc_jax.surfaces import shading
+
 from gdc_jax.evaluation import comparators
 from gdc_jax.evaluation import scoring
 from gdc_jax.files import datasets
+from gdc_jax.files import formats
+from gdc_jax.surfaces import shading
 
 CLOSEUP_COLUMNS = 5  # panels per row of a close-up figure
 

@@ -16,18 +16,21 @@ per method and image (Method.cache_dir), so a rerun scores without restoring.
 """
 
 from __future__ import annotations
+
 import dataclasses
 import hashlib
 import json
-import time
 from pathlib import Path
+import time
 from typing import Any, Mapping, Sequence
+
 import numpy as np
 from scipy import ndimage
+
 from gdc_jax.core import geometry
-from gdc_jax.files import atomic
 from gdc_jax.core import metrics
 from gdc_jax.evaluation import comparators
+from gdc_jax.files import atomic
 from gdc_jax.files import datasets
 
 INPUT_METHOD = "8bit"

@@ -13,16 +13,20 @@ against h_o), so its numbers compare with the 8-bit ones.
 """
 
 from __future__ import annotations
+
 import dataclasses
 import logging
 import os
 from pathlib import Path
+
 import numpy as np
-from gdc_jax.files import formats
-from gdc_jax.files import pictures
+
 from gdc_jax.core import jpeg
 from gdc_jax.core import quantize
 from gdc_jax.files import datasets
+from gdc_jax.files import formats
+from gdc_jax.files import pictures
+
 
 def condition_label(bits: int = 8, jpeg_quality: int = 0) -> str:
   """'8-bit', '10-bit', '8-bit JPEG q75': the test condition in words."""

@@ -13,17 +13,20 @@ user error of this layer; :func:`check_input_file` and
 """
 
 from __future__ import annotations
+
 import contextlib
 import hashlib
 import os
+from pathlib import Path
 import re
 import secrets
 import shutil
 import tempfile
 import time
-from pathlib import Path
-from gdc_jax import errors
 from typing import Iterator, Sequence
+
+from gdc_jax import errors
+
 
 class FormatError(errors.UserError, ValueError):
   """A file that cannot be read or written as asked (names file and reason)."""

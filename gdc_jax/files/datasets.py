@@ -25,17 +25,20 @@ so a crop keeps the slopes it has in the full map.
 """
 
 from __future__ import annotations
+
 import dataclasses
+import logging
 import os
 from pathlib import Path
-import logging
-from gdc_jax import errors
 from typing import Any, Callable, Sequence
+
 import numpy as np
+
+from gdc_jax import errors
+from gdc_jax.core import quantize
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
 from gdc_jax.files import pictures
-from gdc_jax.core import quantize
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "gdc_jax.dataset/1"

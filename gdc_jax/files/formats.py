@@ -27,15 +27,18 @@ JSON, JSONL, CSV and text, meshes (trimesh) and figures (matplotlib).
 """
 
 from __future__ import annotations
+
 import errno
 import json
 import os
-import shutil
 from pathlib import Path
+import shutil
 from typing import Any, NamedTuple
+
 import numpy as np
-from gdc_jax.files import atomic
+
 from gdc_jax.core import quantize
+from gdc_jax.files import atomic
 from gdc_jax.files import pictures
 
 HEIGHT_EXTENSIONS = (".exr", ".tif", ".tiff", ".npy", ".png")

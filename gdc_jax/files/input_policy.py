@@ -15,11 +15,14 @@ is what gdc_jax.restoration.pipeline.restore takes.
 """
 
 from __future__ import annotations
+
 import os
-import warnings
 from pathlib import Path
 from typing import Callable, NamedTuple, Sequence
+import warnings
+
 import numpy as np
+
 from gdc_jax.core import jpeg as jpeg_lib  # `jpeg` names GrayInput's flag
 from gdc_jax.core import quantize
 from gdc_jax.files import atomic

@@ -9,14 +9,17 @@ written by gdc_jax.files.formats, which uses these readers for PNG and TIFF.
 """
 
 from __future__ import annotations
+
 import contextlib
 import os
-import threading
 from pathlib import Path
+import threading
 from typing import Iterator, NamedTuple
+
 import numpy as np
-from gdc_jax.files import atomic
+
 from gdc_jax.core import jpeg as jpeg_lib
+from gdc_jax.files import atomic
 
 
 def read_tiff(path: str | os.PathLike) -> np.ndarray:
@@ -71,7 +74,8 @@ def read_frames(path: str | os.PathLike, max_pixels: int | None = None) -> list[
   is one [H, W, 3] frame. Frames are turned by the file's EXIF orientation
   (a TIFF series by its Orientation tag), as read_raster does.
   """
-  from PIL import Image, ImageSequence  # pylint: disable=g-import-not-at-top
+  from PIL import Image  # pylint: disable=g-import-not-at-top
+  from PIL import ImageSequence  # pylint: disable=g-import-not-at-top
 
   path = atomic.check_input_file(path)
   if atomic._ext(path) in (".tif", ".tiff"):

@@ -14,8 +14,10 @@ cell method and baseline shares.
 """
 
 from __future__ import annotations
+
 import functools
 import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np

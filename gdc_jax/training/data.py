@@ -36,15 +36,19 @@ samples (gdc_jax.files.datasets.load_samples).
 """
 
 from __future__ import annotations
+
 import dataclasses
 import functools
 from typing import Iterator, Sequence
+
 import grain
 import numpy as np
+
 from gdc_jax.core import jpeg
 from gdc_jax.core import quantize
 from gdc_jax.files import datasets
 from gdc_jax.training import patch_store
+
 
 class ImageSource:
   """Random access to the (height, mask, mask pixel indices) of some samples.

@@ -9,19 +9,21 @@ resumed run's step.
 """
 
 from __future__ import annotations
+
 import json
 import logging
 import math
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
+
 import jax
 import numpy as np
 import optax
+
 from gdc_jax import errors
 from gdc_jax.files import formats
 from gdc_jax.training import run_state
-
 
 METRICS_JSONL = "metrics.jsonl"
 
