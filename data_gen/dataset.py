@@ -17,7 +17,7 @@ there is always a val scene); scenes N..N+T−1 (`test_scenes`) are test and
 use only held-out meshes.
 
 Resuming: every file is written under a temporary name and renamed
-(gdc_jax.io), and record.json is written last, so a sample is finished iff
+(gdc_jax.files.atomic), and record.json is written last, so a sample is finished iff
 its record exists (and names the files, which exist). A rerun skips finished
 samples, removes temporary leftovers of its own scenes and redoes the rest.
 The manifest is rebuilt atomically from the finished records at the end of

@@ -19,7 +19,7 @@ Map k (k = 0..N+T−1) is the only view (v00) of "scene" k:
           is the last of 2 ≤ N < 5 maps); k ≥ N test.
 record.json holds the family, its parameters, the fit (lo, span) and slope
 statistics. Resumable and atomic as dataset.py: every file goes through
-gdc_jax.io's temp + rename, record.json last; a rerun skips finished maps.
+gdc_jax.files.atomic's temp + rename, record.json last; a rerun skips finished maps.
 The same config gives byte-identical files.
 """
 

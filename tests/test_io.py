@@ -191,7 +191,7 @@ def test_stale_temporaries_only_old_and_only_ours(tmp_path):
 
 
 # ----------------------------------------------------------------------------
-# The input policy (io.read_gray_input and its parts)
+# The input policy (input_policy.read_gray_input and its parts)
 
 
 def test_input_file_checks_say_what_is_wrong(tmp_path):

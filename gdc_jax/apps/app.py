@@ -80,10 +80,10 @@ ELEM = dict(upload="upload", info="info", status="status", slider="before-after"
 
 
 class Upload(NamedTuple):
-  """An uploaded picture read by the input policy (io.read_gray_input), first frame only."""
+  """An uploaded picture read by the input policy (input_policy.read_gray_input), first frame only."""
 
   name: str  # the file name as uploaded, for messages
-  gray: input_policy.GrayInput  # levels, mask, bits, jpeg, ... (see io.GrayInput)
+  gray: input_policy.GrayInput  # levels, mask, bits, jpeg, ... (see input_policy.GrayInput)
   format: str  # as decoded: 'PNG', 'JPEG', ...
   warnings: tuple[str, ...]
 
@@ -95,12 +95,12 @@ def model_choices() -> list[str]:
 
 def read_upload(path: str | os.PathLike, *, bits: int | None = None,
                 max_pixels: int = DEFAULT_MAX_PIXELS) -> Upload:
-  """Reads an uploaded file as levels to restore (io.read_gray_input), messages naming its name.
+  """Reads an uploaded file as levels to restore (input_policy.read_gray_input), messages naming its name.
 
   bits: the effective bits of the data; None: detected.
 
   Raises:
-    io.FormatError (io.InputError): not an image, truncated, color, too large,
+    atomic.FormatError (input_policy.InputError): not an image, truncated, color, too large,
       an animation (the page takes one picture), bits that do not fit, ...;
       str() names the file by its uploaded name, not the server's path.
   """
@@ -214,7 +214,7 @@ def safe_stem(name: str) -> str:
 
 
 def write_heights(folder: Path, stem: str, restored: np.ndarray) -> dict[str, Path]:
-  """The height downloads in `folder`: {'exr', 'png', 'tif'} → path (io.write_height, atomic)."""
+  """The height downloads in `folder`: {'exr', 'png', 'tif'} → path (formats.write_height, atomic)."""
   paths = {"exr": folder / f"{stem}_restored.exr", "png": folder / f"{stem}_restored_16bit.png",
            "tif": folder / f"{stem}_restored.tif"}
   for path in paths.values():  # a 16-bit PNG is gray·257 whatever the units

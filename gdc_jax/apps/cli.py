@@ -16,7 +16,7 @@ choice, so `gdc mesh` and `gdc shade` read them back as gray levels); meshes
 multi-page TIFF) restores to a folder of frames.
 
 Many inputs. `gdc restore` takes files, folders (their files with an image
-extension, io.INPUT_EXTENSIONS, not recursive) and globs (expanded here too,
+extension, input_policy.INPUT_EXTENSIONS, not recursive) and globs (expanded here too,
 for shells that do not) into a folder, -o OUTDIR/ (an existing folder, or a
 name with a trailing slash, created): each input IN gives OUTDIR/<stem>.<format>
 (OUTDIR/<stem>/ of frames for an animation), with --mesh FORMAT
@@ -34,13 +34,14 @@ Input policy of `restore` (see :func:`gdc_jax.files.input_policy.read_gray_input
 gray is restored; RGB with three equal channels is read as gray (warning),
 other RGB is refused; an alpha channel is the validity mask. 16-bit data is
 read at its effective bit depth b, detected from the levels it uses
-(io.detect_depth) or given by --bits N: b <= 10 is restored in b-bit levels
+(input_policy.detect_depth) or given by --bits N: b <= 10 is restored in b-bit levels
 (--model auto: the bit-depth model at any depth but 8, then for 2..5 bits
 the cell refinement of its refine.json, --refine) and written back in the
 file's full scale (16-bit PNG at full precision); b of 11..15 is written
-through at full precision with a warning (deeper than the shipped models are
-trained for, gdc_jax.MAX_MODEL_BITS) unless --checkpoint names another model; data using all 16 bits, or float data with more than 256
-levels, is written through unchanged unless --force (then it is rounded to 8
+through at full precision with a warning under --model auto (deeper than the
+shipped models are trained for, registry.MAX_MODEL_BITS; the one rule of
+gdc_jax.restoration.pipeline), restored when --model or --checkpoint names a
+model; data using all 16 bits, or float data with more than 256 levels, is written through unchanged unless --force (then it is rounded to 8
 bits and restored). JPEG files are restored by the JPEG model (--model
 auto; --model default|jpeg|bitdepth overrides), then projected onto the DCT
 coefficient cells of the file's quantization table; a 12-bit or CMYK JPEG, or --bits
@@ -96,7 +97,7 @@ MESH_FORMATS = tuple(ext[1:] for ext in formats.MESH_EXTENSIONS)
 
 
 # ----------------------------------------------------------------------------
-# Inputs (the input policy itself is io.read_gray_input)
+# Inputs (the input policy itself is input_policy.read_gray_input)
 
 
 def _refine_choice(text: str) -> str:
@@ -137,7 +138,7 @@ def _is_glob(pattern: str) -> bool:
 def expand_inputs(patterns: Sequence[str]) -> tuple[list[Path], list[tuple[str, str]]]:
   """The input files of `gdc restore` IN...: (files, problems).
 
-  A folder gives its files with one of io.INPUT_EXTENSIONS (sorted, hidden
+  A folder gives its files with one of input_policy.INPUT_EXTENSIONS (sorted, hidden
   files skipped, not recursive); a glob pattern that names no existing path
   is expanded (sorted, files only); anything else is taken as a file (a
   missing one fails when it is read). Files named twice are restored once.

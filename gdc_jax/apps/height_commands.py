@@ -26,7 +26,7 @@ MAX_DISPLACED_FACES = 20_000_000  # about 1.5 GB of vertices, faces and UVs
 
 def read_height_input(path: str | os.PathLike, units: str | None = None,
                       max_pixels: int = input_policy.DEFAULT_MAX_PIXELS) -> np.ndarray:
-  """A height map [H, W] float32 in gray levels (io.read_height), warning on doubtful units.
+  """A height map [H, W] float32 in gray levels (formats.read_height), warning on doubtful units.
 
   units: what a file that records none holds (--units); None: gray levels.
   max_pixels: refuse a larger file (--max-pixels), by its header (formats.height_shape)

@@ -242,7 +242,7 @@ def box_refine(restored, gray, mask=None, weight: float = 0.1, energy: str = "th
   λ = `weight` (per squared gray level; λ → ∞ keeps ĥ₀, λ = 0 is
   :func:`box_smoother` started from ĥ₀). Solved as box_smoother is, from
   ĥ₀ clipped into the cell, so round(ĥ) = h_g still holds. Used after the
-  network at low bit depths (gdc_jax.refine_weight): a 4-bit terrace on a
+  network at low bit depths (gdc_jax.restoration.pipeline, λ from the model's refine.json): a 4-bit terrace on a
   256² relief is 16 times wider than an 8-bit one, wider than the network's
   receptive field, and the smoother bends the flats that the network leaves.
   """

@@ -128,7 +128,7 @@ def write_packed(dataset_dir: str | os.PathLike,
                  chunk_bytes: int = DEFAULT_CHUNK_BYTES) -> Path:
   """Writes <dataset_dir>/packed/ from (sample id, height [H, W], mask [H, W]) triples.
 
-  The whole folder appears at once (io.atomic_directory): a killed or failed
+  The whole folder appears at once (atomic.atomic_directory): a killed or failed
   pack leaves the earlier packed/ (or none), never a part. The index records
   the sha256 of manifest.json, which must be written first. Host memory:
   about 2 × chunk_bytes.
