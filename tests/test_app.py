@@ -26,6 +26,7 @@ import gdc_jax
 from gdc_jax.apps import app
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
+from gdc_jax.surfaces import relief as relief_lib
 from gdc_jax.files import input_policy
 
 CHROMIUM, CHROMEDRIVER = shutil.which("chromium"), shutil.which("chromedriver")
@@ -225,7 +226,7 @@ def test_mesh_budget_refuses_before_writing_and_names_the_max_error_that_fits(tm
   assert fits > 1.0
   app.write_stl(path, noise, max_error=fits, max_triangles=1500)
   assert 2 < len(formats.read_mesh(path).faces) <= 1500
-  monkeypatch.setattr(app, "relief_faces_estimate", lambda *a: 0)  # an estimate that was low
+  monkeypatch.setattr(relief_lib, "faces_estimate", lambda *a: 0)  # an estimate that was low
   before = path.read_bytes()
   with pytest.raises(app.PageError, match=r"the relief has 4,\d{3} triangles .* over the page's"):
     app.write_stl(path, noise, max_triangles=1500)
@@ -238,13 +239,13 @@ def test_relief_faces_estimate_is_exact_on_small_maps_and_close_on_large_ones():
   rng = np.random.default_rng(1)
   small = relief(40).astype(np.float32)
   for max_error in (0.0, 0.3):
-    assert app.relief_faces_estimate(small, max_error) == len(
+    assert relief_lib.faces_estimate(small, max_error) == len(
         relief_lib.relief_solid(small, max_error=max_error)[1])
   y, x = np.mgrid[0:520, 0:640] / 100.0  # 333 k pixels: the estimate samples 16 crops of 128²
   large = (100 + 30 * np.sin(x) * np.cos(1.3 * y) + 10 * np.sin(5 * x + y)
            + rng.normal(0, 0.3, x.shape)).astype(np.float32)
   actual = len(relief_lib.relief_solid(large, max_error=0.5)[1])
-  assert 0.8 * actual <= app.relief_faces_estimate(large, 0.5) <= 1.25 * actual
+  assert 0.8 * actual <= relief_lib.faces_estimate(large, 0.5) <= 1.25 * actual
 
 
 def test_a_result_goes_with_its_session_state(tmp_path):

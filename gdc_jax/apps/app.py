@@ -60,7 +60,6 @@ DEFAULT_MAX_PIXELS = 4096 * 4096  # a page restores on the server's CPU: well be
 # Meshes made on the page: at most this many triangles (binary STL: 50 bytes each, about 100 MB).
 MAX_STL_TRIANGLES = 2_000_000
 STL_BYTES_PER_TRIANGLE = 50
-ESTIMATE_CROP, ESTIMATE_CROPS = 128, 4  # the mesh estimate triangulates 4 x 4 crops of 128²
 RESULT_TTL_S = 3600  # a session's result (and Gradio's cached files) go an hour after they came
 CROP_SIDE = 96  # pixels of the zoomed crop, before enlarging
 CROP_DISPLAY = 384  # about this many screen pixels per crop side (nearest-neighbour enlargement)
@@ -277,71 +276,12 @@ def refusal(error: BaseException) -> str:
 # The mesh budget: triangles of a relief before it is made
 
 
-def relief_faces_estimate(height_gray: np.ndarray, max_error_gray: float) -> int:
-  """About how many faces relief.relief_solid(height_gray, max_error=max_error_gray·z) has.
-
-  Exact for the full grid (max_error_gray 0: 2·(H − 1)·(W − 1) + 3·B, with
-  B = 2·(H + W) − 4 border points, one wall quad and one floor triangle each)
-  and for maps no larger than the sample; otherwise the top surface's
-  triangles per grid cell in ESTIMATE_CROPS² crops of ESTIMATE_CROP² spread
-  evenly over the map (relief.surface_triangulation of each: its refinement
-  is local), times the map's cells, plus 3·B. A crop's own border adds a few
-  triangles, so the estimate leans high.
-  """
-  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
-
-  height = np.asarray(height_gray)
-  rows, cols = height.shape
-  if min(rows, cols) < 2:  # no relief (relief_solid says why)
-    return 0
-  border = 2 * (rows + cols) - 4
-  cells = (rows - 1) * (cols - 1)
-  if max_error_gray <= 0:
-    return 2 * cells + 3 * border
-  side = min(ESTIMATE_CROP, rows, cols)
-  if rows * cols <= ESTIMATE_CROPS ** 2 * side ** 2:  # small: triangulate it whole
-    points, faces = relief.surface_triangulation(height, max_error_gray)
-    return len(faces) + 3 * len(relief.boundary_ring(points, rows, cols))
-  starts = [np.linspace(0, n - side, ESTIMATE_CROPS).round().astype(int) for n in (rows, cols)]
-  sampled = sum(len(relief.surface_triangulation(height[r:r + side, c:c + side],
-                                                 max_error_gray)[1])
-                for r in starts[0] for c in starts[1])
-  per_cell = sampled / (ESTIMATE_CROPS ** 2 * (side - 1) ** 2)
-  return int(min(2 * cells, np.ceil(per_cell * cells))) + 3 * border
-
-
-def fitting_max_error(height_gray: np.ndarray, z_scale: float, max_error: float,
-                      max_triangles: int) -> float | None:
-  """A max error (mesh z units, two significant digits) above `max_error` whose relief fits
-  max_triangles by relief_faces_estimate; None if none does (the walls alone exceed it).
-
-  Bisects log(max error) between `max_error` (or DEFAULT_MAX_ERROR_LEVELS·z if smaller) and
-  the map's height range (a flat top: two triangles a crop) in six steps: within 13% of the
-  smallest that fits for a range of 0.1..255 levels.
-  """
-  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
-
-  height = np.asarray(height_gray)
-  rows, cols = height.shape
-  if 3 * (2 * (rows + cols) - 4) + 2 > max_triangles:
-    return None
-  low = max(max_error, relief.DEFAULT_MAX_ERROR_LEVELS * z_scale) / z_scale  # gray levels
-  high = max(float(np.ptp(height)), 2.0 * low)
-  if relief_faces_estimate(height, low) <= max_triangles:
-    high = low
-  else:
-    for _ in range(6):
-      middle = float(np.sqrt(low * high))
-      low, high = (low, middle) if relief_faces_estimate(height, middle) <= max_triangles else (
-          middle, high)
-  step = 10.0 ** (np.floor(np.log10(high * z_scale)) - 1)
-  return float(np.ceil(high * z_scale / step) * step)
-
-
 def _over_budget(height_gray, z_scale: float, max_error: float, faces: int, max_triangles: int,
                  verb: str = "would have about") -> str:
   """The message of a relief over the page's budget, with the max error that fits."""
-  fits = fitting_max_error(height_gray, z_scale, max_error, max_triangles)
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+
+  fits = relief.fitting_max_error(height_gray, z_scale, max_error, max_triangles)
   advice = (f"a Max error of {fits:g} (mesh z units) fits" if fits is not None
             else "the image is too large for a mesh on this page")
   return (f"the relief {verb} {faces:,} triangles (about "
@@ -352,16 +292,18 @@ def _over_budget(height_gray, z_scale: float, max_error: float, faces: int, max_
 
 def check_mesh_budget(height_gray, z_scale: float, max_error: float,
                       max_triangles: int = MAX_STL_TRIANGLES) -> None:
-  """Refuses (PageError) a relief whose relief_faces_estimate exceeds max_triangles.
+  """Refuses (PageError) a relief whose relief.faces_estimate exceeds max_triangles.
 
   max_error: mesh z units. A z_scale or max_error that relief itself refuses
   (not a finite number > 0, resp. >= 0) is left to relief to name.
   """
+  from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
+
   if not (np.isfinite(z_scale) and z_scale > 0 and np.isfinite(max_error) and max_error >= 0):
     return
-  if relief_faces_estimate(height_gray, 0.0) <= max_triangles:  # even the full grid fits
+  if relief.faces_estimate(height_gray, 0.0) <= max_triangles:  # even the full grid fits
     return
-  estimate = relief_faces_estimate(height_gray, max_error / z_scale)
+  estimate = relief.faces_estimate(height_gray, max_error / z_scale)
   if estimate > max_triangles:
     raise PageError(_over_budget(height_gray, z_scale, max_error, estimate, max_triangles))
 

@@ -356,3 +356,66 @@ def _check_displacement_reach(vertices: np.ndarray, uv: np.ndarray, height: np.n
     raise ReliefError("amount", amount, f"moves vertices by up to {reach:g} (heights of up to "
                       f"{deepest:g} levels) from coordinates of up to {extent:g}, to "
                       f"{_beyond_float32(extent + reach)}")
+
+
+# The estimate of faces_estimate triangulates ESTIMATE_CROPS² crops of ESTIMATE_CROP² pixels.
+ESTIMATE_CROP, ESTIMATE_CROPS = 128, 4
+
+
+def faces_estimate(height_gray: np.ndarray, max_error_gray: float) -> int:
+  """About how many faces relief_solid(height_gray, max_error=max_error_gray·z) has.
+
+  Exact for the full grid (max_error_gray 0: 2·(H − 1)·(W − 1) + 3·B, with
+  B = 2·(H + W) − 4 border points, one wall quad and one floor triangle each)
+  and for maps no larger than the sample; otherwise the top surface's
+  triangles per grid cell in ESTIMATE_CROPS² crops of ESTIMATE_CROP² spread
+  evenly over the map (surface_triangulation of each: its refinement
+  is local), times the map's cells, plus 3·B. A crop's own border adds a few
+  triangles, so the estimate leans high.
+  """
+
+  height = np.asarray(height_gray)
+  rows, cols = height.shape
+  if min(rows, cols) < 2:  # no relief (relief_solid says why)
+    return 0
+  border = 2 * (rows + cols) - 4
+  cells = (rows - 1) * (cols - 1)
+  if max_error_gray <= 0:
+    return 2 * cells + 3 * border
+  side = min(ESTIMATE_CROP, rows, cols)
+  if rows * cols <= ESTIMATE_CROPS ** 2 * side ** 2:  # small: triangulate it whole
+    points, faces = surface_triangulation(height, max_error_gray)
+    return len(faces) + 3 * len(boundary_ring(points, rows, cols))
+  starts = [np.linspace(0, n - side, ESTIMATE_CROPS).round().astype(int) for n in (rows, cols)]
+  sampled = sum(len(surface_triangulation(height[r:r + side, c:c + side],
+                                                 max_error_gray)[1])
+                for r in starts[0] for c in starts[1])
+  per_cell = sampled / (ESTIMATE_CROPS ** 2 * (side - 1) ** 2)
+  return int(min(2 * cells, np.ceil(per_cell * cells))) + 3 * border
+
+
+def fitting_max_error(height_gray: np.ndarray, z_scale: float, max_error: float,
+                      max_triangles: int) -> float | None:
+  """A max error (mesh z units, two significant digits) above `max_error` whose relief fits
+  max_triangles by faces_estimate; None if none does (the walls alone exceed it).
+
+  Bisects log(max error) between `max_error` (or DEFAULT_MAX_ERROR_LEVELS·z if smaller) and
+  the map's height range (a flat top: two triangles a crop) in six steps: within 13% of the
+  smallest that fits for a range of 0.1..255 levels.
+  """
+
+  height = np.asarray(height_gray)
+  rows, cols = height.shape
+  if 3 * (2 * (rows + cols) - 4) + 2 > max_triangles:
+    return None
+  low = max(max_error, DEFAULT_MAX_ERROR_LEVELS * z_scale) / z_scale  # gray levels
+  high = max(float(np.ptp(height)), 2.0 * low)
+  if faces_estimate(height, low) <= max_triangles:
+    high = low
+  else:
+    for _ in range(6):
+      middle = float(np.sqrt(low * high))
+      low, high = (low, middle) if faces_estimate(height, middle) <= max_triangles else (
+          middle, high)
+  step = 10.0 ** (np.floor(np.log10(high * z_scale)) - 1)
+  return float(np.ceil(high * z_scale / step) * step)
