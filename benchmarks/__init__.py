@@ -1,12 +1,14 @@
-"""Speed of GDCNet against PyTorch and against the machine's matmul limit.
+"""Speed of GDCNet and UNet against PyTorch and against the machine's matmul limit.
 
 Entry point: ``python -m benchmarks.run`` (see benchmarks/run.py); modules:
 flops (hand-counted FLOPs), timing (medians, spread, peak resident memory),
-torch_peer (the same network in PyTorch, weights copied from Flax), suite
-(the measurements), report (ratios, table, JSON). The PyTorch peer runs
-exactly the windows and batches of gdc_jax.restoration.inference.tiled_restore
-(inference.plan_windows), so the time ratio compares the two networks on the
-same work.
+torch_peer (the same networks in PyTorch, weights copied from Flax), suite
+(the measurements), report (ratios, table, targets, JSON). The PyTorch peer
+runs exactly the windows and batches of
+gdc_jax.restoration.inference.tiled_restore (its apply_fn), so the time ratio
+compares the two networks on the same work. The 'unet' part (issue 26) times
+the UNet of experiments/configs/unet.py against GDCNet w32 d8 and against its
+torch peer per image size, and reports issue 26's targets as met or missed.
 
 What the measurements said on a 2-core AVX2 CPU (AMD EPYC, no AVX-512, no
 bf16 units, 8 MB L3, about 7 GB/s of memory bandwidth; jax 0.10.2, torch

@@ -29,6 +29,7 @@ def add_ratios(rows: list[dict], limit_gflops: float | None = None,
     if row["framework"] == base and row["name"] in peers:
       row["time_ratio_vs_torch"] = row["median_s"] / peers[row["name"]]["median_s"]
   add_architecture_ratios(rows)
+  add_reference_ratios(rows)
   return rows
 
 
@@ -46,6 +47,58 @@ def add_architecture_ratios(rows: list[dict], reference: str = "gdcnet") -> list
     if row["architecture"] != reference and _same_work(row) in gdcnet:
       row["time_ratio_vs_gdcnet"] = row["median_s"] / gdcnet[_same_work(row)]["median_s"]
   return rows
+
+
+def add_reference_ratios(rows: list[dict]) -> list[dict]:
+  """Adds 'time_ratio_vs_gdcnet' = time ÷ the time of the row named by the row's 'reference'
+  (benchmarks.suite.bench_unet: the GDCNet of the same size), same framework."""
+  by_name = {(r["name"], r["framework"]): r for r in rows}
+  for row in rows:
+    reference = by_name.get((row.get("reference"), row["framework"]))
+    if reference is not None:
+      row["time_ratio_vs_gdcnet"] = row["median_s"] / reference["median_s"]
+  return rows
+
+
+# Issue 26's speed targets for the UNet (medians after warm-up, the 2-core CPU).
+RESTORE_1024_TARGET_S = 1.5   # restore of a 1024² map, the network alone
+JAX_VS_TORCH_TARGET = 1.0     # JAX time ÷ the torch peer's, at every size
+
+
+def unet_targets(rows: list[dict], flops_ratio: float | None = None,
+                 reference: str = "GDCNet w32 d8") -> list[dict]:
+  """Issue 26's targets against the measured 'unet' rows: [{"target", "value", "limit", "met"}].
+
+  flops_ratio: the UNet's counted forward FLOPs per pixel ÷ the reference's
+  (benchmarks.flops.unet_vs_gdcnet), target ≤ 1/4. Rows need add_ratios first.
+  """
+  from benchmarks import flops  # pylint: disable=g-import-not-at-top
+
+  targets = []
+  def add(target, value, limit):
+    targets.append({"target": target, "value": value, "limit": limit, "met": value <= limit})
+
+  if flops_ratio is not None:
+    add(f"UNet FLOPs per pixel / {reference}'s", flops_ratio, flops.UNET_FLOPS_TARGET)
+  unet = [r for r in rows if r["part"] == "unet" and r["architecture"] == "unet"
+          and r["framework"] == "jax"]
+  for row in unet:
+    height, width = row["size"]
+    if (height, width) == (1024, 1024):
+      add("UNet restore of 1024x1024 (JAX), s", row["median_s"], RESTORE_1024_TARGET_S)
+    if "time_ratio_vs_torch" in row:
+      add(f"UNet JAX / torch peer, {width}x{height}", row["time_ratio_vs_torch"],
+          JAX_VS_TORCH_TARGET)
+  return targets
+
+
+def format_targets(targets: list[dict]) -> str:
+  """One line per target: value against the limit, met or missed (by how much)."""
+  lines = []
+  for t in targets:
+    verdict = "met" if t["met"] else f"missed by {t['value'] / t['limit'] - 1:.0%}"
+    lines.append(f"target: {t['target']:44} {t['value']:9.3f} <= {t['limit']:<6g} {verdict}")
+  return "\n".join(lines)
 
 
 def _fmt(value, spec: str) -> str:
@@ -105,12 +158,16 @@ def _cpu_model() -> str:
   return platform.processor()
 
 
-def write_json(path: str | Path, machine: dict, rows: list[dict], notes: list[str]) -> Path:
-  """{"machine", "notes", "results"} as indented JSON (parent folders created)."""
+def write_json(path: str | Path, machine: dict, rows: list[dict], notes: list[str],
+               targets: list[dict] | None = None) -> Path:
+  """{"machine", "notes", "results"} (and "targets" where given) as indented JSON (parent
+  folders created)."""
   path = Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
-  path.write_text(json.dumps({"machine": machine, "notes": notes, "results": rows}, indent=2,
-                             default=_json_default) + "\n")
+  data = {"machine": machine, "notes": notes, "results": rows}
+  if targets is not None:
+    data["targets"] = targets
+  path.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
   return path
 
 

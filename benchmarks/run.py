@@ -1,8 +1,10 @@
-"""Benchmarks of GDCNet: JAX against PyTorch and against the machine's matmul rate.
+"""Benchmarks of GDCNet and UNet: JAX against PyTorch and against the machine's matmul rate.
 
 Usage:
   python -m benchmarks.run --out bench.json              # everything (tens of minutes on 2 cores)
   python -m benchmarks.run --quick                       # smoke run, seconds
+  python -m benchmarks.run --parts unet --out unet.json  # issue 26: UNet vs GDCNet w32 d8 and torch
+  python -m benchmarks.run --parts unet --unet_widths 16,32,64 --unet_depth 2 --sizes 1024x1024
   python -m benchmarks.run --parts inference --widths 64 --sizes 1024x1024 --tile 1024
   python -m benchmarks.run --parts inference --widths 32 --depth 8 --sizes 256x256,1024x1024
   python -m benchmarks.run --xla_flags="--xla_cpu_multi_thread_eigen=false"
@@ -13,6 +15,12 @@ Parts (--parts, comma-separated):
              (--architectures), width and size; 'vs gdcnet' is the time
              ratio of another architecture to GDCNet of the same width,
              depth and size (the restore cost per pixel)
+  unet       (f) restore time of the UNet of --unet_config (experiments/configs/unet.py's
+             model fields; --unet_widths, --unet_depth override them) against GDCNet
+             --reference_width, --reference_depth (w32 d8, the shipped default: 'vs gdcnet')
+             and against the UNet's torch peer on the same windows ('jax/torch'), per
+             --sizes, in one run; then issue 26's targets (FLOPs per pixel ≤ 1/4 of
+             GDCNet w32 d8's, 1024² in ≤ 1.5 s, JAX ≤ 1.0× torch), met or missed
   train      (b) the jitted train_step of experiments/configs/<name>.py, pixels/s
   datagen    (c) seconds per sample for the mitsuba render and the bas-relief
   loader     the training loader at scale (not in the default parts; minutes):
@@ -41,10 +49,11 @@ import sys
 import time
 
 QUICK = dict(sizes="64x64,160x96", widths="8,16", depth=2, train_configs="tiny", repeats=2,
+             unet_widths="4,8", unet_depth=1, reference_width=8, reference_depth=2,
              matmul_n=512, datagen_resolution=64, spp=1, tile=64, loader_images="8,16",
              loader_resolution=128, loader_steps=10, loader_train_steps=4,
              loader_consumed_config="tiny")
-PARTS = ("matmul", "inference", "train", "datagen", "loader")
+PARTS = ("matmul", "inference", "unet", "train", "datagen", "loader")
 
 
 def parse_sizes(text: str) -> list[tuple[int, int]]:
@@ -64,10 +73,20 @@ def parse_dilations(args: argparse.Namespace) -> tuple[int, ...]:
   return tuple(int(r) for r in args.dilations.split(","))
 
 
+def unet_configs(args: argparse.Namespace):
+  """(UNet, reference GDCNet) ModelConfigs of the unet part, from the flags."""
+  from benchmarks import suite  # pylint: disable=g-import-not-at-top
+  from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
+  widths = None if args.unet_widths is None else [int(c) for c in args.unet_widths.split(",")]
+  unet = suite.unet_model_config(args.unet_config, widths, args.unet_depth)
+  reference = models.ModelConfig(width=args.reference_width, depth=args.reference_depth)
+  return unet, reference
+
+
 def parse_args(argv=None) -> argparse.Namespace:
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
-  parser.add_argument("--parts", default="matmul,inference,train,datagen")
+  parser.add_argument("--parts", default="matmul,inference,unet,train,datagen")
   parser.add_argument("--sizes", default="256x256,1024x1024,3600x2500", help="WxH,...")
   parser.add_argument("--widths", default="32,64")
   parser.add_argument("--depth", type=int, default=16)
@@ -76,6 +95,19 @@ def parse_args(argv=None) -> argparse.Namespace:
   parser.add_argument("--dilations", default=None,
                       help="block dilations of 'dilated', e.g. 1,2,4,8 (default: "
                       "experiments/configs/default.py)")
+  parser.add_argument("--unet_config", default="unet",
+                      help="experiments/configs/<name>.py whose model fields the unet part times")
+  parser.add_argument("--unet_widths", default=None,
+                      help="override the UNet's channels per level, e.g. 16,32,64")
+  parser.add_argument("--unet_depth", type=int, default=None,
+                      help="override the UNet's blocks per level and side")
+  parser.add_argument("--reference_width", type=int, default=32,
+                      help="width of the GDCNet the unet part compares with")
+  parser.add_argument("--reference_depth", type=int, default=8,
+                      help="depth of the GDCNet the unet part compares with")
+  parser.add_argument("--unet_tile", type=int, default=None,
+                      help="window side for the unet part's restores, GDCNet's included "
+                      "(default: --tile)")
   parser.add_argument("--tile", type=int, default=None,
                       help="window side for restore (default: gdc_jax.restoration.inference.DEFAULT_TILE)")
   parser.add_argument("--batch_size", type=int, default=None,
@@ -133,7 +165,7 @@ def run(args: argparse.Namespace) -> dict:
   machine = report.machine_info(threads, torch)
   tile = args.tile or inference.DEFAULT_TILE
   batch_size = args.batch_size or inference.DEFAULT_BATCH_SIZE
-  rows = []
+  rows, targets = [], None
   start = time.perf_counter()
   if "matmul" in parts:
     rows += suite.bench_matmul(args.matmul_n, args.repeats, torch)
@@ -143,6 +175,18 @@ def run(args: argparse.Namespace) -> dict:
     configs = suite.inference_configs(widths, args.depth, architectures, parse_dilations(args))
     rows += suite.bench_inference(parse_sizes(args.sizes), configs, tile, batch_size,
                                   args.repeats, args.big_repeats, torch)
+  if "unet" in parts:
+    unet, reference = unet_configs(args)
+    rows += suite.bench_unet(parse_sizes(args.sizes), unet, reference, args.unet_tile or tile,
+                             batch_size,
+                             args.repeats, args.big_repeats, torch)
+    from benchmarks import flops  # pylint: disable=g-import-not-at-top
+    flops_ratio = flops.unet_vs_gdcnet(unet.widths, unet.depth, reference.width, reference.depth)
+    notes.append(f"UNet widths {list(unet.widths)} depth {unet.depth}: "
+                 f"{flops.unet_flops_per_pixel(unet.widths, unet.depth) / 1e3:.1f} kFLOP per pixel "
+                 f"forward, {flops_ratio:.3f}x GDCNet w{reference.width} d{reference.depth}'s "
+                 f"{flops.gdcnet_flops_per_pixel(reference.width, reference.depth) / 1e3:.1f}; "
+                 f"receptive field {2 * unet.radius + 1} px")
   if "train" in parts:
     rows += suite.bench_train([c.strip() for c in args.train_configs.split(",")], args.repeats,
                               torch)
@@ -163,6 +207,9 @@ def run(args: argparse.Namespace) -> dict:
   if limit is None and any("gflops_per_s" in r for r in rows):
     notes.append("no matmul part: fractions of the limit not computed")
   report.add_ratios(rows, limit)
+  if "unet" in parts:
+    label = f"GDCNet w{reference.width} d{reference.depth}"
+    targets = report.unet_targets(rows, flops_ratio, label)
   machine["limit_gflops_per_s"] = limit
   machine["wall_s"] = time.perf_counter() - start
   if hasattr(os, "getloadavg"):
@@ -171,7 +218,10 @@ def run(args: argparse.Namespace) -> dict:
   if loader_rows:
     from benchmarks import loader  # pylint: disable=g-import-not-at-top
     table += "\n\n" + loader.format_loader_table(loader_rows)
-  return {"machine": machine, "notes": notes, "results": rows, "table": table}
+  if targets:
+    table += "\n\n" + report.format_targets(targets)
+  return {"machine": machine, "notes": notes, "results": rows, "table": table,
+          "targets": targets}
 
 
 def main(argv=None) -> int:
@@ -189,7 +239,8 @@ def main(argv=None) -> int:
   for note in result["notes"]:
     print("note:", note)
   if args.out:
-    path = report.write_json(args.out, machine, result["results"], result["notes"])
+    path = report.write_json(args.out, machine, result["results"], result["notes"],
+                             result["targets"])
     print(f"wrote {path}")
   return 0
 

@@ -1,4 +1,4 @@
-"""The measurements of benchmarks.run: matmul limit, inference, train step, data generation.
+"""The measurements of benchmarks.run: matmul limit, inference, UNet, train step, data generation.
 
 Every function returns a list of result rows (plain dicts, JSON-ready). Rows
 of one measurement carry the same 'name' for both frameworks, so
@@ -7,6 +7,8 @@ of one measurement carry the same 'name' for both frameworks, so
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import os
 from typing import Any
 
@@ -90,6 +92,9 @@ def tiling_plan(height: int, width_px: int, config, tile: int, batch_size: int) 
   """Windows gdc_jax.restoration.inference.tiled_restore runs for one image, and the pixels it computes."""
   from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
 
+  # restore plans the image padded to the network's stride (UNet; 1 for the flat nets).
+  stride = inference.as_model_config(config).stride
+  height, width_px = (-(-side // stride) * stride for side in (height, width_px))
   plan = inference.plan_windows(height, width_px, config, tile, batch_size)
   calls = -(-plan.windows // plan.batch_size)
   return {"rows": plan.rows, "cols": plan.cols, "win_h": plan.win_h, "win_w": plan.win_w,
@@ -102,6 +107,13 @@ def torch_restore(model, gray: np.ndarray, config, tile: int, batch_size: int) -
   from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
   return inference.tiled_restore(gray, None, config, tile=tile, batch_size=batch_size,
                            apply_fn=lambda _, windows: torch_peer.apply_nhwc(model, windows))
+
+
+def make_torch_peer(config, params):
+  """The torch peer of `config`'s network with `params` copied in, channels-last, in eval mode."""
+  peer = torch_peer.to_channels_last(torch_peer.make_peer(config).eval())
+  torch_peer.load_flax_params(peer, params)
+  return peer
 
 
 def inference_configs(widths, depth: int, architectures=("gdcnet",), dilations=(1, 2, 4, 8)):
@@ -127,11 +139,7 @@ def bench_inference(sizes, configs, tile: int, batch_size: int, repeats: int,
   for config in configs:
     width, depth = config.width, config.depth
     params = bench_params(config)
-    peer = None
-    if torch is not None:
-      peer = torch_peer.make_model(width, depth, dilations=config.dilations)
-      peer = torch_peer.to_channels_last(peer.eval())
-      torch_peer.load_flax_params(peer, params, depth)
+    peer = None if torch is None else make_torch_peer(config, params)
     for height, width_px in sizes:
       gray = np.random.default_rng(height * width_px).integers(0, 256, (height, width_px))
       gray = gray.astype(np.float32)
@@ -165,6 +173,107 @@ def bench_inference(sizes, configs, tile: int, batch_size: int, repeats: int,
                          mpx_per_s=height * width_px / timing.median_s / 1e6,
                          executed_gflops_per_s=executed / timing.median_s / 1e9,
                          **_rss(rss), **common))
+  return rows
+
+
+# ----------------------------------------------------------------------------
+# (f) the UNet against GDCNet and against its torch peer
+
+
+def unet_model_config(config_name: str = "unet", widths=None, depth: int | None = None):
+  """The ModelConfig of experiments/configs/<config_name>.py, with widths and depth overridden
+  where given (width follows widths[0])."""
+  from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
+  config = models.ModelConfig.from_config(_config(config_name))
+  if config.architecture != "unet":
+    raise ValueError(f"experiments/configs/{config_name}.py has architecture "
+                     f"{config.architecture!r}, not 'unet'")
+  widths = config.widths if widths is None else tuple(int(c) for c in widths)
+  depth = config.depth if depth is None else int(depth)
+  return dataclasses.replace(config, widths=widths, width=widths[0], depth=depth)
+
+
+def recorded_calls(gray: np.ndarray, config, tile: int, batch_size: int) -> list[tuple]:
+  """Shapes [B, h, w, 1] of the window batches tiled_restore hands its network for `gray`.
+
+  A dry run through tiled_restore with a recording apply_fn (Φ = 0, no
+  network), so the windows are whatever the restore pipeline chooses
+  (padding to the UNet's stride included), not a copy of its rules.
+  """
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
+
+  shapes = []
+
+  def record(_, windows):
+    shapes.append(tuple(windows.shape))
+    return np.zeros(windows.shape, np.float32)
+
+  inference.tiled_restore(gray, None, config, tile=tile, batch_size=batch_size, apply_fn=record)
+  return shapes
+
+
+def _unet_name(config) -> str:
+  c = config.widths
+  return f"unet {c[0]}-{c[-1]} L{len(c) - 1} d{config.depth}"
+
+
+def bench_unet(sizes, unet_config, reference_config, tile: int, batch_size: int, repeats: int,
+               big_repeats: int, torch=None, big_px: int = 4_000_000) -> list[dict]:
+  """Restore time of the UNet against GDCNet (reference_config) and against the UNet's torch peer.
+
+  Per size, in one process, one after the other: the reference GDCNet
+  (JAX), the UNet (JAX) and the UNet's torch peer on exactly the windows
+  and batches of tiled_restore (its apply_fn). The UNet rows carry
+  'reference', the name of the GDCNet row of their size, for
+  benchmarks.report.add_reference_ratios; the JAX and torch UNet rows share
+  a name for add_ratios. Medians of `repeats` calls (`big_repeats` above
+  `big_px` pixels) after a warm-up call on one batch of the timed window shape.
+  """
+  from gdc_jax.restoration import inference  # pylint: disable=g-import-not-at-top
+
+  nets = [(reference_config, f"w{reference_config.width} d{reference_config.depth}", False),
+          (unet_config, _unet_name(unet_config), torch is not None)]
+  prepared = []
+  for config, label, with_torch in nets:
+    params = bench_params(config)
+    peer = make_torch_peer(config, params) if with_torch else None
+    prepared.append((config, label, params, peer))
+  rows = []
+  for height, width_px in sizes:
+    gray = np.random.default_rng(height * width_px).integers(0, 256, (height, width_px))
+    gray = gray.astype(np.float32)
+    count = big_repeats if height * width_px > big_px else repeats
+    reference_name = None
+    for config, label, params, peer in prepared:
+      shapes = recorded_calls(gray, config, tile, batch_size)
+      batch, win_h, win_w = shapes[0][:3]
+      name = f"infer {label} {width_px}x{height}"
+      useful = flops_lib.flops_per_pixel(config) * height * width_px
+      executed = flops_lib.forward_flops(config, win_h, win_w, batch * len(shapes))
+      common = dict(architecture=config.architecture, widths=list(config.widths),
+                    width=config.width, depth=config.depth, size=[height, width_px], tile=tile,
+                    batch_size=batch, calls=len(shapes), window=[win_h, win_w],
+                    radius=config.radius, executed_flops=executed)
+      if reference_name is not None:
+        common["reference"] = reference_name
+      restores = {"jax": functools.partial(inference.tiled_restore, gray, params, config,
+                                           tile=tile, batch_size=batch_size)}
+      # Warm-up on one batch of windows of the timed shape: compiles (JAX) or primes (oneDNN)
+      # it. The windows go in as images (a window larger than the image is the image padded
+      # to the stride, and its crop pads alike).
+      inference.tiled_restore(np.stack([gray[:win_h, :win_w]] * batch), params, config,
+                              tile=tile, batch_size=batch_size)
+      if peer is not None:
+        restores["torch"] = functools.partial(torch_restore, peer, gray, config, tile, batch_size)
+        torch_peer.apply_nhwc(peer, np.zeros(shapes[0], np.float32))
+      for framework, restore in restores.items():
+        with PeakRss() as rss:
+          timing = time_calls(restore, count, warmup=0)
+        rows.append(_row("unet", name, framework, timing, useful,
+                         mpx_per_s=height * width_px / timing.median_s / 1e6,
+                         executed_gflops_per_s=executed / timing.median_s / 1e9,
+                         **_rss(rss), **common))
+      reference_name = reference_name or name
   return rows
 
 
@@ -210,7 +319,8 @@ def bench_train(config_names, repeats: int, torch=None) -> list[dict]:
       jax.block_until_ready((holder["state"], metrics))
 
     pixels = config.batch * config.patch ** 2
-    flops = flops_lib.gdcnet_train_flops(config.width, config.depth, config.patch, config.batch)
+    flops = flops_lib.train_flops(models.ModelConfig.from_config(config), config.patch,
+                                  config.batch)
     name = f"train {config_name} (w{config.width} d{config.depth} {config.batch}x{config.patch}²)"
     common = dict(config=config_name, width=config.width, depth=config.depth,
                   batch=config.batch, patch=config.patch)
@@ -227,9 +337,7 @@ def bench_train(config_names, repeats: int, torch=None) -> list[dict]:
 def _time_torch_train(torch, config, repeats: int, batch_np: dict):
   """Adam step of the torch peer on a masked height MSE (the convolutions dominate any loss)."""
   from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
-  dilations = models.ModelConfig.from_config(config).dilations
-  model = torch_peer.to_channels_last(torch_peer.make_model(config.width, config.depth,
-                                                            dilations=dilations))
+  model = torch_peer.to_channels_last(torch_peer.make_peer(models.ModelConfig.from_config(config)))
   optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, betas=(config.adam_b1,
                                config.adam_b2), eps=config.adam_eps)
   nchw = lambda x: torch.from_numpy(x).permute(0, 3, 1, 2).contiguous(  # pylint: disable=unnecessary-lambda-assignment

@@ -13,6 +13,7 @@ Rerunning with the same --workdir resumes the trainings and reuses the
 dataset and the tuned baseline parameters.
 """
 
+import os
 from pathlib import Path
 
 from absl import app
@@ -87,6 +88,16 @@ def check_config(config) -> None:
             f"none, or {ablation.OOD_AUTO!r})")
 
 
+def no_ood_reason(setting: str, default: Path = DEFAULT_OOD_DIR) -> str:
+  """Why config.ablation.ood_dir = `setting` gives no out-of-domain set, for the report ('' if it
+  gives one, or is '' itself: the recipe says so)."""
+  if setting == ablation.OOD_AUTO and not default.is_dir():
+    return (f"{os.path.relpath(default, REPO)} does not exist (config.ablation.ood_dir = "
+            f"{ablation.OOD_AUTO!r} tests on it when it is there; --config.ablation.ood_dir=DIR "
+            "names another folder of height maps)")
+  return ""
+
+
 def run(config, workdir: str | Path) -> dict:
   """Makes the dataset if needed (data_gen), resolves ood_dir, runs the ablation."""
   workdir = Path(workdir).absolute()
@@ -94,8 +105,9 @@ def run(config, workdir: str | Path) -> dict:
   dataset_dir = ensure.ensure_dataset(config, workdir / "dataset")
   config = config.copy_and_resolve_references()
   config.dataset_dir = str(dataset_dir)
+  reason = no_ood_reason(config.ablation.ood_dir)
   config.ablation.ood_dir = resolve_ood_dir(config.ablation.ood_dir)
-  return ablation.run_ablation(config, workdir)
+  return ablation.run_ablation(config, workdir, no_ood_reason=reason)
 
 
 def main(argv):

@@ -67,6 +67,10 @@ _OVERWRITE_SHIPPED = flags.DEFINE_bool(
 _HEIGHTMAPS = flags.DEFINE_string("heightmaps", str(DEFAULT_HEIGHTMAPS),
                                   "Real height maps, tested as full maps (if present).")
 _SKIP_TRAIN = flags.DEFINE_bool("skip_train", False, "Evaluate and export the existing best model.")
+_BASELINES_ONLY = flags.DEFINE_bool(
+    "baselines_only", False, "Only make the data, tune the baselines on val and score them on "
+    "the test sets (cached in <workdir>/baseline_cache for the real run; reports in "
+    "<workdir>/test_baselines_only), e.g. while the model trains elsewhere.")
 
 
 def main(argv):
@@ -87,6 +91,11 @@ def main(argv):
                        **export)  # before any data is made (run_release checks again)
   with locks.hold(workdir, "release"):
     config.dataset_dir = str(ensure.ensure_dataset(config, workdir / release.DATA_DIR))
+    if _BASELINES_ONLY.value:
+      by_set = release.evaluate_model(config, None, Path(config.dataset_dir), workdir, heightmaps)
+      for key, report in by_set.items():
+        print(f"\n## {key}\n\n{reports.summary_markdown(report['summary'])}")
+      return
     results = release.run_release(config, workdir, _EXPORT.value, heightmaps,
                                   skip_train=_SKIP_TRAIN.value, **export)
   for key, report in results["reports"].items():

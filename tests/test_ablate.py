@@ -4,18 +4,22 @@ One micro run (width 8, depth 2, 2 steps per loss, 40-48 px images) is shared
 by the tests of this module; it takes well under a minute on 2 CPU cores.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from experiments.configs import ablation_micro
 from experiments.recipes import ablation
+from gdc_jax.evaluation import baselines
 from gdc_jax.restoration import checkpoint
 from gdc_jax.files import datasets
 from gdc_jax.evaluation import comparators
 from gdc_jax.files import formats
 import tiny_dataset
 
-pytestmark = pytest.mark.slow  # subprocess mains / processes: .ci/run runs them (-m slow)
+# The tests of the micro run are slow (four trainings): .ci/run runs them (-m slow).
+slow = pytest.mark.slow
 
 
 BASELINE_ROWS = ["8bit", "gaussian", "box"]
@@ -39,6 +43,7 @@ def micro_run(tmp_path_factory):
   return ablation.run_ablation(config, workdir), workdir, config
 
 
+@slow
 def test_ablation_writes_every_table_and_figure(micro_run):
   results, workdir, _ = micro_run
   for name in ("report.md", "ablation.csv", "training.csv", "training_curves.png",
@@ -53,6 +58,7 @@ def test_ablation_writes_every_table_and_figure(micro_run):
   assert [s["key"] for s in results["sets"]] == ["in_domain", "out_of_domain"]
 
 
+@slow
 def test_tables_have_a_row_per_loss_and_baseline(micro_run):
   results, workdir, _ = micro_run
   rows = formats.read_csv(workdir / "ablation.csv")
@@ -70,8 +76,11 @@ def test_tables_have_a_row_per_loss_and_baseline(micro_run):
   for header in ("PSNR (dB)", "capped mean (°)", "mean (°)", "max (°)", "bad faces (%)"):
     assert header in report
   assert "in-domain: test split" in report and "out-of-domain" in report
+  assert "**Left out:** nothing." in report and results["left_out"] == []
+  assert "**What this run can" in report and ablation.LARGER_RUN_STUDY in report
 
 
+@slow
 def test_only_the_normal_loss_is_bounded(micro_run):
   _, workdir, _ = micro_run
   for loss in ablation.LOSSES:
@@ -80,6 +89,7 @@ def test_only_the_normal_loss_is_bounded(micro_run):
     assert metadata["loss"] == loss
 
 
+@slow
 def test_bound_all_and_loss_configs(micro_run):
   _, _, config = micro_run
   assert ablation.is_bounded("height", True) and not ablation.is_bounded("height", False)
@@ -103,3 +113,52 @@ def test_an_empty_dataset_dir_is_a_clear_error(tmp_path):
   config = ablation_micro.get_config()
   with pytest.raises(datasets.DatasetError, match="config.dataset_dir is empty"):
     ablation.run_ablation(config, tmp_path)
+
+
+def _summary(psnr: dict) -> list[dict]:
+  return [{"method": m, "psnr_db": v} for m, v in psnr.items()]
+
+
+def test_the_report_says_what_a_small_run_cannot_show():
+  config = ablation_micro.get_config()
+  sets = [{"key": "in_domain", "summary": _summary(
+      {"8bit": 60.5, "height": 60.6, "laplacian": 60.9, "gradient": 61.4, "normal": 57.4})}]
+  text = ablation.scope_paragraph(config, sets)
+  assert text.startswith("**What this run can and cannot show.** At most 2 steps per loss")
+  assert "not which loss is best" in text
+  assert ("in-domain PSNR ranks them L3 gradient > L2 Laplacian > L1 height > normal (normal "
+          "below the 8-bit input)") in text
+  assert "normal > L1 height > L3 gradient > L2 Laplacian" in text  # the paper's
+  assert ablation.LARGER_RUN in text and ablation.LARGER_RUN_STUDY in text
+  as_the_paper = [{"key": "in_domain", "summary": _summary(
+      {"8bit": 58.9, "height": 67.6, "laplacian": 58.4 + 0.6, "gradient": 66.1, "normal": 69.0})}]
+  text = ablation.scope_paragraph(config, as_the_paper)
+  assert text.startswith("**What this run can show.**") and "as the paper does" in text
+
+
+def test_the_report_names_what_it_left_out_and_why(tmp_path, monkeypatch):
+  dataset = tiny_dataset.make_dataset(tmp_path / "dataset", resolution=32)  # train and val only
+  config = ablation_micro.get_config()
+  config.ablation.baselines = ("bm3d", "box")
+  monkeypatch.setitem(baselines.BASELINES, "bm3d", dataclasses.replace(
+      baselines.BASELINES["bm3d"], available=lambda: False))  # as without the bm3d package
+  notes = ablation.left_out_notes(config, dataset, "../shared/data/heightmaps does not exist")
+  assert notes == [
+      "the out-of-domain test set (real height maps), because ../shared/data/heightmaps does not "
+      "exist",
+      "the baseline bm3d (BM3D (bm3d package)), which cannot run here (pip install "
+      "'gdc_jax[baselines]')",
+      "the 'test' split, which the dataset lacks: the in-domain set is the val split, which "
+      "also early-stopped training"]
+  assert ablation.left_out_notes(config, dataset)[0].endswith(
+      "because config.ablation.ood_dir is '' (no folder given)")
+
+
+def test_the_main_says_why_auto_finds_no_out_of_domain_set(tmp_path):
+  from experiments import ablate_losses  # pylint: disable=g-import-not-at-top  (absl flags)
+
+  missing = tmp_path / "heightmaps"
+  assert "heightmaps does not exist" in ablate_losses.no_ood_reason(ablation.OOD_AUTO, missing)
+  missing.mkdir()
+  assert ablate_losses.no_ood_reason(ablation.OOD_AUTO, missing) == ""
+  assert ablate_losses.no_ood_reason("") == ""  # the recipe says why itself

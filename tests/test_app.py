@@ -3,8 +3,8 @@
 The browser tests need the app extra (gradio), selenium and Debian's
 chromium + chromium-driver (.ci/run installs them); they are skipped, with
 the reason, where one is missing. One server and one browser serve the
-whole module (a few seconds to start). GDC_APP_SCREENSHOT=PATH also copies
-the 1280×800 screenshot there (the README's docs/app.png).
+whole module (a few seconds to start). GDC_APP_SCREENSHOTS=FOLDER also copies
+the screenshots of a result there, page_1280x800.png and page_400.png (docs/).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -24,6 +25,7 @@ import pytest
 
 import gdc_jax
 from gdc_jax.apps import app
+from gdc_jax.apps import app_flags
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
 from gdc_jax.surfaces import relief as relief_lib
@@ -87,25 +89,41 @@ def test_read_upload_describes_what_it_found(tmp_path):
   formats.write_png(path, relief(48))
   upload = app.read_upload(path)
   assert (upload.gray.bits, upload.gray.jpeg, upload.format) == (8, False, "PNG")
-  assert "**dome.png**: 48×48 px, PNG, 8-bit, not JPEG" in app.describe(upload)
+  assert app.describe(upload) == "**dome.png**: 48×48 px, 8-bit PNG"
+  assert app.slider_label(upload) == "Lit: 8-bit input | restored"
   ten_bit = tmp_path / "ten.png"
   levels = relief(48).astype(np.int64) * 4 + np.arange(48) % 4  # 10-bit levels
   formats.write_png(ten_bit, (levels * 64).astype(np.uint16))  # in a 16-bit file
   upload = app.read_upload(ten_bit)
-  assert "48×48 px, PNG, 10-bit, not JPEG" in app.describe(upload)
-  assert "written through" not in app.describe(upload)  # the bit-depth model restores it
+  info = app.describe(upload)  # the file named once; the page's menu, not the CLI's --bits
+  assert info.startswith("**ten.png**: 48×48 px, 10-bit PNG\n- 16-bit image holds 10-bit data")
+  assert info.endswith('(choose "Bits of the input" to say otherwise)') and info.count("\n") == 1
+  assert info.count("ten.png") == 1 and "--bits" not in info
+  assert app.slider_label(upload) == "Lit: 10-bit input | restored"  # the bit-depth model
   restored = app.restore_upload(upload) * 257 / 64  # back in 10-bit levels
   assert np.abs(restored - levels).max() <= 0.5 + 1e-3
   twelve_bit = tmp_path / "twelve.png"
   levels = relief(48).astype(np.int64) * 16 + np.arange(48) % 16  # 12-bit levels
   formats.write_png(twelve_bit, (levels * 16).astype(np.uint16))
   upload = app.read_upload(twelve_bit)
-  assert "written through unchanged (12-bit data" in app.describe(upload)
+  info = app.describe(upload)  # what was found, then what is done, each once
+  assert info.startswith("**twelve.png**: 48×48 px, 12-bit PNG\n- 16-bit image holds 12-bit "
+                         "data (all values multiples of 16)")
+  assert info.endswith("\n- written through unchanged (12-bit data: the shipped models are "
+                       "trained on steps of up to 10-bit data)")
+  assert info.count("\n") == 2 and "restoring" not in info
+  assert app.slider_label(upload) == "Lit: 12-bit input | written through"
   np.testing.assert_allclose(app.restore_upload(upload), levels * 16 / 257, atol=1e-4, rtol=0)
+  sixteen_bit = tmp_path / "sixteen.png"
+  values = relief(48).astype(np.uint16) * 257 + np.arange(48, dtype=np.uint16) % 7
+  formats.write_png(sixteen_bit, values)
+  info = app.describe(app.read_upload(sixteen_bit))
+  assert info.startswith("**sixteen.png**: 48×48 px, 16-bit PNG\n- 16-bit image is already")
+  assert info.count("\n") == 1 and info.count("through") == 1
   photo = tmp_path / "scan.jpg"
   Image.fromarray(relief(48)).save(photo, quality=90)
   upload = app.read_upload(photo)
-  assert "48×48 px, JPEG, 8-bit, JPEG" in app.describe(upload)
+  assert app.describe(upload) == "**scan.jpg**: 48×48 px, 8-bit JPEG"
   restored = app.restore_upload(upload)
   assert restored.shape == (48, 48) and restored.dtype == np.float32
 
@@ -144,6 +162,7 @@ def test_page_handlers_relight_and_remesh_without_restoring(tmp_path):
   info, status, pair, crop, *downloads, state = fns["on_restore"](
       str(path), "auto", "auto", False, 135.0, 25.0, 1.0, None, progress=lambda *a, **k: None)
   assert "32×32 px" in info and status.endswith(app.WRITING) and downloads == [None] * 4
+  assert pair["label"] == "Lit: 8-bit input | restored"
   exr, png, tif, stl, status = fns["on_files"](state, 1.0, 10.0, None, status)
   assert status.endswith(" s. Files ready.") and "  " not in status and all(Path(p).is_file() for p in (exr, png, tif, stl))
   assert Path(state["folder"]).parent == tmp_path
@@ -156,6 +175,33 @@ def test_page_handlers_relight_and_remesh_without_restoring(tmp_path):
                                       135.0, 25.0, 1.0, state, progress=lambda *a, **k: None)
   assert error.startswith("**Error:**") and rest == [None] * 7
   assert not Path(state["folder"]).exists()  # the previous result goes with the next upload
+
+
+def test_a_new_restore_and_a_clear_first_reset_the_page(tmp_path):
+  gr = pytest.importorskip("gradio")
+  path = tmp_path / "dome.png"
+  formats.write_png(path, relief(32))
+  demo = app.build_app(tmp_path)
+  fns = {f.fn.__name__: f.fn for f in demo.fns.values()}
+  *_, state = fns["on_restore"](str(path), "auto", "auto", False, 135.0, 25.0, 1.0, None,
+                                progress=lambda *a, **k: None)
+  info, status, slider, crop, *downloads, cleared = fns["on_reset"](state)
+  assert (info, status, crop, cleared) == ("", "", None, None)  # an old error goes too
+  assert slider == gr.update(value=None, label="Lit: input | restored")
+  assert all(d == gr.update(value=None, interactive=False) for d in downloads)
+  assert not Path(state["folder"]).exists()
+  assert fns["on_ready"]({"path": "x.exr"}, None) == (gr.update(interactive=True),
+                                                      gr.update(interactive=False))
+  (upload,) = [b for b in demo.blocks.values() if isinstance(b, gr.File)]
+  (run,) = [b for b in demo.blocks.values() if isinstance(b, gr.Button)
+            and not isinstance(b, gr.DownloadButton)]
+  first = {}  # what an upload, a clear and a rerun run first: the reset, of every output
+  for dep in demo.fns.values():
+    for block, event in dep.targets:
+      if block in (upload._id, run._id):
+        first[event] = (dep.fn.__name__, len(dep.outputs))
+  assert first == {"upload": ("on_reset", 9), "clear": ("on_reset", 9),
+                   "click": ("on_reset", 9)}
 
 
 def _files(folder: Path) -> dict[str, int]:
@@ -276,6 +322,16 @@ def test_command_line_defaults_bind_loopback():
     app.main(parser.parse_args(["--port", "0"]))
 
 
+def test_serve_says_it_starts_before_the_warm_up(monkeypatch, capsys):
+  def start(*args, **kwargs):  # the warm-up and the server: seconds, after the first line
+    assert capsys.readouterr().out == "gdc app: starting, warming up the model…\n"
+    raise KeyboardInterrupt
+
+  monkeypatch.setattr(app, "start", start)
+  with pytest.raises(KeyboardInterrupt):
+    app.serve("127.0.0.1", free_port())
+
+
 # ----------------------------------------------------------------------------
 # The served page
 
@@ -325,13 +381,24 @@ def _text(driver, elem_id: str) -> str:
   return driver.find_element(By.ID, elem_id).text
 
 
-def _upload(driver, server, path: Path) -> None:
+def _upload(driver, url: str, path: Path) -> None:
   from selenium.webdriver.common.by import By  # pylint: disable=g-import-not-at-top
 
-  driver.get(server.url)
+  driver.get(url)
   field = _wait(lambda: driver.find_elements(By.CSS_SELECTOR, f"#{app.ELEM['upload']} "
                                              "input[type=file]"), "the upload field")
   field[0].send_keys(str(path))
+
+
+def _button(driver, name: str):
+  """The download button `name` ('exr', 'png', ...) of the page."""
+  from selenium.webdriver.common.by import By  # pylint: disable=g-import-not-at-top
+
+  elem_id = app.ELEM[name]
+  return driver.find_element(By.CSS_SELECTOR, f"#{elem_id} button, button#{elem_id}")
+
+
+DOWNLOADS = ("exr", "png", "tif", "stl")
 
 
 @pytest.mark.slow
@@ -341,30 +408,101 @@ def test_page_restores_an_upload_and_downloads_the_exact_exr(server, browser, tm
   gray = relief(128)
   path = tmp_path / "dome.png"
   formats.write_png(path, gray)
-  _upload(browser, server, path)
+  _upload(browser, server.url, path)
   _wait(lambda: "Files ready" in _text(browser, app.ELEM["status"]), "the restored result")
-  assert "128×128 px, PNG, 8-bit, not JPEG" in _text(browser, app.ELEM["info"])
+  assert _text(browser, app.ELEM["info"]) == "dome.png: 128×128 px, 8-bit PNG"
   assert browser.find_elements(By.CSS_SELECTOR, f"#{app.ELEM['slider']} img")
 
-  browser.find_element(By.CSS_SELECTOR, f"#{app.ELEM['exr']} button, "
-                       f"button#{app.ELEM['exr']}").click()
+  _button(browser, "exr").click()
   exr = _wait(lambda: [p for p in browser.downloads.glob("*.exr")], "the EXR download", 20.0)[0]
   np.testing.assert_allclose(formats.read_height(exr), gdc_jax.restore(gray), atol=1e-5, rtol=0)
 
-  shots = {}
-  for width, height in ((1280, 800), (400, 800)):  # a laptop, a phone
-    browser.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", {
-        "width": width, "height": height, "deviceScaleFactor": 1, "mobile": width < 600})
-    browser.execute_script("window.scrollTo(0, 0)")
+
+@pytest.fixture
+def command_line_page():
+  """`python -m gdc_jax.apps.app` (the page as `gdc app` serves it, shipped limits), its URL."""
+  pytest.importorskip("gradio")
+  url = f"http://127.0.0.1:{free_port()}/"
+  page = subprocess.Popen([sys.executable, "-m", "gdc_jax.apps.app", "--no-warm-up", "--port",
+                           url.rsplit(":", 1)[1].strip("/")], stdout=subprocess.PIPE, text=True)
+  stuck = threading.Timer(WAIT_S, page.kill)  # a page that never starts ends the reads below
+  stuck.start()
+  try:
+    lines = [page.stdout.readline(), page.stdout.readline()]  # the first at once, then the URL
+    stuck.cancel()
+    assert lines == ["gdc app: starting…\n", f"gdc app: serving on {url} (Ctrl-C to stop)\n"]
+    yield url
+  finally:
+    stuck.cancel()
+    page.terminate()
+    page.wait(timeout=30)
+
+
+@pytest.mark.slow
+def test_page_of_a_result_fits_a_laptop_and_a_phone(command_line_page, browser, tmp_path):
+  """Writes the screenshots (GDC_APP_SCREENSHOTS=docs: docs/page_1280x800.png, page_400.png)."""
+  from selenium.webdriver.common import action_chains  # pylint: disable=g-import-not-at-top
+  from selenium.webdriver.common.by import By  # pylint: disable=g-import-not-at-top
+
+  path = tmp_path / "dome.png"
+  formats.write_png(path, relief(256))
+  _upload(browser, command_line_page, path)
+  _wait(lambda: "Files ready" in _text(browser, app.ELEM["status"]), "the restored result")
+  # The downloads show with the result, above the fold of a 1280×800 screen (less about 100 px
+  # of the browser's bars; this window's page is 1280×657).
+  bottom = browser.execute_script(f"return document.getElementById('{app.ELEM['stl']}')"
+                                  ".getBoundingClientRect().bottom")
+  assert browser.execute_script("return window.innerWidth") == 1280 and bottom <= 700, bottom
+
+  browser.execute_script("document.activeElement.blur()")  # no button shown hovered or focused
+  action_chains.ActionChains(browser).move_to_element(
+      browser.find_element(By.TAG_NAME, "h2")).perform()
+  shots = {}  # a laptop's screen; a phone's width, the whole page
+  for width, name in ((1280, "page_1280x800.png"), (400, "page_400.png")):
+    metrics = {"width": width, "height": 800, "deviceScaleFactor": 1, "mobile": width < 600}
+    browser.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", metrics)
     time.sleep(0.5)
     assert browser.execute_script("return document.documentElement.scrollWidth") <= width
-    shots[width] = tmp_path / f"app_{width}px.png"
-    assert browser.save_screenshot(str(shots[width]))
-    assert shots[width].stat().st_size > 10_000
+    if width < 600:
+      metrics["height"] = browser.execute_script("return document.documentElement.scrollHeight")
+      browser.execute_cdp_cmd("Emulation.setDeviceMetricsOverride", metrics)
+      time.sleep(0.5)
+    browser.execute_script("window.scrollTo(0, 0)")
+    shots[name] = tmp_path / name
+    assert browser.save_screenshot(str(shots[name]))
+    assert shots[name].stat().st_size > 10_000
   browser.execute_cdp_cmd("Emulation.clearDeviceMetricsOverride", {})
-  target = os.environ.get("GDC_APP_SCREENSHOT")
-  if target:
-    shutil.copyfile(shots[1280], target)
+  folder = os.environ.get("GDC_APP_SCREENSHOTS")
+  if folder:
+    for name, shot in shots.items():
+      shutil.copyfile(shot, Path(folder) / name)
+
+
+@pytest.mark.slow
+def test_downloads_wait_for_a_result_and_a_clear_clears_it(server, browser, tmp_path):
+  from selenium.webdriver.common.by import By  # pylint: disable=g-import-not-at-top
+
+  browser.get(server.url)
+  _wait(lambda: browser.find_elements(By.ID, app.ELEM["exr"]), "the page")
+  assert [_button(browser, name).is_enabled() for name in DOWNLOADS] == [False] * 4
+  path = tmp_path / "ten.png"
+  levels = relief(64).astype(np.int64) * 4 + np.arange(64) % 4  # 10-bit levels
+  formats.write_png(path, (levels * 64).astype(np.uint16))
+  _upload(browser, server.url, path)
+  _wait(lambda: "Files ready" in _text(browser, app.ELEM["status"]), "the restored result")
+  assert _text(browser, app.ELEM["slider"]).startswith("Lit: 10-bit input | restored")
+  assert _text(browser, app.ELEM["info"]).startswith("ten.png: 64×64 px, 10-bit PNG\n")
+  assert [_button(browser, name).is_enabled() for name in DOWNLOADS] == [True] * 4
+  (folder,) = [p for p in server.root.glob("result-*") if (p / "ten_relief.stl").exists()]
+
+  browser.find_element(By.CSS_SELECTOR, f"#{app.ELEM['upload']} button[aria-label=Clear]").click()
+  _wait(lambda: not any(_button(browser, name).is_enabled() for name in DOWNLOADS),
+        "the downloads disabled", 10.0)
+  assert (_text(browser, app.ELEM["info"]), _text(browser, app.ELEM["status"])) == ("", "")
+  assert _text(browser, app.ELEM["slider"]).startswith("Lit: input | restored")
+  for name in ("slider", "crop"):
+    assert not browser.find_elements(By.CSS_SELECTOR, f"#{app.ELEM[name]} img"), name
+  assert not folder.exists()  # the result's files went with it
 
 
 @pytest.mark.slow
@@ -373,13 +511,13 @@ def test_truncated_png_gives_a_message_and_the_server_goes_on(server, browser, t
   formats.write_png(good, relief(64))
   cut = tmp_path / "cut.png"
   cut.write_bytes(good.read_bytes()[:300])
-  _upload(browser, server, cut)
+  _upload(browser, server.url, cut)
   message = _wait(lambda: "Error" in _text(browser, app.ELEM["status"])
                   and _text(browser, app.ELEM["status"]), "the error message")
   assert "cut.png" in message and server.root.as_posix() not in message
   with urllib.request.urlopen(server.url, timeout=10) as response:
     assert response.status == 200
-  _upload(browser, server, good)
+  _upload(browser, server.url, good)
   _wait(lambda: "Restored" in _text(browser, app.ELEM["status"]), "a restore after the error")
 
 
@@ -447,7 +585,8 @@ def test_gdc_app_is_a_subcommand_of_the_cli():
   from gdc_jax.apps import main  # pylint: disable=g-import-not-at-top
 
   args = cli.build_parser([main.APP_COMMAND]).parse_args(["app", "--port", "7999"])
-  assert args.func is app.main and args.port == 7999 and args.host == "127.0.0.1"
+  assert args.func is main._run_app and args.port == 7999 and args.host == "127.0.0.1"
+  assert app.add_arguments is app_flags.add_arguments and app.DEFAULT_PORT == 7860
 
 
 @pytest.mark.slow

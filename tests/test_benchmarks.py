@@ -4,6 +4,7 @@ import json
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -135,7 +136,7 @@ def test_torch_peer_matches_the_jax_model_with_copied_weights(dilations):
   gray = np.random.default_rng(0).uniform(0, 255, (2, 12, 9, 1)).astype(np.float32)
   expected = np.asarray(model.apply({"params": params}, gray))
   peer = torch_peer.to_channels_last(torch_peer.make_model(4, 2, dilations=dilations).eval())
-  torch_peer.load_flax_params(peer, params, depth=2)
+  torch_peer.load_flax_params(peer, params)
   np.testing.assert_allclose(torch_peer.apply_nhwc(peer, gray), expected, rtol=1e-4, atol=1e-5)
 
 
@@ -146,7 +147,7 @@ def test_torch_tiled_restore_matches_gdc_jax_restore():
   config = models.ModelConfig(width=4, depth=1)
   gray = np.random.default_rng(1).integers(0, 256, (70, 50)).astype(np.float32)
   peer = torch_peer.to_channels_last(torch_peer.make_model(4, 1).eval())
-  torch_peer.load_flax_params(peer, params, depth=1)
+  torch_peer.load_flax_params(peer, params)
   expected = inference.tiled_restore(gray, params, config, tile=48, batch_size=3)
   np.testing.assert_allclose(suite.torch_restore(peer, gray, config, 48, 3), expected, atol=1e-4)
 
@@ -180,3 +181,184 @@ def test_architectures_and_dilations_flags():
   assert args.architectures == "dilated" and run_lib.parse_dilations(args) == (1, 3)
   from experiments.configs import default
   assert run_lib.parse_dilations(run_lib.parse_args([])) == tuple(default.get_config().dilations)
+
+
+# ----------------------------------------------------------------------------
+# UNet (issue 26): FLOPs, torch peer, the unet part of benchmarks.run
+
+_UNET = dict(architecture="unet", widths=(4, 6, 8), width=4, depth=2)
+
+
+def _conv_flops_of_jaxpr(jaxpr) -> int:
+  """2·(output elements)·kh·kw·C_in of every convolution in a traced program: an independent
+  count from the shapes the network actually convolves."""
+  total = 0
+  for eqn in jaxpr.eqns:
+    if eqn.primitive.name == "conv_general_dilated":
+      kernel = eqn.invars[1].aval.shape  # HWIO
+      total += 2 * int(np.prod(eqn.outvars[0].aval.shape)) * int(np.prod(kernel[:-1]))
+    for value in eqn.params.values():
+      inner = getattr(value, "jaxpr", None)
+      if inner is not None:
+        total += _conv_flops_of_jaxpr(getattr(inner, "jaxpr", inner))
+  return total
+
+
+def test_unet_forward_flops_equal_the_traced_convolutions():
+  config = models.ModelConfig(**_UNET)
+  model = models.make_model(config)
+  params = models.init_params(model, jax.random.key(0), patch=8)
+  gray = np.zeros((2, 37, 45, 1), np.float32)  # padded to 40 × 48 (stride 4)
+  jaxpr = jax.make_jaxpr(lambda p, x: model.apply({"params": p}, x))(params, gray)
+  counted = flops.unet_forward_flops(config.widths, config.depth, 37, 45, batch=2)
+  assert _conv_flops_of_jaxpr(jaxpr.jaxpr) == counted
+  assert counted == 2 * 40 * 48 * flops.unet_flops_per_pixel(config.widths, config.depth)
+  assert flops.forward_flops(config, 37, 45, 2) == counted
+
+
+def _xla_flops(fn, *args) -> float:
+  cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+  return (cost[0] if isinstance(cost, (list, tuple)) else cost)["flops"]
+
+
+def test_unet_forward_and_train_flops_match_xla_cost_analysis():
+  config = models.ModelConfig(**_UNET)
+  model = models.make_model(config)
+  params = models.init_params(model, jax.random.key(0), patch=8)
+  gray = np.zeros((1, 32, 32, 1), np.float32)
+  def forward_fn(p, x):
+    return model.apply({"params": p}, x)
+
+  forward = _xla_flops(forward_fn, params, gray)
+  train = _xla_flops(jax.grad(lambda p, x: jnp.sum(forward_fn(p, x) ** 2)), params, gray)
+  # Within 10%: XLA skips the taps that fall on the zero padding (a 3×3 conv on an
+  # 8-pixel side keeps (3·8 − 2)/(3·8) of them per axis), adds the elementwise ops, and
+  # differentiates the same convolutions (kernel and input gradients, not the head's input).
+  assert 0.9 <= forward / flops.unet_forward_flops(config.widths, 2, 32, 32) <= 1.1
+  assert 0.9 <= train / flops.unet_train_flops(config.widths, 2, 32, 1) <= 1.1
+
+
+def test_unet_per_pixel_count_of_the_candidate_is_under_a_quarter_of_gdcnet_w32_d8():
+  # Golden values of the module doc; they change only with the count's conventions.
+  widths = (16, 32, 48, 64, 96, 128)
+  assert flops.unet_flops_per_pixel(widths, 1) == 61744
+  assert flops.gdcnet_flops_per_pixel(32, 8) == 314496
+  assert flops.unet_vs_gdcnet(widths, 1) == pytest.approx(0.19633, abs=1e-5)
+  assert flops.unet_vs_gdcnet(widths, 1) <= flops.UNET_FLOPS_TARGET
+  assert flops.unet_train_flops(widths, 1, 192, 4) == 4 * 192 ** 2 * (3 * 61744 - 18 * 16)
+  from experiments.configs import unet
+  config = models.ModelConfig.from_config(unet.get_config())
+  assert flops.flops_per_pixel(config) == 61744
+
+
+def test_same_padding_follows_tf_same():
+  assert torch_peer.same_padding(16, 3, 2) == (0, 1)  # even side, stride 2: only after
+  assert torch_peer.same_padding(15, 3, 2) == (1, 1)
+  assert torch_peer.same_padding(15, 3, 1) == (1, 1)
+  assert torch_peer.same_padding(8, 1, 1) == (0, 0)
+
+
+def _tiny_unet_params(config, gray=None, seed=0):
+  """Random params (all leaves perturbed) whose output conv is scaled so that Φ of `gray`
+  [B, H, W, 1] (default: a random 32² map) is neither saturated nor near 0."""
+  model = models.make_model(config)
+  params = models.init_params(model, jax.random.key(seed), patch=8)
+  leaves, tree = jax.tree_util.tree_flatten(params)
+  keys = jax.random.split(jax.random.key(seed + 1), len(leaves))
+  params = jax.tree_util.tree_unflatten(
+      tree, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+  if gray is None:
+    gray = np.random.default_rng(seed).uniform(0, 255, (1, 32, 32, 1)).astype(np.float32)
+  raw = models.make_model(models.ModelConfig(**{**config.to_dict(), "bounded": False}))
+  scale = float(np.std(raw.apply({"params": params}, gray)))
+  output = jax.tree_util.tree_map(lambda x: x * (0.3 / scale), params["output"])
+  return model, {**params, "output": output}
+
+
+@pytest.mark.skipif(not torch_peer.available(), reason="torch not installed (bench extra)")
+@pytest.mark.parametrize("shape", [(2, 32, 32, 1), (1, 37, 45, 1), (1, 5, 3, 1)])
+def test_torch_unet_matches_the_jax_unet_with_copied_weights(shape):
+  config = models.ModelConfig(**_UNET)
+  gray = np.random.default_rng(2).uniform(0, 255, shape).astype(np.float32)
+  model, params = _tiny_unet_params(config, gray)
+  expected = np.asarray(model.apply({"params": params}, gray))
+  assert 0.01 < np.abs(expected).mean() and np.abs(expected).max() < 0.49  # tanh not saturated
+  peer = suite.make_torch_peer(config, params)
+  np.testing.assert_allclose(torch_peer.apply_nhwc(peer, gray), expected, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.skipif(not torch_peer.available(), reason="torch not installed (bench extra)")
+def test_torch_unet_tiled_restore_matches_gdc_jax_restore():
+  from gdc_jax.restoration import inference
+  config = models.ModelConfig(**_UNET)
+  _, params = _tiny_unet_params(config)
+  gray = np.random.default_rng(1).integers(0, 256, (150, 70)).astype(np.float32)
+  expected = inference.tiled_restore(gray, params, config, tile=112, batch_size=2)
+  peer = suite.make_torch_peer(config, params)
+  np.testing.assert_allclose(suite.torch_restore(peer, gray, config, 112, 2), expected,
+                             atol=1e-4)
+
+
+@pytest.mark.skipif(not torch_peer.available(), reason="torch not installed (bench extra)")
+def test_load_flax_params_refuses_a_different_tree():
+  config = models.ModelConfig(**_UNET)
+  _, params = _tiny_unet_params(config)
+  peer = torch_peer.make_unet((4, 6), depth=2)
+  with pytest.raises(ValueError, match="no torch peer"):
+    torch_peer.load_flax_params(peer, params)
+
+
+@pytest.mark.parametrize("config", [models.ModelConfig(depth=1), models.ModelConfig(**_UNET)],
+                         ids=["gdcnet", "unet"])
+def test_recorded_calls_are_the_windows_of_the_plan(config):
+  gray = np.zeros((150, 70), np.float32)
+  plan = suite.tiling_plan(150, 70, config, tile=112, batch_size=4)
+  shapes = suite.recorded_calls(gray, config, tile=112, batch_size=4)
+  assert plan["windows"] > 1
+  assert shapes == [(plan["batch_size"], plan["win_h"], plan["win_w"], 1)] * plan["calls"]
+
+
+def test_unet_rows_time_it_against_gdcnet_and_carry_the_ratio():
+  unet = models.ModelConfig(architecture="unet", widths=(4, 8), width=4, depth=1)
+  reference = models.ModelConfig(width=4, depth=1)
+  rows = report.add_ratios(suite.bench_unet([(24, 20)], unet, reference, tile=64, batch_size=1,
+                                            repeats=1, big_repeats=1))
+  assert [r["name"] for r in rows] == ["infer w4 d1 20x24", "infer unet 4-8 L1 d1 20x24"]
+  assert {r["part"] for r in rows} == {"unet"}
+  gdcnet, unet_row = rows
+  assert unet_row["reference"] == gdcnet["name"] and "reference" not in gdcnet
+  assert unet_row["time_ratio_vs_gdcnet"] == pytest.approx(unet_row["median_s"] / gdcnet["median_s"])
+  assert unet_row["flops"] == flops.unet_flops_per_pixel((4, 8), 1) * 24 * 20
+  # One 24 × 20 window, which UNet pads to 24 × 20 (stride 2) inside the network.
+  assert unet_row["window"] == [24, 20] and unet_row["calls"] == 1
+  assert unet_row["executed_flops"] == flops.unet_forward_flops((4, 8), 1, 24, 20)
+
+
+def _unet_row(size, median_s, framework="jax"):
+  t = timing.Timing(median_s=median_s, min_s=median_s, max_s=median_s, repeats=1, warmup=0)
+  return suite._row("unet", f"infer unet {size}", framework, t, architecture="unet",
+                    size=[size, size])
+
+
+def test_unet_targets_say_met_or_missed():
+  rows = report.add_ratios([_unet_row(1024, 1.2), _unet_row(1024, 1.0, "torch"),
+                            _unet_row(256, 0.1), _unet_row(256, 0.2, "torch")])
+  targets = report.unet_targets(rows, flops_ratio=0.2)
+  by_name = {t["target"]: t for t in targets}
+  assert by_name["UNet FLOPs per pixel / GDCNet w32 d8's"]["met"]
+  assert by_name["UNet restore of 1024x1024 (JAX), s"]["met"]
+  assert not by_name["UNet JAX / torch peer, 1024x1024"]["met"]
+  assert by_name["UNet JAX / torch peer, 1024x1024"]["value"] == pytest.approx(1.2)
+  assert by_name["UNet JAX / torch peer, 256x256"]["met"]
+  text = report.format_targets(targets)
+  assert "missed by 20%" in text and text.count("met") == 3
+
+
+def test_unet_flags_default_to_the_unet_config():
+  from experiments.configs import unet as unet_config
+  unet, reference = run_lib.unet_configs(run_lib.parse_args([]))
+  assert unet == models.ModelConfig.from_config(unet_config.get_config())
+  assert (reference.architecture, reference.width, reference.depth) == ("gdcnet", 32, 8)
+  unet, _ = run_lib.unet_configs(run_lib.parse_args(["--unet_widths", "8,16", "--unet_depth", "2"]))
+  assert (unet.widths, unet.width, unet.depth) == ((8, 16), 8, 2)
+  assert "unet" in run_lib.parse_args([]).parts.split(",")

@@ -1,9 +1,13 @@
 """End-to-end tests of the `gdc` command (in-process through cli.main, plus real subprocesses)."""
 
+import argparse
 import errno
 import functools
+import importlib
+import io
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -120,7 +124,8 @@ def test_restore_with_mesh_and_preview(tmp_path, gray_png, model_dir):
   # Simplified to 0.1 gray level (x z-scale) by default: far fewer than the grid's vertices.
   assert mesh.is_watertight and len(mesh.vertices) < relief.relief_vertex_count(*gray.shape)
   image = np.asarray(Image.open(preview))
-  assert image.shape == (40, 2 * 56 + 8) and image.dtype == np.uint8
+  # The two lit panels, under a band with their captions ("before: 8-bit input", "after: ...").
+  assert image.shape[0] > 40 and image.shape[1] == 2 * 56 + 8 and image.dtype == np.uint8
 
 
 def test_gif_of_five_frames_gives_five_outputs(tmp_path, model_dir, params):
@@ -639,7 +644,7 @@ def test_jpeg_model_goes_by_content_not_name(tmp_path, gray_png, model_dir, caps
   assert _run(["restore", png_named_jpg, "-o", tmp_path / "a.npy"]) == 0
   assert _run(["restore", jpeg_named_png, "-o", tmp_path / "b.npy"]) == 0
   assert picked == [False, True]  # auto picks the JPEG model for JPEG content only
-  assert "JPEG" not in capsys.readouterr().err  # no longer out of scope: no warning
+  assert "warning" not in capsys.readouterr().err  # JPEG is no longer out of scope: no warning
 
 
 def test_whole_floats_out_of_range_are_not_called_high_precision(tmp_path, model_dir, capsys):
@@ -841,8 +846,8 @@ def test_npy_in_fractions_needs_units_fraction_and_says_so(tmp_path, capsys):
   assert _run(["mesh", tmp_path / "h.npy", "-o", tmp_path / "flat.stl", "--base", "1"]) == 0
   assert "pass --units fraction" in capsys.readouterr().err
   assert _run(["mesh", tmp_path / "h.npy", "-o", tmp_path / "m.ply", "--units", "fraction",
-               "--max-error", "0"]) == 0
-  assert capsys.readouterr().err == ""
+               "--max-error", "0", "-q"]) == 0
+  assert capsys.readouterr().err == ""  # no warning (and -q: no report line)
   top = trimesh.load(tmp_path / "m.ply", process=False).vertices[:120, 2]
   np.testing.assert_allclose(top, 10.0 + height.ravel(), atol=1e-4)  # base 10 + gray levels
 
@@ -1007,3 +1012,139 @@ def test_height_headers_claiming_a_huge_map_are_refused_unread(tmp_path, capsys)
     _run(["mesh", stack, "-o", tmp_path / "m.stl", "--max-pixels", "0"])
   assert exit_info.value.code == 2 and "argument --max-pixels" in capsys.readouterr().err
   assert _listing(tmp_path) == before
+
+
+# ----------------------------------------------------------------------------
+# What gdc says: one line per output, -q, progress bars only on a terminal
+
+
+class _Terminal(io.StringIO):
+  """A stderr that says it is a terminal (tqdm then draws its bars into it)."""
+
+  def isatty(self):
+    return True
+
+
+def _lines(text):
+  """The lines a terminal or a log shows: split at newlines and carriage returns."""
+  return [line for line in re.split(r"[\r\n]", text) if line.strip()]
+
+
+def test_restore_reports_each_output_on_one_line(tmp_path, gray_png, model_dir, capsys):
+  src, gray = gray_png
+  out, mesh, preview = tmp_path / "h.exr", tmp_path / "relief.stl", tmp_path / "p.png"
+  assert _run(["restore", src, "-o", out, "--checkpoint", model_dir, "--mesh", mesh,
+               "--z-scale", "0.5", "--base", "4", "--pixel-size", "0.1", "--preview", preview]) == 0
+  lines = capsys.readouterr().err.splitlines()
+  assert len(lines) == 3
+  assert re.fullmatch(rf"gdc: wrote {re.escape(str(out))} \(56×40, 8-bit → float32 EXR, "
+                      rf"model {re.escape(str(model_dir))}, \d+\.\d s\)", lines[0]), lines[0]
+  solid = trimesh.load(mesh, process=False)
+  x, y, z = np.ptp(solid.vertices, axis=0)  # z: the floor at 0 to --base + --z-scale · max
+  assert (round(x, 2), round(y, 2)) == (5.5, 3.9) and z > 4 + 0.5 * (gray.max() - 1)
+  assert lines[1].startswith(f"gdc: wrote {mesh} (closed solid, 5.5 × 3.9 × {z:.4g} mesh units "
+                             f"(x × y × z), {len(solid.faces):,} triangles, ")
+  assert re.fullmatch(rf"gdc: wrote {re.escape(str(preview))} \(lit before / after, 120×\d+, "
+                      r"\d+\.\d s\)", lines[2]), lines[2]
+
+
+def test_quiet_restore_says_nothing_on_success(tmp_path, gray_png, model_dir, capsys):
+  src, _ = gray_png
+  assert _run(["restore", src, "-o", tmp_path / "h.png", "--checkpoint", model_dir, "-q"]) == 0
+  assert _run(["mesh", tmp_path / "h.png", "-o", tmp_path / "m.stl", "-q"]) == 0
+  assert _run(["shade", tmp_path / "h.png", "-o", tmp_path / "lit.png", "--quiet"]) == 0
+  assert capsys.readouterr().err == ""
+  assert _run(["shade", tmp_path / "h.png", "-o", tmp_path / "lit2.png"]) == 0
+  assert re.fullmatch(rf"gdc: wrote {re.escape(str(tmp_path / 'lit2.png'))} \(lit rendering, "
+                      r"56×40, \d+\.\d s\)\n", capsys.readouterr().err)
+
+
+def _batch_inputs(tmp_path):
+  folder = tmp_path / "in"
+  folder.mkdir()
+  for k in range(3):
+    Image.fromarray(_relief((40, 56), seed=k)).save(folder / f"a{k}.png")
+  (folder / "bad.png").write_bytes(b"not a png")
+  return folder
+
+
+def test_a_batch_in_a_log_has_no_progress_bar_and_a_line_per_output(tmp_path, model_dir, capsys):
+  folder = _batch_inputs(tmp_path)
+  assert _run(["restore", folder, "-o", f"{tmp_path / 'out'}/", "--checkpoint", model_dir]) == 1
+  err = capsys.readouterr().err
+  assert "\r" not in err and "%|" not in err  # stderr is not a terminal here: no bar
+  lines = err.splitlines()
+  assert [line.split(" ")[1] for line in lines] == ["error:", "wrote", "wrote", "wrote",
+                                                    "restored"]
+  assert lines[0].startswith(f"gdc: error: {folder / 'bad.png'}: ")
+
+
+def test_a_batch_on_a_terminal_draws_a_bar_and_keeps_each_line_whole(tmp_path, model_dir,
+                                                                     monkeypatch):
+  folder = _batch_inputs(tmp_path)
+  terminal = _Terminal()
+  monkeypatch.setattr(sys, "stderr", terminal)
+  assert _run(["restore", folder, "-o", f"{tmp_path / 'out'}/", "--checkpoint", model_dir]) == 1
+  shown = terminal.getvalue()
+  assert "restore:" in shown and "\r" in shown  # the bar, redrawn in place
+  messages = [line for line in _lines(shown) if "gdc:" in line]
+  assert len(messages) == 5
+  assert all(line.startswith("gdc: ") for line in messages), messages  # never after a bar
+
+
+def test_version_prints_the_package_version(capsys):
+  with pytest.raises(SystemExit) as exit_info:
+    cli.main(["--version"])
+  assert exit_info.value.code == 0
+  assert re.fullmatch(r"gdc \d+\.\d+\.\d+\S* \(gdc_jax\)\n", capsys.readouterr().out)
+
+
+def test_12bit_input_gets_one_account_of_what_is_done(tmp_path, capsys):
+  levels = _relief((40, 56)).astype(np.uint16) * 16 + np.arange(56, dtype=np.uint16) % 16
+  src = tmp_path / "in12.png"
+  Image.fromarray(levels * 16).save(src)  # 12-bit levels in a 16-bit PNG
+  assert _run(["restore", src, "-o", tmp_path / "out.png"]) == 0  # --model auto: written through
+  err = capsys.readouterr().err
+  assert "restoring" not in err and "read as 12-bit levels" in err
+  assert "not restored, written through at full precision: 12-bit data" in err
+  assert err.splitlines()[-1].startswith(f"gdc: wrote {tmp_path / 'out.png'} (56×40, 12-bit → "
+                                         "16-bit PNG, written through (not restored), ")
+
+
+def test_mesh_help_says_how_z_relates_to_the_pixel_size(capsys):
+  with pytest.raises(SystemExit):
+    cli.main(["mesh", "--help"])
+  text = " ".join(capsys.readouterr().out.split())
+  assert "z of a solid is --base + --z-scale x gray level" in text
+  assert "x and y only" in text and "scale --z-scale and --base by the same factor" in text
+
+
+@pytest.mark.parametrize("module, name", [
+    ("files.formats", "HEIGHT_UNITS"), ("apps.height_commands", "MAX_SUBDIVIDE"),
+    ("files.input_policy", "DEFAULT_MAX_PIXELS"), ("surfaces.relief", "DEFAULT_Z_SCALE"),
+    ("surfaces.relief", "DEFAULT_BASE"), ("surfaces.relief", "DEFAULT_PIXEL_SIZE"),
+    ("surfaces.relief", "DEFAULT_MAX_ERROR_LEVELS"), ("surfaces.shading", "DEFAULT_AZIMUTH_DEG"),
+    ("surfaces.shading", "DEFAULT_ELEVATION_DEG"),
+    ("restoration.inference", "DEFAULT_BATCH_SIZE")])
+def test_constants_the_parser_reads_unimported_match_their_modules(module, name):
+  """The parser reads these from the source (flags.library_constant): they must agree."""
+  imported = getattr(importlib.import_module(f"gdc_jax.{module}"), name)
+  assert flags.library_constant(module, name) == imported
+
+
+def test_every_library_default_of_the_parser_is_checked():
+  parser = cli.build_parser()
+  defaults = {(a.default.module, a.default.name) for p in _subparsers(parser)
+              for a in p._actions if isinstance(a.default, flags.LibraryDefault)}  # pylint: disable=protected-access
+  assert defaults <= {(m, n) for m, n in [
+      ("files.input_policy", "DEFAULT_MAX_PIXELS"), ("surfaces.relief", "DEFAULT_Z_SCALE"),
+      ("surfaces.relief", "DEFAULT_BASE"), ("surfaces.relief", "DEFAULT_PIXEL_SIZE"),
+      ("surfaces.shading", "DEFAULT_AZIMUTH_DEG"), ("surfaces.shading", "DEFAULT_ELEVATION_DEG"),
+      ("restoration.inference", "DEFAULT_BATCH_SIZE")]}
+  with pytest.raises(LookupError, match="not a one-line literal"):
+    flags.library_constant("surfaces.shading", "MAX_SLOPE")  # computed, not a literal
+
+
+def _subparsers(parser):
+  action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))  # pylint: disable=protected-access
+  return action.choices.values()

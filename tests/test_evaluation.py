@@ -206,6 +206,27 @@ def test_a_jpeg_grid_is_searched_and_keys_its_own_cache_entry(tmp_path, npy_fold
   assert set(baselines.JPEG_GRIDS) <= set(baselines.BASELINES)
 
 
+def test_a_tuned_value_on_the_grid_edge_is_recorded_and_a_changed_grid_retunes(
+    tmp_path, npy_folder, caplog):
+  val = testsets.load_folder(npy_folder)
+  cache = tmp_path / "tuned.json"
+  edge = comparators.tune_baselines(["gaussian"], val, "psnr", cache, source="v",
+                                    grids={"gaussian": {"sigma_px": (2.5, 3.0)}})["gaussian"]
+  assert edge["on_grid_edge"] == ["sigma_px"] and "edge of the grid" in caplog.text
+  assert edge["tuned_on"]["grid"] == {"sigma_px": [2.5, 3.0]}
+  assert comparators.grid_edges({"a": 2, "b": 1}, {"a": (1, 2, 3), "b": (1,)}) == []
+  assert comparators.grid_edges({"a": 3}, {"a": (1, 2, 3)}) == ["a"]
+  plain = comparators.tune_baselines(["gaussian"], val, "psnr", cache, source="v")["gaussian"]
+  assert plain["tuned_on"]["grid"]["sigma_px"] == list(baselines.BASELINES["gaussian"].grid["sigma_px"])
+
+
+def test_the_shipped_grids_reach_past_the_values_chosen_before():
+  """BM3D σ 0.6 and NL-means patch 7, chosen at 512² and 1024² (issue 26), are inside the grids."""
+  bm3d, nlm = baselines.BASELINES["bm3d"].grid, baselines.BASELINES["nlm"].grid
+  assert not comparators.grid_edges({"sigma_gray": 0.6}, bm3d)
+  assert not comparators.grid_edges({"h_gray": 0.6, "patch_size": 7}, nlm)
+
+
 def test_report_writes_tables_and_figures(tmp_path, npy_folder):
   images = testsets.load_folder(npy_folder, crop=32)
   methods = [comparators.baseline_method("gaussian", {"sigma_px": 0.75})]
@@ -227,6 +248,25 @@ def test_report_writes_tables_and_figures(tmp_path, npy_folder):
   per_image_md = (out / "per_image.md").read_text()
   assert "map1" in per_image_md and "Avg PSNR" in per_image_md
   assert len(report["files"]) == 7
+
+
+def test_psnr_figure_names_every_method_in_a_legend_and_a_row(monkeypatch, tmp_path):
+  methods = ["8bit", "gaussian", "normal"]
+  labels = {"8bit": "8-bit input", "gaussian": "Gaussian", "normal": "normal (Eq. 4)"}
+  rows = [dict(image=f"map{i}", method=m, psnr_db=58.0 + i + k, capped_mean_deg=1.0,
+               mean_deg=1.0, max_deg=9.0, bad_percent=0.0, seconds=0.1)
+          for i in range(3) for k, m in enumerate(methods)]
+  evaluation = scoring.Evaluation(rows=rows, methods=methods, images=["map0", "map1", "map2"],
+                                  closeups={})
+  drawn = []
+  monkeypatch.setattr(formats, "write_figure", lambda path, fig: drawn.append(fig))
+  reports.plot_psnr_histogram(tmp_path / "p.png", evaluation, labels=labels)
+  bars, dots = drawn[0].axes
+  assert [t.get_text() for t in bars.get_legend().get_texts()] == list(labels.values())
+  rows_top_down = sorted(dots.get_yticklabels(), key=lambda t: -t.get_position()[1])
+  assert [t.get_text() for t in rows_top_down] == list(labels.values())  # as in the tables
+  assert len(dots.collections) == len(methods)  # one dot series per method, a dot per image
+  assert all(len(c.get_offsets()) == 3 for c in dots.collections)
 
 
 def test_closeup_window_finds_the_terraces():

@@ -1,5 +1,6 @@
 """Tiled inference: agreement with the whole image, consistency, compiling once, ensemble."""
 
+import dataclasses
 import functools
 
 import jax
@@ -237,3 +238,73 @@ def test_restore_with_another_apply_fn_uses_the_same_windows_and_clip(tiny_param
   assert calls == [(plan.batch_size, plan.win_h, plan.win_w, 1)] * -(-plan.windows // 3)
   np.testing.assert_array_equal(np.round(restored), gray)
   assert np.abs(restored - gray).max() == pytest.approx(inference.RESIDUAL_CLIP, abs=1e-4)
+
+
+# ----------------------------------------------------------------------------
+# UNet: a stride-4 tiny one (radius 28) and a stride-8 one (radius 60, halo 64)
+
+UNET = models.ModelConfig(architecture="unet", width=4, widths=(4, 4, 4), depth=1)
+UNET8 = models.ModelConfig(architecture="unet", width=3, widths=(3, 4, 5, 6), depth=1)
+
+
+def _numpy_perturbed(config, scale=0.05):
+  rng = np.random.default_rng(0)
+  params = models.init_params(models.make_model(config), jax.random.key(0), patch=8)
+  return jax.tree_util.tree_map(
+      lambda x: np.asarray(x) + np.float32(scale) * rng.standard_normal(x.shape, np.float32), params)
+
+
+@pytest.mark.parametrize("config", [UNET, UNET8], ids=["stride4", "stride8"])
+@pytest.mark.parametrize("shape,extra", [((61, 83), 8), ((40, 200), 16), ((150, 150), 8),
+                                         ((5, 70), 4), ((2, 2), 0), ((31, 31), 0)])
+def test_unet_tiled_agrees_with_whole_image(config, shape, extra):
+  """Sides no multiple of the stride, several windows per axis: the whole-image network exactly."""
+  params = _numpy_perturbed(config)
+  gray = _relief(shape)
+  tile = max(64, 2 * inference.halo(config) + extra)
+  whole = inference.restore_whole(gray, params, config)
+  tiled = inference.tiled_restore(gray, params, config, tile=tile, batch_size=3)
+  assert tiled.shape == gray.shape
+  residual = whole - gray
+  assert np.abs(residual).max() > 0.02 and (np.abs(residual) < inference.RESIDUAL_CLIP).mean() > 0.5
+  np.testing.assert_allclose(tiled, whole, rtol=0, atol=2e-5)
+
+
+def test_unet_windows_start_on_its_grid():
+  padded = inference.pad_to_stride(np.zeros((1, 150, 150), np.float32), UNET.stride)
+  assert padded.shape == (1, 152, 152)
+  plan = inference.plan_windows(152, 152, UNET, tile=2 * inference.halo(UNET) + 8)
+  assert plan.windows > 4 and plan.win_h % UNET.stride == 0
+  assert all(w.start % UNET.stride == 0 for w in plan.rows + plan.cols)
+  with pytest.raises(ValueError, match="stride"):
+    inference.plan_windows(150, 152, UNET)
+
+
+def test_unet_halo_one_stride_short_breaks_the_agreement(monkeypatch):
+  config = dataclasses.replace(UNET, bounded=False)  # no clip to hide a difference
+  params = _numpy_perturbed(config, scale=0.3)  # the reach of the deepest taps shows
+  gray = _relief((150, 150))
+  whole = inference.restore_whole(gray, params, config)
+  assert inference.halo(config) == config.radius == 28
+  np.testing.assert_allclose(inference.tiled_restore(gray, params, config, tile=64), whole,
+                             rtol=0, atol=1e-4)
+  monkeypatch.setattr(inference, "HALO_MARGIN", -config.stride)
+  tiled = inference.tiled_restore(gray, params, config, tile=64, batch_size=3)
+  assert np.abs(tiled - whole).max() > 1e-3
+
+
+def test_unet_ensemble_requantizes_to_a_non_square_input():
+  params = _numpy_perturbed(UNET, scale=0.2)
+  gray = _relief((37, 50))
+  restored = inference.tiled_restore(gray, params, UNET, tile=64, ensemble=True)
+  assert np.array_equal(np.round(restored), gray) and np.abs(restored - gray).max() > 0.05
+
+
+def test_a_wide_halo_widens_the_default_tile():
+  candidate = models.ModelConfig(architecture="unet", width=16, widths=(16, 32, 48, 64, 96, 128),
+                                 depth=1)
+  assert inference.halo(candidate) == 256
+  assert inference.default_tile(8, candidate) == inference.WIDE_TILE_HALOS * 256 == 2048
+  assert inference.default_tile(8, UNET) == inference.DEFAULT_TILE
+  assert inference.default_tile(8, TINY) == inference.DEFAULT_TILE
+  assert inference.default_tile(10, TINY) == inference.DEEP_TILE

@@ -144,7 +144,12 @@ def test_model_config_reads_the_default_config():
   assert models.ModelConfig.from_config(config).dilations == tuple(config.dilations)
 
 
-@pytest.mark.parametrize("fields,match", [(dict(architecture="unet"), "architecture 'unet'"),
+@pytest.mark.parametrize("fields,match", [(dict(architecture="resnet"), "architecture 'resnet'"),
+                                          (dict(architecture="unet"), "architecture 'unet'"),
+                                          (dict(architecture="unet", width=4, widths=(4,)),
+                                           "at least two"),
+                                          (dict(architecture="unet", width=8, widths=(4, 8)),
+                                           "width 8 must equal"),
                                           (dict(architecture="dilated", dilations=()), "dilations"),
                                           (dict(architecture="dilated", dilations=(1, 0)),
                                            "dilations"),
@@ -187,3 +192,88 @@ def test_dilated_checkpoint_round_trip(tmp_path):
   loaded, loaded_cfg, _ = checkpoint.read_model(tmp_path / "m", expect=cfg)
   assert loaded_cfg == cfg
   jax.tree_util.tree_map(np.testing.assert_array_equal, loaded, params)
+
+
+# ----------------------------------------------------------------------------
+# UNet (architecture 'unet', issue 26)
+
+
+def _unet(widths=(4, 4, 4), depth=1, **kw):
+  return models.ModelConfig(architecture="unet", width=widths[0], widths=widths, depth=depth, **kw)
+
+
+def _numpy_perturbed(model, scale=0.1, patch=8):
+  """Random params without a jitted op per leaf (fast to make for the UNet's many leaves)."""
+  rng = np.random.default_rng(0)
+  params = models.init_params(model, jax.random.key(0), patch=patch)
+  return jax.tree_util.tree_map(
+      lambda x: np.asarray(x) + np.float32(scale) * rng.standard_normal(x.shape, np.float32), params)
+
+
+@pytest.mark.parametrize("widths,depth", [((4, 4, 4), 1), ((2, 2, 2, 2), 1), ((2, 3, 4, 5, 6), 1)])
+def test_unet_radius_is_the_measured_gradient_support(widths, depth):
+  """unet_radius (interval propagation) equals the support of ∂Φ(p)/∂h_g, worst over the grid."""
+  config = _unet(widths, depth, bounded=False)
+  model = models.make_model(config)
+  stride, radius = config.stride, config.radius
+  size = 2 * radius + 4 * stride
+  params = _numpy_perturbed(model, patch=size)
+  gray = jnp.asarray(np.random.default_rng(1).uniform(0, 255, (1, size, size, 1)), jnp.float32)
+  measured = 0
+  for offset in range(stride):
+    centre = size // 2 + offset
+    grad = jax.grad(lambda g, c=centre: model.apply({"params": params}, g)[0, c, c, 0])(gray)
+    rows = np.nonzero(np.abs(np.asarray(grad)[0, :, :, 0]).sum(axis=1))[0]
+    measured = max(measured, centre - rows.min(), rows.max() - centre)
+  assert measured == radius
+
+
+def test_unet_radius_bounds_the_support_with_more_blocks():
+  assert models.unet_radius(2, 2) == 48 and models.unet_radius(5, 1) == 252
+
+
+def test_candidate_unet_reaches_505_px_at_a_fifth_of_gdcnet_w32_d8():
+  unet = _unet((16, 32, 48, 64, 96, 128), 1)
+  assert models.receptive_field(unet) == 505 and unet.stride == 32
+  gdcnet = models.ModelConfig(width=32, depth=8)
+  assert models.receptive_field(gdcnet) == 39
+
+
+@pytest.mark.parametrize("shape", [(1, 13, 21, 1), (2, 32, 32, 1), (1, 1, 1, 1)])
+def test_unet_is_a_zero_initialised_bounded_residual_of_any_side(shape):
+  model = models.make_model(_unet())
+  params = models.init_params(model, jax.random.key(0), patch=8)
+  gray = np.random.default_rng(0).uniform(0, 255, shape).astype(np.float32)
+  assert np.all(np.asarray(model.apply({"params": params}, gray)) == 0)
+  out = np.asarray(model.apply({"params": _numpy_perturbed(model, scale=1.0)}, gray))
+  assert out.shape == shape and np.abs(out).max() > 0.1 and np.abs(out).max() <= 0.5
+
+
+def test_unet_pads_like_an_edge_padded_input():
+  """Φ of a side that is no multiple of the stride = Φ of its edge-padded image, cropped."""
+  model = models.make_model(_unet(bounded=False))
+  params = _numpy_perturbed(model)
+  gray = np.random.default_rng(0).uniform(0, 255, (1, 13, 21, 1)).astype(np.float32)
+  padded = np.pad(gray, ((0, 0), (0, 3), (0, 3), (0, 0)), mode="edge")
+  np.testing.assert_allclose(model.apply({"params": params}, gray),
+                             model.apply({"params": params}, padded)[:, :13, :21], rtol=0,
+                             atol=1e-5)
+
+
+def test_unet_checkpoint_round_trip_and_json_widths(tmp_path):
+  from gdc_jax.restoration import checkpoint
+  cfg = _unet((4, 6, 8), 1)
+  params = _numpy_perturbed(models.make_model(cfg))
+  checkpoint.save_model(tmp_path / "m", params, cfg)
+  loaded, loaded_cfg, _ = checkpoint.read_model(tmp_path / "m", expect=cfg)
+  assert loaded_cfg == cfg and loaded_cfg.widths == (4, 6, 8)
+  jax.tree_util.tree_map(np.testing.assert_array_equal, loaded, params)
+  record = json.loads(json.dumps(cfg.to_dict()))
+  assert record["widths"] == [4, 6, 8] and models.ModelConfig(**record) == cfg
+  with pytest.raises(model_folder.CheckpointError):
+    checkpoint.read_model(tmp_path / "m", expect=_unet((4, 6, 10), 1))
+
+
+def test_flat_architectures_store_no_widths():
+  assert models.ModelConfig(widths=(4, 8)).widths == ()
+  assert models.ModelConfig().stride == 1

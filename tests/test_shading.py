@@ -46,6 +46,28 @@ def test_mask_sets_background_and_before_after_layout():
   intensity = shading.shade(h, mask=mask)
   assert np.all(intensity[:, :3] == shading.BACKGROUND)
   image = shading.before_after(np.round(h), h)
-  assert image.shape == (10, 2 * 12 + 8) and image.dtype == np.uint8
+  band = image.shape[0] - 10  # the captions' band above the panels
+  assert band > 0 and image.shape[1] == 2 * 12 + 8 and image.dtype == np.uint8
+  np.testing.assert_array_equal(image[band:], shading.side_by_side(
+      shading.to_uint8(shading.shade(np.round(h))), shading.to_uint8(shading.shade(h))))
   with pytest.raises(ValueError):
     shading.shade(np.zeros((1, 5)))
+
+
+def test_before_after_captions_stand_over_their_panels():
+  h = np.add.outer(np.arange(64.0), np.arange(256.0)) / 4
+  image = shading.before_after(np.round(h), h, labels=("before: 8-bit input", "after: restored"))
+  band = image.shape[0] - 64
+  assert band >= 1.5 * 20  # legible: text of 20 px or more over a 256 px panel
+  caption = image[:band] < 128  # dark text on the white band
+  assert caption[:, :256].any() and caption[:, 256 + 8:].any()  # one over each panel
+  assert not caption[:, 256:256 + 8].any()  # none over the gap: each fits its panel
+
+
+def test_a_caption_too_long_for_a_small_panel_keeps_its_first_words():
+  h = np.add.outer(np.arange(24.0), np.arange(24.0)) / 4
+  image = shading.before_after(np.round(h), h, labels=("before: 8-bit input", "after: restored"))
+  band = image.shape[0] - 24
+  caption = image[:band] < 128
+  assert caption[:, :24].any() and caption[:, 24 + 8:].any()
+  assert not caption[:, 24:24 + 8].any()  # "before" alone: it does not run into "after"

@@ -340,7 +340,9 @@ def test_ctrl_c_stops_the_train_main_with_130_and_no_traceback(dataset_dir, tmp_
   import signal  # pylint: disable=g-import-not-at-top
   import time  # pylint: disable=g-import-not-at-top
 
-  cmd = _train_main(dataset_dir, tmp_path / "w", steps=100_000, eval_every=50, log_every=10)
+  # patience: no early stop can end the run before the signal comes (a loaded machine).
+  cmd = _train_main(dataset_dir, tmp_path / "w", steps=100_000, eval_every=50, log_every=10,
+                    patience=100_000)
   log = tmp_path / "stderr.txt"
   with open(log, "w") as stderr:
     proc = subprocess.Popen(cmd, cwd=REPO, env=CPU_ENV, stdout=subprocess.DEVNULL, stderr=stderr)

@@ -1,4 +1,7 @@
-"""The loss ablation on a CPU in under 15 minutes: tiny.py's model, four losses, baselines.
+"""The loss ablation on a CPU in minutes: tiny.py's model, four losses, baselines.
+
+Measured: about 5 minutes on an idle 2-core CPU without ../shared, 16 on a loaded one
+with it.
 
 Usage:
   python -m experiments.ablate_losses --config experiments/configs/ablation_tiny.py \

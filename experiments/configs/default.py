@@ -63,6 +63,8 @@ def get_config() -> ml_collections.ConfigDict:
   config.architecture = model["architecture"]
   # 'dilated': dilation of each residual block, cycled over depth:
   config.dilations = models.DilatedNet.dilations
+  # 'unet': channels per level c_0..c_L (width = c_0; depth = blocks per level and side):
+  config.widths = model["widths"]
   config.width = model["width"]
   config.depth = model["depth"]
   config.bounded = model["bounded"]    # Φ = 0.5·tanh(·); False for the ablation losses
@@ -78,6 +80,10 @@ def get_config() -> ml_collections.ConfigDict:
   # height term (e.g. 1e-3) pins the offset.
   config.loss = "normal"
   config.height_weight = 0.0
+  # A loss for the first warmup_loss_steps steps ('': none), e.g. 'gradient' before the normal
+  # loss when training from scratch (gdc_jax.training.train module doc).
+  config.warmup_loss = ""
+  config.warmup_loss_steps = 0
   config.saturation_threshold = 0.49   # |Φ| above this counts as saturated (logged)
 
   # Optimizer (the paper's Adam) and schedule.

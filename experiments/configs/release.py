@@ -75,4 +75,5 @@ def get_config():
                               ("meshes_1024", "meshes_1024", 4))
   config.release.heightmaps_tuning = "heights"  # tunes the baselines for the real maps (all, whole)
   config.release.ensemble = True       # also measure the 8-fold self-ensemble
+  config.release.compare_with = ()     # shipped names or model folders measured beside it
   return config

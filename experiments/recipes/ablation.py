@@ -45,11 +45,12 @@ from typing import Any, Mapping, Sequence
 import ml_collections
 import numpy as np
 
-from gdc_jax.files import datasets
+from gdc_jax.evaluation import baselines
 from gdc_jax.evaluation import comparators
 from gdc_jax.evaluation import reports
 from gdc_jax.evaluation import scoring
 from gdc_jax.evaluation import testsets
+from gdc_jax.files import datasets
 from gdc_jax.files import formats
 from gdc_jax.training import train
 
@@ -65,6 +66,10 @@ LOSS_LABELS = {
 PAPER_PSNR_DB = {"height": 67.65, "laplacian": 58.43, "gradient": 66.13, "normal": 68.96}
 PAPER_MEAN_NORMAL_DEG = {"height": 3.253, "laplacian": 4.961, "gradient": 3.362, "normal": 2.728}
 OOD_AUTO = "auto"  # config.ablation.ood_dir: a main's default folder, if it exists
+# The larger run the report points at, and what it found (a CPU budget; see the study).
+LARGER_RUN = ("experiments/configs/ablation_release.py (800 steps per loss from scratch on the "
+              "release's data, about 1 h on 2 CPU cores)")
+LARGER_RUN_STUDY = "experiments/studies/loss_ablation_2026_12_14.md"
 
 
 def resolve_ood_dir(setting: str) -> Path | None:
@@ -147,8 +152,10 @@ def plot_training_curves(path: str | Path, run_dirs: Mapping[str, Path],
                               "val capped-mean normal error (°)")):
     ax.set_xlabel("step")
     ax.set_title(title, fontsize=10)
-  axes[1].legend(fontsize=7)
-  fig.tight_layout()
+  handles, names = axes[1].get_legend_handles_labels()  # every loss, and the 8-bit input
+  fig.legend(handles, names, loc="lower center", ncol=min(len(names), 5), fontsize=8,
+             frameon=False)
+  fig.tight_layout(rect=(0, 0.1, 1, 1))
   formats.write_figure(path, fig)
   plt.close(fig)
 
@@ -202,10 +209,57 @@ def _comparison_line(summary: Sequence[Mapping[str, Any]], losses: Sequence[str]
           "dataset's val split (below), on every test set.") if parts else ""
 
 
+def _ranking(summary: Sequence[Mapping[str, Any]], losses: Sequence[str]) -> list[str]:
+  """The losses of `summary` by PSNR, best first."""
+  by_name = {row["method"]: row for row in summary}
+  return sorted((k for k in losses if k in by_name and by_name[k]["psnr_db"] is not None),
+                key=lambda k: -by_name[k]["psnr_db"])
+
+
+def _loss_order(losses: Sequence[str], joiner: str = " > ") -> str:
+  """'normal > L1 height > ...': the losses' short names (LOSS_LABELS without the equation)."""
+  return joiner.join(LOSS_LABELS.get(k, k).split(" (")[0] for k in losses)
+
+
+def scope_paragraph(config: ml_collections.ConfigDict, sets: Sequence[Mapping[str, Any]]) -> str:
+  """What this run can and cannot show, from its size and its own in-domain ranking.
+
+  The paper's ranking by PSNR (normal > height > gradient > Laplacian, PAPER_PSNR_DB) comes
+  from the full network trained for about 20 hours; a run that ranks the losses otherwise, or
+  leaves one below the 8-bit input, measures how fast each loss learns, not where it ends.
+  """
+  losses = [k for k in config.losses if k in PAPER_PSNR_DB]
+  paper = sorted(losses, key=lambda k: -PAPER_PSNR_DB[k])
+  size = (f"At most {config.steps} steps per loss of GDCNet width {config.width}, depth "
+          f"{config.depth} (patch {config.patch}, batch {config.batch})")
+  if not sets or len(losses) < 2:
+    return f"**What this run can show.** {size}; it ranks no losses."
+  summary = sets[0]["summary"]
+  by_name = {row["method"]: row for row in summary}
+  ranked = _ranking(summary, losses)
+  base = by_name[scoring.INPUT_METHOD]["psnr_db"]
+  below = [k for k in ranked if base is not None and by_name[k]["psnr_db"] < base]
+  found = (f"{sets[0]['key'].replace('_', '-')} PSNR ranks them {_loss_order(ranked)}"
+           + (f" ({_loss_order(below, ', ')} below the 8-bit input)" if below else ""))
+  if ranked == paper and not below:
+    text = (f"**What this run can show.** {size} rank the losses as the paper does: {found}.")
+  else:
+    text = (f"**What this run can and cannot show.** {size} show that every loss trains and is "
+            f"scored beside the baselines, not which loss is best: here {found}, which says how "
+            "fast each loss starts to learn; the paper, with the full network trained for about "
+            f"20 h, ranks them {_loss_order(paper)}.")
+  if not config.ablation.release_test_sets:
+    text += (f" The larger run is {LARGER_RUN}; it did not reproduce the paper's ranking "
+             f"either ({LARGER_RUN_STUDY}).")
+  return text
+
+
 def report_markdown(config: ml_collections.ConfigDict, training: Mapping[str, Mapping[str, Any]],
                     sets: Sequence[Mapping[str, Any]], labels: Mapping[str, str],
-                    tuned: Mapping[str, Mapping[str, Any]], seconds: float) -> str:
-  """report.md: setup, training table, one Tables 1–2 style table per test set, figures."""
+                    tuned: Mapping[str, Mapping[str, Any]], seconds: float,
+                    left_out: Sequence[str] = ()) -> str:
+  """report.md: setup, what the run can show, what it left out, training table, one Tables 1–2
+  style table per test set, figures."""
   lines = ["# Loss ablation (the paper's Tables 1–2)", ""]
   lines.append(
       f"GDCNet width {config.width}, depth {config.depth}; patch {config.patch}, batch "
@@ -215,6 +269,10 @@ def report_markdown(config: ml_collections.ConfigDict, training: Mapping[str, Ma
       + (", all losses bounded (bound_all)" if config.bound_all else
          ", height/Laplacian/gradient unbounded as in the paper") + ".")
   lines.append(f"Total wall time {seconds / 60:.1f} min.")
+  lines.append("")
+  lines.append(scope_paragraph(config, sets))
+  lines.append("")
+  lines.append("**Left out:** " + ("; ".join(left_out) + "." if left_out else "nothing."))
   lines.append("")
   lines.append("## Training")
   lines.append("")
@@ -270,12 +328,17 @@ def report_markdown(config: ml_collections.ConfigDict, training: Mapping[str, Ma
   return "\n".join(lines) + "\n"
 
 
-def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict[str, Any]:
+def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path,
+                 no_ood_reason: str = "") -> dict[str, Any]:
   """Trains the losses, evaluates them with the baselines and writes the report (module docstring).
 
+  no_ood_reason: why config.ablation.ood_dir is '' (experiments.ablate_losses: the folder that
+    'auto' names is missing), for the report's "Left out"; '' : none was given.
+
   Returns {"training": loss → results, "sets": [{"key", "title", "summary", ...}],
-  "tuned": baseline → tuning, "seconds": wall time, "report": path of report.md,
-  "report_text": its text, "dataset_dir": the dataset used}.
+  "tuned": baseline → tuning, "seconds": wall time, "left_out": what the report says it left
+  out and why, "report": path of report.md, "report_text": its text, "dataset_dir": the
+  dataset used}.
   """
   start = time.perf_counter()
   workdir = Path(workdir).absolute()
@@ -286,10 +349,11 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
   dataset_dir = datasets.require_dataset_dir(config, "experiments.ablate_losses")
   ab = config.ablation
   training = train_losses(config, workdir, dataset_dir)
-  labels = method_labels(config.losses, config.bound_all)
+  labels = {scoring.INPUT_METHOD: "8-bit input", **method_labels(config.losses, config.bound_all)}
 
   model_methods = [comparators.checkpoint_method(loss, res["best_model"], tile=int(ab.tile) or None)
                    for loss, res in training.items()]
+  left_out = left_out_notes(config, dataset_dir, no_ood_reason)
   if ab.release_test_sets:
     sets, csv_rows, tuned = evaluate_release_sets(config, model_methods, dataset_dir, workdir, labels)
   else:
@@ -308,13 +372,34 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path) -> dict
                     ("loss", "psnr_db", "capped_mean_deg", "mean_deg", "max_deg", "bad_percent")}}
                 for loss, res in training.items()])
   seconds = time.perf_counter() - start
-  report_text = report_markdown(config, training, sets, labels, tuned, seconds)
+  report_text = report_markdown(config, training, sets, labels, tuned, seconds, left_out)
   formats.write_text(workdir / "report.md", report_text)
   results = {"training": training, "sets": sets, "tuned": tuned, "seconds": seconds,
-             "report": str(workdir / "report.md"), "report_text": report_text,
-             "dataset_dir": str(dataset_dir)}
+             "left_out": left_out, "report": str(workdir / "report.md"),
+             "report_text": report_text, "dataset_dir": str(dataset_dir)}
   formats.write_json(workdir / "results.json", _jsonable(results))
   return results
+
+
+def left_out_notes(config: ml_collections.ConfigDict, dataset_dir: Path,
+                   no_ood_reason: str = "") -> list[str]:
+  """What the run leaves out of the paper's setup, each with why: the out-of-domain set, the
+  baselines that cannot run here, an in-domain test split the dataset lacks."""
+  ab = config.ablation
+  notes = []
+  if resolve_ood_dir(ab.ood_dir) is None:
+    notes.append("the out-of-domain test set (real height maps), because "
+                 + (no_ood_reason or "config.ablation.ood_dir is '' (no folder given)"))
+  baseline_names = (config.release.baselines if ab.release_test_sets and "release" in config
+                    else ab.baselines)
+  for name in baseline_names:
+    if not baselines.get_baseline(name).available():
+      notes.append(f"the baseline {name} ({baselines.get_baseline(name).description}), which "
+                   "cannot run here (pip install 'gdc_jax[baselines]')")
+  if not ab.release_test_sets and not datasets.split_exists(dataset_dir, ab.test_split):
+    notes.append(f"the {ab.test_split!r} split, which the dataset lacks: the in-domain set is "
+                 "the val split, which also early-stopped training")
+  return notes
 
 
 def _set_rows(key: str, summary, labels) -> list[dict[str, Any]]:

@@ -115,12 +115,21 @@ def _baselines_tuned_on(config, dataset_dir: Path, part: str, workdir: Path,
 
 
 def _models(config, model_dir: Path) -> list[comparators.Method]:
-  """The trained model, its self-ensemble (config.release.ensemble) and its init model."""
-  methods = [comparators.checkpoint_method("gdcnet", model_dir)]
+  """The trained model (named by its architecture: 'gdcnet', 'unet'), its self-ensemble
+  (config.release.ensemble), its init model, and the models of config.release.compare_with.
+
+  compare_with: shipped names or model folders measured beside it as 'shipped_<name>' (e.g.
+  ('default',): the default a new architecture must beat; a folder: its own name).
+  """
+  name = config.architecture
+  methods = [comparators.checkpoint_method(name, model_dir)]
   if config.release.ensemble:
-    methods.append(comparators.checkpoint_method("gdcnet_ensemble", model_dir, ensemble=True))
+    methods.append(comparators.checkpoint_method(f"{name}_ensemble", model_dir, ensemble=True))
   if config.init_from:
     methods.append(comparators.checkpoint_method("init", registry.model_dir(config.init_from)))
+  for other in config.release.get("compare_with", ()):
+    label = f"shipped_{other}" if other in registry.SHIPPED_MODELS else Path(other).name
+    methods.append(comparators.checkpoint_method(label, registry.model_dir(other)))
   return methods
 
 

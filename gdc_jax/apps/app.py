@@ -4,12 +4,13 @@
             [--max-triangles N]
 
 Drop a picture (8/16-bit PNG, TIFF, JPEG, GIF, BMP); the page says what it
-found (size, bit depth, JPEG or not), restores it with gdc_jax.restore and
-shows the lit 8-bit input beside the lit restored surface (a before/after
-slider, lit by gdc_jax.surfaces.shading.shade), a zoomed crop where the terraces
-show most, and downloads: float EXR and TIFF (fractions 0..1 of full scale,
-recorded, as `gdc restore` writes them), 16-bit PNG, and a simplified STL
-relief (gdc_jax.surfaces.relief).
+found (size, bit depth, format), restores it with gdc_jax.restore and shows
+the lit input beside the lit restored surface (a before/after slider, lit by
+gdc_jax.surfaces.shading.shade), a zoomed crop where the terraces show most,
+and downloads, enabled once a result's files are written: float EXR and TIFF
+(fractions 0..1 of full scale, recorded, as `gdc restore` writes them),
+16-bit PNG, and a simplified STL relief (gdc_jax.surfaces.relief). A new
+upload, a rerun or clearing the upload first clears the previous result.
 
 Built with Gradio, an optional extra (`pip install 'gdc_jax[app]'`):
 nothing imports gradio but the functions here that build or serve the page,
@@ -35,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib.util
 import os
 import re
 import shutil
@@ -47,23 +49,26 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from gdc_jax import errors
+from gdc_jax.apps import app_flags
 from gdc_jax.files import atomic
 from gdc_jax.files import formats
 from gdc_jax.files import pictures
 from gdc_jax.files import input_policy
 from gdc_jax.restoration import registry
 
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 7860
-DEFAULT_MAX_UPLOAD_MB = 64
-DEFAULT_MAX_PIXELS = 4096 * 4096  # a page restores on the server's CPU: well below input_policy.DEFAULT_MAX_PIXELS
-# Meshes made on the page: at most this many triangles (binary STL: 50 bytes each, about 100 MB).
-MAX_STL_TRIANGLES = 2_000_000
-STL_BYTES_PER_TRIANGLE = 50
+# The page's flags and their defaults live in app_flags (no numpy: `gdc app --help` is quick).
+DEFAULT_HOST = app_flags.DEFAULT_HOST
+DEFAULT_PORT = app_flags.DEFAULT_PORT
+DEFAULT_MAX_UPLOAD_MB = app_flags.DEFAULT_MAX_UPLOAD_MB
+DEFAULT_MAX_PIXELS = app_flags.DEFAULT_MAX_PIXELS
+MAX_STL_TRIANGLES = app_flags.MAX_STL_TRIANGLES
+STL_BYTES_PER_TRIANGLE = app_flags.STL_BYTES_PER_TRIANGLE
+add_arguments = app_flags.add_arguments
 RESULT_TTL_S = 3600  # a session's result (and Gradio's cached files) go an hour after they came
 CROP_SIDE = 96  # pixels of the zoomed crop, before enlarging
 CROP_DISPLAY = 384  # about this many screen pixels per crop side (nearest-neighbour enlargement)
 WRITING = "Writing the files…"  # status while on_files runs
+SLIDER_MAX_HEIGHT = 420  # screen pixels: the downloads under the slider show on a 1280×800 screen
 # How the input policy's messages name this page's choices.
 WORDING = input_policy.Wording(bits="{bits} bits (\"Bits of the input\")",
                                bits_hint="choose \"Bits of the input\" to say otherwise",
@@ -122,19 +127,36 @@ def _named(message: str, path: Path) -> str:
   return " ".join(message.replace(str(path), path.name).split())
 
 
+def depth_name(upload: Upload) -> str:
+  """The upload's data as the page names it: "10-bit", or "floating-point" (no bit depth)."""
+  return f"{upload.gray.bits}-bit" if upload.gray.bits else "floating-point"
+
+
 def describe(upload: Upload) -> str:
-  """Markdown: what was detected in the upload (size, bit depth, JPEG, mask, warnings)."""
-  gray = upload.gray
-  rows, cols = gray.levels.shape
-  depth = f"{gray.bits}-bit" if gray.bits else "floating-point"
-  parts = [f"**{upload.name}**: {cols}×{rows} px, {upload.format}, {depth}",
-           "JPEG" if gray.jpeg else "not JPEG"]
+  """Markdown: what was detected in the upload, each thing once.
+
+  "**name**: 512×512 px, 10-bit PNG[, alpha mask (N valid pixels)]", then a
+  line per note of the input policy (without the file's name) and, when
+  "auto" writes the upload through for its bits, a line saying so and why (the
+  policy's own note says it for data above 8-bit precision).
+  """
+  rows, cols = upload.gray.levels.shape
+  parts = [f"**{upload.name}**: {cols}×{rows} px, {depth_name(upload)} {upload.format}"]
   if upload.gray.mask is not None:
     parts.append(f"alpha mask ({int(upload.gray.mask.sum())} valid pixels)")
+  notes = [n.removeprefix(f"{upload.name}: ") for n in upload.warnings]
   through = written_through(upload)
-  notes = upload.warnings + ((f"written through unchanged ({through})",) if through else ())
-  lines = [", ".join(parts)] + [f"- note: {n}" for n in notes]
-  return "\n".join(lines)
+  if through and not upload.gray.passthrough:
+    notes.append(f"written through unchanged ({through})")
+  return "\n".join([", ".join(parts)] + [f"- {n}" for n in notes])
+
+
+def slider_label(upload: Upload | None = None) -> str:
+  """The before/after slider's label: "Lit: 10-bit input | restored" (by the upload's depth)."""
+  if upload is None:
+    return "Lit: input | restored"
+  return (f"Lit: {depth_name(upload)} input | "
+          f"{'written through' if written_through(upload) else 'restored'}")
 
 
 class PageError(errors.UserError):
@@ -387,21 +409,36 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
               max_triangles: int = MAX_STL_TRIANGLES):
   """The Gradio Blocks of the page; results are written under `root` (the app's own folder).
 
-  Events: an upload shows what was detected and restores (the Restore
-  button reruns with new settings), then the files are written; the light and
-  exaggeration re-light without restoring; the mesh settings remake the STL.
+  Events: an upload (or the settings' Restore button, to rerun with new ones) first
+  clears the previous result from the page (on_reset: texts, pictures,
+  downloads disabled), then shows what was detected and restores (on_restore),
+  then writes the files (on_files) and enables their downloads (on_ready); clearing the
+  upload clears the result (on_reset); the light and exaggeration re-light
+  without restoring; the mesh settings remake the STL.
   """
   import gradio as gr  # pylint: disable=g-import-not-at-top  (the app extra)
+  from PIL import Image  # pylint: disable=g-import-not-at-top
   from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
   from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
   root = Path(root)
-  accepted = ", ".join(e.lstrip(".").upper() for e in input_policy.INPUT_EXTENSIONS)
+  kinds = Image.registered_extensions()  # .tif and .tiff are both TIFF: each named once
+  accepted = ", ".join(dict.fromkeys(kinds[e] for e in input_policy.INPUT_EXTENSIONS))
 
   # The events take their inputs as the browser sent them (preprocess=False) and check them
   # here (page_choice, page_number, ...): a refusal is the page's one line, and one line on
   # the console (refusal), not the traceback of a gradio.Error; and gr.File's preprocessing,
   # which leaves an empty temporary file in the cache per call, never runs.
+
+  def on_reset(state):
+    """No result on the page: texts and pictures cleared, downloads disabled, the files gone."""
+    _discard(state, root)
+    return ("", "", gr.update(value=None, label=slider_label()), None) + (
+        gr.update(value=None, interactive=False),) * 4 + (None,)
+
+  def on_ready(*downloads):
+    """The download buttons enabled where they have a file (after on_files or on_mesh)."""
+    return tuple(gr.update(interactive=d is not None) for d in downloads)
 
   def on_restore(path, model, bits, ensemble, azimuth, elevation, exaggeration, state,
                  progress=gr.Progress(track_tqdm=True)):
@@ -433,7 +470,8 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
     status = f"{done} in {time.perf_counter() - start:.1f} s. {WRITING}"
     state = dict(upload=upload, restored=restored,
                  folder=tempfile.mkdtemp(prefix="result-", dir=root))
-    return (info, status, (before, after), zoomed_crop(before, after)) + (None,) * 4 + (state,)
+    pair = gr.update(value=(before, after), label=slider_label(upload))
+    return (info, status, pair, zoomed_crop(before, after)) + (None,) * 4 + (state,)
 
   def on_light(state, azimuth, elevation, exaggeration):
     """Re-lights the last result (no restore); a refused light leaves the pictures as they are."""
@@ -481,7 +519,7 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
 
   with gr.Blocks(title="gdc: decontour height maps", analytics_enabled=False,
                  delete_cache=(RESULT_TTL_S, RESULT_TTL_S)) as demo:
-    gr.Markdown(f"## gdc — restore 8-bit height maps\nDrop a height map ({accepted}, at most "
+    gr.Markdown(f"## gdc — restore 8-bit height maps\nDrop a height map ({accepted}; at most "
                 f"{max_upload_mb:g} MB and {max_pixels / 1e6:.1f} megapixels): it is restored at "
                 "once and shown lit, before and after.")
     # A session's result: its folder goes with the next result, the upload's Clear, or an
@@ -494,12 +532,14 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
                          type="filepath", elem_id=ELEM["upload"])
         info = gr.Markdown(elem_id=ELEM["info"])
         status = gr.Markdown(elem_id=ELEM["status"])
-        with gr.Accordion("Restore", open=True):
+        # Closed: an upload restores with "auto" at once, and on a phone the result comes
+        # right after the upload's lines instead of after the settings.
+        with gr.Accordion("Model, bits of the input, ensemble", open=False):
           choices = model_choices()
           model = gr.Dropdown(choices, value=choices[0], label="Model")
           bits = gr.Dropdown(list(BITS_CHOICES), value="auto", label="Bits of the input")
           ensemble = gr.Checkbox(False, label="Self-ensemble (8 flips/rotations, ~8× slower)")
-          run = gr.Button("Restore", variant="primary")
+          run = gr.Button("Restore with these settings", variant="primary")
         with gr.Accordion("Preview light", open=False):
           azimuth = gr.Slider(*LIGHT_RANGES["azimuth"], value=shading.DEFAULT_AZIMUTH_DEG,
                               step=5, label="Light azimuth (degrees, counter-clockwise from +x)")
@@ -514,28 +554,37 @@ def build_app(root: str | os.PathLike, *, max_pixels: int = DEFAULT_MAX_PIXELS,
           max_error = gr.Number(None, minimum=0, label="Max error (mesh z units; empty: "
                                 f"{relief.DEFAULT_MAX_ERROR_LEVELS:g} × z-scale, 0: full grid)")
       with gr.Column(scale=2, min_width=300):
-        slider = gr.ImageSlider(label="Lit: 8-bit input | restored", type="numpy",
-                                format="png", elem_id=ELEM["slider"], interactive=False)
-        crop = gr.Image(label="Zoom where the terraces show: input | restored", type="numpy",
-                        format="png", elem_id=ELEM["crop"], interactive=False)
-        with gr.Row():
-          exr = gr.DownloadButton("EXR (float)", elem_id=ELEM["exr"])
-          png = gr.DownloadButton("PNG (16-bit)", elem_id=ELEM["png"])
-          tif = gr.DownloadButton("TIFF (float)", elem_id=ELEM["tif"])
-          stl = gr.DownloadButton("STL (relief)", elem_id=ELEM["stl"])
+        # The downloads right under the result: on a 1280×800 screen, both above the fold.
+        slider = gr.ImageSlider(label=slider_label(), type="numpy", format="png",
+                                elem_id=ELEM["slider"], interactive=False,
+                                max_height=SLIDER_MAX_HEIGHT)
+        with gr.Row():  # disabled until a result's files are written (on_ready)
+          exr = gr.DownloadButton("EXR (float)", elem_id=ELEM["exr"], interactive=False)
+          png = gr.DownloadButton("PNG (16-bit)", elem_id=ELEM["png"], interactive=False)
+          tif = gr.DownloadButton("TIFF (float)", elem_id=ELEM["tif"], interactive=False)
+          stl = gr.DownloadButton("STL (relief)", elem_id=ELEM["stl"], interactive=False)
+        crop = gr.Image(label="Zoom: input | restored", type="numpy", format="png",
+                        elem_id=ELEM["crop"], interactive=False, buttons=["download", "fullscreen"])
 
+    downloads = [exr, png, tif, stl]
+    result = [info, status, slider, crop, *downloads, state]
+    ready = dict(fn=on_ready, inputs=downloads, outputs=downloads, preprocess=False, queue=False,
+                 show_progress="hidden", api_visibility="private")
     restore_inputs = [upload, model, bits, ensemble, azimuth, elevation, exaggeration, state]
-    restore_outputs = [info, status, slider, crop, exr, png, tif, stl, state]
     mesh_inputs = [state, z_scale, base, max_error, status]
-    for trigger in (upload.upload, run.click):
-      trigger(on_restore, restore_inputs, restore_outputs, preprocess=False).then(
-          on_files, mesh_inputs, [exr, png, tif, stl, status], preprocess=False)
-    upload.clear(lambda previous: _discard(previous, root), [state], [state])
+    for trigger in (upload.upload, run.click):  # the old result (an old error) goes first
+      trigger(on_reset, [state], result, preprocess=False, queue=False, show_progress="hidden",
+              api_visibility="private").then(
+          on_restore, restore_inputs, result, preprocess=False,
+          show_progress_on=[status, slider]).then(
+          on_files, mesh_inputs, [*downloads, status], preprocess=False).then(**ready)
+    upload.clear(on_reset, [state], result, preprocess=False, queue=False,
+                 show_progress="hidden", api_visibility="private")
     for control in (azimuth, elevation, exaggeration):
       control.release(on_light, [state, azimuth, elevation, exaggeration], [slider, crop],
                       preprocess=False)
     for control in (z_scale, base, max_error):
-      control.submit(on_mesh, mesh_inputs, [stl, status], preprocess=False)
+      control.submit(on_mesh, mesh_inputs, [stl, status], preprocess=False).then(**ready)
   return demo
 
 
@@ -626,8 +675,11 @@ def _warm_up() -> None:
 def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, **kwargs) -> None:
   """Runs the page until Ctrl-C or SIGTERM (raised on, after cleaning up), printing its URL.
 
-  See start for kwargs.
+  See start for kwargs. A first line comes at once: loading Gradio and JAX and the
+  warm-up (start) take seconds, and the URL is printed when the page is ready.
   """
+  warming = ", warming up the model" if kwargs.get("warm_up", True) else ""
+  print(f"gdc app: starting{warming}…", flush=True)
   server = start(host, port, **kwargs)
   print(f"gdc app: serving on {server.url} (Ctrl-C to stop)", flush=True)
   try:
@@ -642,32 +694,11 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, **kwargs) -> None:
 # `gdc app` (cli.py adds the subcommand with add_arguments and runs main)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-  """The flags of `gdc app`."""
-  parser.add_argument("--host", default=DEFAULT_HOST,
-                      help="address to bind (default %(default)s: this machine only; "
-                           "0.0.0.0 shows the page to the network)")
-  parser.add_argument("--port", type=int, default=DEFAULT_PORT,
-                      help="port of the page (default %(default)s)")
-  parser.add_argument("--max-upload-mb", type=float, default=DEFAULT_MAX_UPLOAD_MB,
-                      help="refuse larger uploads, MB (default %(default)s)")
-  parser.add_argument("--max-pixels", type=int, default=DEFAULT_MAX_PIXELS,
-                      help="refuse larger images, pixels (default %(default)s)")
-  parser.add_argument("--max-triangles", type=int, default=MAX_STL_TRIANGLES,
-                      help="refuse larger STL reliefs, triangles (default %(default)s, "
-                           f"{STL_BYTES_PER_TRIANGLE} bytes each)")
-  parser.add_argument("--no-warm-up", dest="warm_up", action="store_false",
-                      help="start serving before the model is loaded and compiled")
-
-
 def main(args: argparse.Namespace) -> int:
   """Runs `gdc app` with parsed args (add_arguments) until Ctrl-C (KeyboardInterrupt: exit 130
   under errors.handle, as every `gdc` command); 0 if the server stops by itself."""
-  try:
-    import gradio  # noqa: F401  pylint: disable=g-import-not-at-top,unused-import
-  except ImportError as e:
-    raise PageError("gdc app: the web page needs the app extra: "
-                         "pip install 'gdc_jax[app]'") from e
+  if importlib.util.find_spec("gradio") is None:  # not imported here: serve says it starts first
+    raise PageError("gdc app: the web page needs the app extra: pip install 'gdc_jax[app]'")
   if not 0 < args.port < 65536:
     raise PageError(f"gdc app: --port {args.port} is not a port (1..65535)")
   if not args.max_upload_mb > 0 or not args.max_pixels > 0 or not args.max_triangles > 0:

@@ -3,12 +3,18 @@
 Each reads a height map (the pixel limit checked from the header, units as
 recorded or given), checks every flag against float32 before any geometry is
 made (gdc_jax.surfaces.relief and shading name the parameter; here it is
-named as the flag), and writes its one output atomically.
+named as the flag), writes its one output atomically and, unless -q, says
+what it wrote on one line (``gdc: wrote relief.stl (closed solid, 51.1 × 51.1
+× 133 mesh units (x × y × z), 73,070 triangles, 0.8 s)``).
+
+gdc_jax.apps.cli defines the flags and imports this module only when a
+command runs (numpy, the files layer; jax in the functions that need it).
 """
 
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +43,7 @@ def read_height_input(path: str | os.PathLike, units: str | None = None,
   if count > max_pixels:
     size = (f"{shape[1]}x{shape[0]} = {count} pixels" if len(shape) == 2
             else f"shape {shape} = {count} values")
-    raise flags.CliError(f"{path}: height map of {size} exceeds {flags.WORDING.max_pixels} {max_pixels} "
+    raise flags.CliError(f"{path}: height map of {size} exceeds --max-pixels {max_pixels} "
                    "(raise it if the file is trusted)")
   height = formats.read_height(path, units=units)
   if units is None and Path(path).suffix.lower() != ".png" and formats.height_record(path) is None:
@@ -93,9 +99,9 @@ def check_relief_base(source, lowest: float, args, highest: float | None = None,
     raise flag_error(source, e, RELIEF_FLAGS) from e
 
 
-def write_relief(path, height, args, *, name=None) -> None:
+def write_relief(path, height, args, *, name=None) -> tuple[np.ndarray, np.ndarray]:
   """The relief mesh of `height` (per --z-scale, --base, --pixel-size, --max-error,
-  --surface-only) to `path`."""
+  --surface-only) to `path`; returns its vertices [V, 3] and faces [F, 3]."""
   from gdc_jax.surfaces import relief  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
   try:
@@ -108,24 +114,44 @@ def write_relief(path, height, args, *, name=None) -> None:
   except ValueError as e:
     raise flags.CliError(f"{name or path}: {e}") from e
   formats.write_mesh(path, vertices, faces)
+  return vertices, faces
+
+
+def mesh_text(vertices: np.ndarray, faces: np.ndarray, args) -> str:
+  """What a relief mesh is, for its report line: kind, size x × y × z in mesh units, triangles.
+
+  x and y are (pixels − 1) × --pixel-size; z runs from 0 to --base + --z-scale
+  × the highest gray level (the surface alone: --z-scale × the heights).
+  """
+  x, y, z = np.ptp(vertices, axis=0)
+  kind = "surface" if args.surface_only else "closed solid"
+  return f"{kind}, {x:.4g} × {y:.4g} × {z:.4g} mesh units (x × y × z), {len(faces):,} triangles"
 
 
 def shade_kwargs(args) -> dict:
   return dict(z_scale=args.shade_z_scale, azimuth_deg=args.azimuth, elevation_deg=args.elevation)
 
 
+def _report(args, path, details: str, start: float) -> None:
+  if not args.quiet:
+    flags.say(flags.wrote(path, f"{details}, {flags.seconds_text(time.perf_counter() - start)}"))
+
+
 def cmd_mesh(args) -> int:
   """gdc mesh HEIGHT -o M.stl: a closed printable relief solid, or the surface alone."""
+  start = time.perf_counter()
   out = outputs.check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
   outputs.check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
   height = read_finite_height(args.height, args.units, args.max_pixels)
   check_relief_base(args.height, float(height.min()), args, float(height.max()), height.shape)
-  write_relief(out, height, args)
+  vertices, faces = write_relief(out, height, args)
+  _report(args, out, mesh_text(vertices, faces, args), start)
   return 0
 
 
 def cmd_displace(args) -> int:
   """gdc displace BASE HEIGHT -o OUT.obj: displaces a base mesh along its normals through its UVs."""
+  start = time.perf_counter()
   out = outputs.check_file_output(Path(args.output), formats.MESH_EXTENSIONS)
   outputs.check_outputs([("BASE", Path(args.base)), ("HEIGHT", Path(args.height))], [("-o", out)])
   height = read_finite_height(args.height, args.units, args.max_pixels)
@@ -152,6 +178,8 @@ def cmd_displace(args) -> int:
     formats.write_obj_with_uv(out, vertices, faces, uv)
   else:
     formats.write_mesh(out, vertices, faces)
+  _report(args, out, f"{len(vertices):,} vertices, {len(faces):,} triangles, displaced up to "
+          f"{amount:.4g} mesh units", start)
   return 0
 
 
@@ -159,6 +187,7 @@ def cmd_shade(args) -> int:
   """gdc shade HEIGHT -o P.png: the lit rendering of a height map."""
   from gdc_jax.surfaces import shading  # pylint: disable=g-import-not-at-top  (jax: start-up time)
 
+  start = time.perf_counter()
   out = outputs.check_file_output(Path(args.output), (".png",))
   outputs.check_outputs([("HEIGHT", Path(args.height))], [("-o", out)])
   height = read_height_input(args.height, args.units, args.max_pixels)
@@ -173,4 +202,5 @@ def cmd_shade(args) -> int:
   except shading.ShadeError as e:
     raise flag_error(args.height, e, SHADE_FLAGS) from e
   formats.write_png(out, shading.to_uint8(intensity))
+  _report(args, out, f"lit rendering, {flags.size_text(height.shape)}", start)
   return 0

@@ -55,6 +55,46 @@ translation-equivariant convolutions with zero padding at every layer, so
 gdc_jax.restoration.inference tiles both exactly with a halo of `radius` (63 px for the
 w32 d8 above, 19 for GDCNet: more overlap on images larger than a tile).
 
+UNet (architecture 'unet', issue 26): a multi-scale encoder–decoder that
+spends most of its FLOPs below full resolution. Levels l = 0..L have widths
+c_l (``widths``, L = len(widths) − 1 down-samplings by 2, stride s = 2^L):
+
+    x padded (edge) on the bottom and right to a multiple of s      [B, H', W', 1]
+    y = conv_head(x)                                          level 0, c_0
+    encoder, l = 0..L:  (l > 0) y = conv3×3 stride 2 (c_{l−1} → c_l)
+                        y = n EDSR blocks at c_l;   e_l = y
+    decoder, l = L−1..0: y = up2(conv1×1 (c_{l+1} → c_l)(y)) + e_l   (nearest up-sampling)
+                        y = n EDSR blocks at c_l
+    Φ = c·tanh(conv_out(y)) cropped to H × W          (n = ``depth`` blocks per level and side)
+
+The skips add (no concatenation), so a decoder level costs what its encoder
+level costs. Counted multiply–adds per input pixel (benchmarks/flops.py):
+
+    MAC/px = 9·c_0 (head) + 9·c_0 (output) + Σ_l b_l·2n·9·c_l² / 4^l
+             + Σ_{l≥1} 9·c_{l−1}·c_l / 4^l + Σ_{l<L} c_{l+1}·c_l / 4^(l+1)
+
+with b_l = 2 blocks of n (encoder and decoder) for l < L and 1 at the
+bottom. widths (16, 32, 48, 64, 96, 128), n = 1: 30,872 MAC/px, 1/5.09 of
+GDCNet w32 d8 (157,248). Its dependency radius, computed exactly by
+:func:`unet_radius` (interval propagation through every layer, worst case
+over the s positions of a pixel in the down-sampling grid), is 252 px: a
+505-px receptive field against GDCNet w32 d8's 39.
+
+Scales. Without normalization the sums of a U-Net grow level by level (at
+init the decoder's level-0 activations had 17× the head's standard deviation,
+and Adam's first steps on the output conv then saturated tanh on every pixel
+at lr 1e-3). Each block's branch is scaled by UNET_RESIDUAL_SCALE (EDSR's
+residual scaling) and each skip sum by 1/√2, which keeps the activations
+near the head's (std 2.5–3.8 on val reliefs at init). They are constants of
+the architecture, not config fields.
+
+Tiling. The network is equivariant to shifts by multiples of s only (its
+stride-2 grids), and its own edge padding depends on the image's extent, so
+gdc_jax.restoration.inference pads the image to a multiple of s first and
+places windows at multiples of s with a halo of the radius rounded up to s
+(:attr:`ModelConfig.stride`); windows then read exactly what the
+whole-image network reads.
+
 Architectures are selected by :class:`ModelConfig`'s ``architecture``
 (``ARCHITECTURES``); a model.json written before the field existed loads as
 'gdcnet'.
@@ -68,9 +108,15 @@ from typing import Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 RESIDUAL_BOUND = 0.5
-ARCHITECTURES = ("gdcnet", "dilated")
+# UNet's scales that keep its activations near the head's (module doc, "Scales"): the EDSR
+# residual scaling of each block, and 1/√2 on each skip sum (two signals of equal variance).
+# Part of the architecture: a change would change every trained UNet.
+UNET_RESIDUAL_SCALE = 0.2
+UNET_MERGE_SCALE = 0.5 ** 0.5
+ARCHITECTURES = ("gdcnet", "dilated", "unet")
 
 
 def block_dilations(depth: int, dilations: Sequence[int] = ()) -> tuple[int, ...]:
@@ -84,6 +130,51 @@ def dependency_radius(depth: int, dilations: Sequence[int] = ()) -> int:
   return 3 + 2 * sum(block_dilations(depth, dilations))
 
 
+def unet_radius(levels: int, depth: int) -> int:
+  """Exact dependency radius (pixels) of a UNet with `levels` down-samplings and n = depth.
+
+  Each activation's support is an interval [lo, hi] of input pixels,
+  propagated through the layers of the module doc along one axis (a 3×3
+  conv: the hull over i−1..i+1; stride 2 'SAME', which pads after: 2j..2j+2;
+  nearest up-sampling: i // 2; a sum: the hull of both). The radius is
+  the largest distance from an output pixel to its support, over output
+  pixels far from the borders (every position in the stride-s grid).
+  """
+  stride = 2 ** levels
+  n = stride * (8 + 2 * (levels + 2 * depth + 4))  # wide enough that the centre sees no border
+  index = np.arange(n)
+  lo, hi = index.copy(), index.copy()
+
+  def conv(lo, hi):
+    pad_lo = np.concatenate([lo[:1], lo, lo[-1:]])
+    pad_hi = np.concatenate([hi[:1], hi, hi[-1:]])
+    return (np.minimum(np.minimum(pad_lo[:-2], pad_lo[1:-1]), pad_lo[2:]),
+            np.maximum(np.maximum(pad_hi[:-2], pad_hi[1:-1]), pad_hi[2:]))
+
+  def blocks(lo, hi):
+    for _ in range(depth):
+      clo, chi = conv(*conv(lo, hi))
+      lo, hi = np.minimum(lo, clo), np.maximum(hi, chi)
+    return lo, hi
+
+  lo, hi = conv(lo, hi)  # head
+  skips = []
+  for level in range(levels + 1):
+    if level:
+      pad_lo, pad_hi = np.concatenate([lo, lo[-1:]]), np.concatenate([hi, hi[-1:]])
+      lo = np.minimum(np.minimum(pad_lo[0:-1:2], pad_lo[1::2]), pad_lo[2::2])
+      hi = np.maximum(np.maximum(pad_hi[0:-1:2], pad_hi[1::2]), pad_hi[2::2])
+    lo, hi = blocks(lo, hi)
+    skips.append((lo, hi))
+  for level in reversed(range(levels)):
+    up_lo, up_hi = np.repeat(lo, 2), np.repeat(hi, 2)
+    lo, hi = np.minimum(up_lo, skips[level][0]), np.maximum(up_hi, skips[level][1])
+    lo, hi = blocks(lo, hi)
+  lo, hi = conv(lo, hi)  # output
+  centre = slice(n // 2 - stride, n // 2 + stride)
+  return int(max(np.max(index[centre] - lo[centre]), np.max(hi[centre] - index[centre])))
+
+
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
   """The fields of a config that define the network (recorded in model.json, checked on restore).
@@ -95,6 +186,9 @@ class ModelConfig:
     undilated, so two configs are equal exactly when their networks are.
   residual_bound: c of Φ = c·tanh(·) (gray levels, > 0); 0.5, the default,
     for rounding, so a model.json without the field is today's model.
+  widths: UNet's channels per level, c_0..c_L (L = len − 1 down-samplings);
+    width must equal c_0 and depth is its blocks per level and side; stored
+    as () for the other architectures (a model.json without it: ()).
   """
 
   width: int = 64
@@ -105,6 +199,7 @@ class ModelConfig:
   architecture: str = "gdcnet"
   dilations: tuple[int, ...] = ()
   residual_bound: float = RESIDUAL_BOUND
+  widths: tuple[int, ...] = ()
 
   def __post_init__(self):
     if self.architecture not in ARCHITECTURES:
@@ -120,6 +215,15 @@ class ModelConfig:
     if not float(self.residual_bound) > 0.0:
       raise ValueError(f"model config: residual_bound must be > 0, got {self.residual_bound!r}")
     object.__setattr__(self, "residual_bound", float(self.residual_bound))
+    widths = tuple(int(c) for c in self.widths) if self.architecture == "unet" else ()
+    if self.architecture == "unet":
+      if len(widths) < 2 or min(widths) < 1:
+        raise ValueError(f"model config: architecture 'unet' needs widths of at least two "
+                         f"positive levels, got {self.widths!r}")
+      if int(self.width) != widths[0]:
+        raise ValueError(f"model config: width {self.width} must equal widths[0] = {widths[0]} "
+                         "for architecture 'unet'")
+    object.__setattr__(self, "widths", widths)
 
   @classmethod
   def from_config(cls, config) -> "ModelConfig":
@@ -139,12 +243,19 @@ class ModelConfig:
 
   @property
   def radius(self) -> int:
-    """Dependency radius of an output pixel (pixels): 3 + 2·Σ_i r_i."""
+    """Dependency radius of an output pixel (pixels): 3 + 2·Σ_i r_i, or :func:`unet_radius`."""
+    if self.architecture == "unet":
+      return unet_radius(len(self.widths) - 1, self.depth)
     return dependency_radius(self.depth, self.dilations)
+
+  @property
+  def stride(self) -> int:
+    """Shift (pixels) the network is equivariant to: 2^L for UNet, 1 for the flat nets."""
+    return 2 ** (len(self.widths) - 1) if self.architecture == "unet" else 1
 
 
 # Fields a config may lack (written before they existed): they take ModelConfig's default.
-_OPTIONAL_FIELDS = ("residual_bound",)
+_OPTIONAL_FIELDS = ("residual_bound", "widths")
 # The network's defaults, read by GDCNet's fields (ModelConfig's fields are the one place).
 _DEFAULT = ModelConfig()
 
@@ -154,6 +265,7 @@ class ResidualBlock(nn.Module):
 
   width: int
   dilation: int = 1
+  residual_scale: float = 1.0
   dtype: jnp.dtype = jnp.float32
 
   @nn.compact
@@ -163,7 +275,7 @@ class ResidualBlock(nn.Module):
     z = conv("conv0")(y)
     z = nn.relu(z)
     z = conv("conv1")(z)
-    return y + z
+    return y + z if self.residual_scale == 1.0 else y + self.residual_scale * z
 
 
 class GDCNet(nn.Module):
@@ -225,6 +337,58 @@ class DilatedNet(GDCNet):
     return block_dilations(self.depth, self.dilations)
 
 
+class UNet(nn.Module):
+  """Φ(h_g) by a multi-scale encoder–decoder with additive skips (module doc, "UNet").
+
+  Attributes:
+    widths: channels c_0..c_L of the levels (L down-samplings by 2).
+    depth: EDSR blocks per level in the encoder and again in the decoder.
+    bounded, residual_bound, input_offset, input_scale, dtype: as GDCNet's.
+  """
+
+  widths: Sequence[int] = (16, 32, 48, 64, 96, 128)
+  depth: int = 1
+  bounded: bool = _DEFAULT.bounded
+  input_offset: float = _DEFAULT.input_offset
+  input_scale: float = _DEFAULT.input_scale
+  residual_bound: float = _DEFAULT.residual_bound
+  dtype: jnp.dtype = jnp.float32
+
+  @nn.compact
+  def __call__(self, gray):
+    """gray: [B, H, W, 1] gray levels (any H, W ≥ 1) → residual Φ [B, H, W, 1] float32."""
+    if gray.ndim != 4 or gray.shape[-1] != 1:
+      raise ValueError(f"UNet expects [B, H, W, 1] input, got shape {gray.shape}")
+    height, width = gray.shape[1:3]
+    stride = 2 ** (len(self.widths) - 1)
+    gray = jnp.pad(gray, ((0, 0), (0, -height % stride), (0, -width % stride), (0, 0)),
+                   mode="edge")
+    x = ((gray.astype(jnp.float32) - self.input_offset) * self.input_scale).astype(self.dtype)
+    conv = lambda features, name, **kw: nn.Conv(features, kw.pop("kernel", (3, 3)),
+                                                padding="SAME", dtype=self.dtype, name=name, **kw)
+    y = conv(self.widths[0], "head")(x)
+    skips = []
+    for level, features in enumerate(self.widths):
+      if level:
+        y = conv(features, f"down{level}", strides=(2, 2))(y)
+      for i in range(self.depth):
+        y = ResidualBlock(features, residual_scale=UNET_RESIDUAL_SCALE, dtype=self.dtype,
+                          name=f"enc{level}_{i}")(y)
+      skips.append(y)
+    for level in reversed(range(len(self.widths) - 1)):
+      y = conv(self.widths[level], f"up{level}", kernel=(1, 1))(y)
+      y = (jnp.repeat(jnp.repeat(y, 2, axis=1), 2, axis=2) + skips[level]) * UNET_MERGE_SCALE
+      for i in range(self.depth):
+        y = ResidualBlock(self.widths[level], residual_scale=UNET_RESIDUAL_SCALE,
+                          dtype=self.dtype, name=f"dec{level}_{i}")(y)
+    out = conv(1, "output", kernel_init=nn.initializers.zeros,
+               bias_init=nn.initializers.zeros)(y)
+    out = out[:, :height, :width].astype(jnp.float32)
+    if self.bounded:
+      out = self.residual_bound * jnp.tanh(out)
+    return out
+
+
 def receptive_field(config: ModelConfig) -> int:
   """Side of the receptive field in pixels: 2·radius + 1 (4d + 7 for GDCNet)."""
   return 2 * config.radius + 1
@@ -238,6 +402,9 @@ def make_model(config, dtype=jnp.float32) -> GDCNet:
                 residual_bound=cfg.residual_bound, dtype=dtype)
   if cfg.architecture == "dilated":
     return DilatedNet(dilations=cfg.dilations, **common)
+  if cfg.architecture == "unet":
+    del common["width"]
+    return UNet(widths=cfg.widths, **common)
   return GDCNet(**common)
 
 

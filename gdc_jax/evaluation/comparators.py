@@ -110,6 +110,17 @@ def _tuning_source(images: Sequence[datasets.TestImage], source: str) -> dict[st
           "shapes": [list(im.truth.shape) for im in images]}
 
 
+def grid_edges(params: Mapping[str, Any], grid: Mapping[str, Sequence[Any]]) -> list[str]:
+  """The parameters whose chosen value is the first or last of a grid axis of 2+ values.
+
+  A tuned value on an edge means the best may lie beyond the grid (issue 26
+  asks for grids wide enough that none does); tune_baselines warns and
+  records them as "on_grid_edge".
+  """
+  return [k for k, values in grid.items()
+          if len(values) > 1 and params.get(k) in (values[0], values[-1])]
+
+
 def tune_baselines(names: Sequence[str], val_images: Sequence[datasets.TestImage], metric: str = "psnr",
                    cache_path: str | os.PathLike | None = None, source: str = "",
                    grids: Mapping[str, Mapping[str, Sequence[Any]]] | None = None
@@ -128,8 +139,9 @@ def tune_baselines(names: Sequence[str], val_images: Sequence[datasets.TestImage
       baselines.JPEG_GRIDS for JPEG'd inputs, whose errors exceed a level).
 
   Returns:
-    name -> {"params": dict, "metric": str, "val_score": float, "tuned_on": dict,
-             "grid_size": int}.
+    name -> {"params": dict, "metric": str, "val_score": float, "tuned_on": dict
+             (the images and the grid searched), "grid_size": int, "on_grid_edge":
+             [params whose value is an end of the grid: :func:`grid_edges`]}.
   """
   cache = {}
   if cache_path is not None and Path(cache_path).is_file():
@@ -140,8 +152,9 @@ def tune_baselines(names: Sequence[str], val_images: Sequence[datasets.TestImage
   for name in names:
     baseline = baselines.get_baseline(name)
     grid = grids.get(name)
+    searched = dict(grid or baseline.grid)
     tuned_on = dict(_tuning_source(val_images, source),
-                    **({"grid": {k: list(v) for k, v in grid.items()}} if grid else {}))
+                    **({"grid": {k: list(v) for k, v in searched.items()}} if searched else {}))
     entry = cache.get(name)
     if entry and entry.get("metric") == metric and entry.get("tuned_on") == tuned_on:
       out[name] = entry
@@ -157,9 +170,14 @@ def tune_baselines(names: Sequence[str], val_images: Sequence[datasets.TestImage
     score = next(row["score"] for row in table if row["params"] == best)
     logging.info("tuned %s on %d val images in %.1f s: %s (%s %.4g)", name, len(pairs),
                  time.perf_counter() - start, best, metric, score)
+    edge = grid_edges(best, searched)
+    if edge:
+      logging.warning("tuned %s: %s on the edge of the grid searched; widen the grid "
+                      "(gdc_jax.evaluation.baselines)", name,
+                      ", ".join(f"{k} = {best[k]!r}" for k in edge))
     # A mean of per-image PSNRs is +inf when a val image comes out exact: null, as when untuned.
     out[name] = {"params": best, "metric": metric, "val_score": metrics.finite_or_none(score),
-                 "tuned_on": tuned_on, "grid_size": len(table)}
+                 "tuned_on": tuned_on, "grid_size": len(table), "on_grid_edge": edge}
   if cache_path is not None:
     formats.write_json(cache_path, {**cache, **out})
   return out

@@ -22,6 +22,7 @@ from gdc_jax.files import formats
 from gdc_jax.surfaces import shading
 
 CLOSEUP_COLUMNS = 5  # panels per row of a close-up figure
+MAX_FIGURE_WIDTH_IN = 22.0  # the PSNR figure's width for many images (its bars narrow instead)
 
 
 # ----------------------------------------------------------------------------
@@ -96,34 +97,57 @@ def pyplot():
 
 def plot_psnr_histogram(path: str | os.PathLike, evaluation: scoring.Evaluation,
                         labels: Mapping[str, str] | None = None, title: str = "") -> None:
-  """The paper's Fig. 7: PSNR of each method on each test image (grouped bars),
-  above the distribution of per-image PSNR per method (step histograms)."""
+  """The paper's Fig. 7, PSNR of each method on each test image (grouped bars, a legend),
+  above each method's spread over the images: one row per method, a dot per image, a bar at
+  its average (summarize's: the PSNR of the mean MSE), the 8-bit input's average dashed.
+
+  One colour per method in both panels (tab10, then tab20 beyond 10 methods).
+  """
   plt = pyplot()
   labels = labels or {}
   cell = {(r["image"], r["method"]): r["psnr_db"] for r in evaluation.rows}
-  n_img, n_met = len(evaluation.images), len(evaluation.methods)
-  values = np.array([[cell[(i, m)] for i in evaluation.images] for m in evaluation.methods])
+  methods = list(evaluation.methods)
+  names = [labels.get(m, m) for m in methods]
+  n_img, n_met = len(evaluation.images), len(methods)
+  values = np.array([[cell[(i, m)] for i in evaluation.images] for m in methods], np.float64)
   finite = values[np.isfinite(values)]
   lo = float(finite.min()) - 1.0 if finite.size else 0.0
   hi = float(finite.max()) + 1.0 if finite.size else 1.0
-  width_in = max(6.0, 0.25 * n_img * max(n_met, 2))
-  fig, (ax_bar, ax_hist) = plt.subplots(2, 1, figsize=(width_in, 7))
+  average = {row["method"]: row["psnr_db"] for row in scoring.summarize(evaluation)}
+  colors = plt.get_cmap("tab10" if n_met <= 10 else "tab20").colors
+  width_in = min(MAX_FIGURE_WIDTH_IN, max(9.0, 0.16 * n_img * max(n_met, 2) + 4.0))
+  fig, (ax_bar, ax_dots) = plt.subplots(
+      2, 1, figsize=(width_in, 4.0 + 0.32 * n_met), height_ratios=(1.0, 0.35 + 0.07 * n_met))
   bar_w = 0.8 / n_met
   x = np.arange(n_img)
-  for k, name in enumerate(evaluation.methods):
-    ax_bar.bar(x + (k - (n_met - 1) / 2) * bar_w, np.minimum(values[k], hi) - lo, bar_w,
-               bottom=lo, label=labels.get(name, name))
-    ax_hist.hist(np.clip(values[k], lo, hi), bins=max(5, min(20, n_img)), range=(lo, hi),
-                 histtype="step", linewidth=1.5, label=labels.get(name, name))
+  for k, (name, color) in enumerate(zip(names, colors)):
+    ax_bar.bar(x + (k - (n_met - 1) / 2) * bar_w, np.clip(values[k], lo, hi) - lo, bar_w,
+               bottom=lo, label=name, color=color)
   ax_bar.set_xticks(x)
   ax_bar.set_xticklabels([str(k + 1) for k in range(n_img)])
+  ax_bar.set_xlim(-0.5, n_img - 0.5)
   ax_bar.set_xlabel("test image")
   ax_bar.set_ylabel("PSNR (dB)")
   ax_bar.set_ylim(lo, hi)
-  ax_bar.set_title(title or "PSNR over the test set of each method")
-  ax_hist.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-  ax_hist.set_xlabel("PSNR (dB)")
-  ax_hist.set_ylabel("images")
+  ax_bar.set_title(title or "PSNR over the test set of each method", fontsize=10)
+  ax_bar.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="method",
+                title_fontsize=8)
+  rows = np.arange(n_met)[::-1]  # the first method on top, as in the tables
+  for k, (method, color) in enumerate(zip(methods, colors)):
+    ax_dots.scatter(np.clip(values[k], lo, hi), np.full(n_img, rows[k]), s=18, color=color,
+                    alpha=0.8, zorder=3)
+    if average.get(method) is not None:
+      ax_dots.plot([average[method]] * 2, [rows[k] - 0.32, rows[k] + 0.32], color="k",
+                   linewidth=2.0, zorder=4)
+  if average.get(scoring.INPUT_METHOD) is not None:
+    ax_dots.axvline(average[scoring.INPUT_METHOD], color="0.4", linestyle="--", linewidth=1)
+  ax_dots.set_yticks(rows)
+  ax_dots.set_yticklabels(names, fontsize=8)
+  ax_dots.set_ylim(-0.6, n_met - 0.4)
+  ax_dots.set_xlim(lo, hi)
+  ax_dots.grid(axis="x", color="0.9")
+  ax_dots.set_xlabel("PSNR (dB): a dot per test image, a bar at the method's average; "
+                     "dashed: the 8-bit input's average", fontsize=9)
   fig.tight_layout()
   formats.write_figure(path, fig)
   plt.close(fig)

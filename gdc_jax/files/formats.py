@@ -345,6 +345,7 @@ def write_json(path: str | os.PathLike, obj: Any) -> None:
 
 
 def read_json(path: str | os.PathLike) -> Any:
+  """The JSON value in `path`; a missing or malformed file is a FormatError naming it."""
   try:
     with open(path, encoding="utf-8") as f:
       return json.load(f)

@@ -298,11 +298,14 @@ def interpret_image(name: str, image: np.ndarray, *, force: bool = False,
     depth = (detect_depth(values, 16) if bits is None
              else depth_for_bits(values, bits, 16, name, wording))
     if depth.bits < 16:
+      # What was found, not what is done with it: the restore decides that (a 12-bit input is
+      # written through under the shipped models, gdc_jax.restoration.pipeline.written_through).
       if depth == BitDepth(8, 16, formats.LEVELS_PER_16BIT, 0.0):
-        warn(f"{name}: 16-bit image holds 8-bit data (all values multiples of 257), restoring it")
+        warn(f"{name}: 16-bit image holds 8-bit data (all values multiples of 257), read as "
+             "8-bit levels")
       elif bits is None:
         warn(f"{name}: 16-bit image holds {depth.bits}-bit data ({_depth_evidence(depth)}), "
-             f"restoring it as {depth.bits}-bit ({wording.bits_hint})")
+             f"read as {depth.bits}-bit levels ({wording.bits_hint})")
       return _gray_input(values, depth, mask)
     heights = values.astype(np.float32) / formats.LEVELS_PER_16BIT
     kind = "16-bit"

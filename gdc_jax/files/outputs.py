@@ -58,6 +58,7 @@ def check_outputs(inputs: Sequence[tuple[str, Path]], outputs: Sequence[tuple[st
 
 
 def check_output_folder(path: Path, parent: Path) -> None:
+  """`path` goes into `parent`, which must be an existing, writable folder (else OutputError)."""
   if not parent.is_dir():
     raise OutputError(f"{path}: output folder {parent} does not exist")
   if not os.access(parent, os.W_OK | os.X_OK):
@@ -65,6 +66,7 @@ def check_output_folder(path: Path, parent: Path) -> None:
 
 
 def check_file_output(path: Path, allowed: tuple[str, ...] | None) -> Path:
+  """`path` as a file to write: an allowed extension, not a folder; its stale temporaries removed."""
   atomic.check_output_path(path, allowed)
   if path.is_dir():
     raise OutputError(f"{path}: is a directory, not a file to write")
@@ -73,6 +75,7 @@ def check_file_output(path: Path, allowed: tuple[str, ...] | None) -> Path:
 
 
 def check_frames_folder(path: Path, source: Path, frames: int) -> None:
+  """`path` as the folder of the `frames` frames of `source`: not a file, nor a file's name."""
   if path.exists() and not path.is_dir():
     raise OutputError(f"{path}: {source} has {frames} frames, which restore to a folder of frames, "
                    "but this is a file")

@@ -2,7 +2,7 @@
 
     ĥ = h_g + clip(Φ(h_g), −c, c)      c = residual_bound − 1e-3 (0.499 for rounding)
 
-Φ is any architecture of gdc_jax.core.models (GDCNet or its dilated variant).
+Φ is any architecture of gdc_jax.core.models (GDCNet, its dilated variant, UNet).
 
 Tiling. An output pixel depends on the input within ``radius =
 ModelConfig.radius = 3 + 2·Σ_i r_i`` pixels (r_i the dilation of block i;
@@ -35,6 +35,17 @@ network uses, and tiled and whole-image results agree up to the summation
 order of the convolutions (float32 rounding; tests/test_inference.py). An
 image smaller than a tile in some axis uses a window of the image's own size
 in that axis (one window).
+
+Multi-scale networks (UNet, stride s = 2^L). Its stride-2 grids make it
+equivariant to shifts by multiples of s only, and it edge-pads its input to a
+multiple of s itself. So the image is first edge-padded on the bottom and
+right to a multiple of s (:func:`pad_to_stride`, what the whole-image network
+does), windows and the halo are multiples of s (the halo is the radius
+rounded up), every window starts at a multiple of s, and the result is
+cropped back. Each window then sees its pixels on the same down-sampling
+grid as the whole image, and the argument above holds level by level: the
+kept pixels agree with the whole-image network (tested, including sides that
+are not multiples of s).
 
 Window size. Along each axis the windows shrink from ``tile`` to the
 smallest side that needs no more of them (:func:`window_size`), which cuts
@@ -120,6 +131,9 @@ DEFAULT_BATCH_SIZE = 1
 # tile 1024, 72.76 at 128, 72.78 at 64; 16 reliefs 74.50 / 74.60 / 74.64. Tile 128
 # costs about 3× the time of 1024 (2·halo = 38 px of every 128), 64 about 12×.
 DEEP_TILE = 128
+# Smallest default window of a multi-scale network, in halos (default_tile): 8 halos keep
+# the computed overlap of a large image near 1.3× its pixels.
+WIDE_TILE_HALOS = 8
 # Extra overlap beyond the exact dependency radius (pixels). 0: the
 # radius is exact (module doc); each extra pixel costs 2 pixels of overlap
 # per window seam (3600×2500 at tile 1024: 1.118× its pixels at margin 0,
@@ -140,25 +154,33 @@ class Window(NamedTuple):
   keep_hi: int
 
 
+def _round_up(value: int, multiple: int) -> int:
+  return -(-int(value) // multiple) * multiple
+
+
 def halo(config) -> int:
-  """Overlap kept on each inner side of a window: the dependency radius + HALO_MARGIN."""
-  return as_model_config(config).radius + HALO_MARGIN
+  """Overlap kept on each inner side of a window: radius + HALO_MARGIN, rounded up to the stride."""
+  config = as_model_config(config)
+  return _round_up(config.radius + HALO_MARGIN, config.stride)
 
 
-def window_size(length: int, tile: int, halo_px: int) -> int:
+def window_size(length: int, tile: int, halo_px: int, stride: int = 1) -> int:
   """Side of the windows along an axis: the smallest ≤ tile that needs no more windows.
 
   With n = ceil((L − 2·halo) / (tile − 2·halo)) windows, a side of
   ceil((L − 2·halo) / n) + 2·halo still covers L, and wastes less overlap
   than windows of the full tile (a 1024-pixel axis takes 3 windows of 388
-  instead of 3 of 512 for tile 512, halo 35).
+  instead of 3 of 512 for tile 512, halo 35). With a stride s > 1 (UNet)
+  length, halo and the side are multiples of s and the tile is taken down
+  to one.
   """
+  tile = tile // stride * stride
   if length <= tile:
     return length
   if tile <= 2 * halo_px:
     raise ValueError(f"tile {tile} must exceed twice the halo ({2 * halo_px} px)")
   n = -(-(length - 2 * halo_px) // (tile - 2 * halo_px))
-  return -(-(length - 2 * halo_px) // n) + 2 * halo_px
+  return min(tile, _round_up(-(-(length - 2 * halo_px) // n), stride) + 2 * halo_px)
 
 
 def windows_1d(length: int, tile: int, halo_px: int) -> list[Window]:
@@ -214,8 +236,12 @@ def plan_windows(height: int, width: int, config, tile: int = DEFAULT_TILE,
   and ceil(J / calls) windows per call then pad at most calls − 1 windows
   (a single-window image runs alone, not beside a padded copy of itself).
   """
-  halo_px = halo(config)
-  win_h, win_w = window_size(height, tile, halo_px), window_size(width, tile, halo_px)
+  halo_px, stride = halo(config), as_model_config(config).stride
+  if height % stride or width % stride:
+    raise ValueError(f"a {width}x{height} image is not a multiple of the network's stride "
+                     f"{stride} (pad it first: pad_to_stride)")
+  win_h = window_size(height, tile, halo_px, stride)
+  win_w = window_size(width, tile, halo_px, stride)
   rows, cols = windows_1d(height, win_h, halo_px), windows_1d(width, win_w, halo_px)
   jobs = images * len(rows) * len(cols)
   calls = -(-jobs // max(1, int(batch_size)))
@@ -253,6 +279,14 @@ def clip_residual(residual, config: models.ModelConfig, bits: int = 8) -> np.nda
   return np.clip(residual, -clip, clip)
 
 
+def pad_to_stride(images: np.ndarray, stride: int) -> np.ndarray:
+  """[N, H, W] edge-padded on the bottom and right to multiples of `stride` (as UNet pads itself)."""
+  pad_h, pad_w = -images.shape[-2] % stride, -images.shape[-1] % stride
+  if not (pad_h or pad_w):
+    return images
+  return np.pad(images, ((0, 0), (0, pad_h), (0, pad_w)), mode="edge")
+
+
 def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
                    progress: bool = False) -> np.ndarray:
   """Φ of float32 images [N, H, W], window by window as `plan` says, [N, H, W] float32.
@@ -262,7 +296,7 @@ def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
   by its quantize.window_offset; each window's kept region is written into the
   result (module doc, "Tiling").
   """
-  win_h, win_w, batch_size = plan.win_h, plan.win_w, plan.batch_size
+  batch_size = plan.batch_size
   jobs = [(i, r, c) for i in range(len(images)) for r in plan.rows for c in plan.cols]
   batches = [jobs[k:k + batch_size] for k in range(0, len(jobs), batch_size)]
   residual = np.zeros(images.shape, np.float32)
@@ -270,6 +304,16 @@ def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
   if progress and len(batches) > 1:
     from tqdm import tqdm  # pylint: disable=g-import-not-at-top
     iterator = tqdm(batches, desc="restore", unit="batch", leave=False)
+  try:
+    _fill_residual(iterator, images, plan, apply_fn, params, residual)
+  finally:  # an error or Ctrl-C line never follows a half-drawn bar
+    getattr(iterator, "close", lambda: None)()
+  return residual
+
+
+def _fill_residual(iterator, images, plan: Plan, apply_fn, params, residual) -> None:
+  """The loop of tiled_residual: each batch of windows through apply_fn, kept regions written."""
+  win_h, win_w, batch_size = plan.win_h, plan.win_w, plan.batch_size
   for batch in iterator:
     stack = np.empty((batch_size, win_h, win_w, 1), np.float32)
     for k, (i, r, c) in enumerate(batch):
@@ -280,7 +324,6 @@ def tiled_residual(images: np.ndarray, plan: Plan, apply_fn, params,
     for k, (i, r, c) in enumerate(batch):
       residual[i, r.keep_lo:r.keep_hi, c.keep_lo:c.keep_hi] = out[
           k, r.keep_lo - r.start:r.keep_hi - r.start, c.keep_lo - c.start:c.keep_hi - c.start, 0]
-  return residual
 
 
 # The 8 symmetries of the square (D4): g_k = rotate by 90°·(k mod 4) ∘ mirror if k ≥ 4.
@@ -299,9 +342,18 @@ def dihedral_inverse(images: np.ndarray, k: int) -> np.ndarray:
   return images[..., ::-1] if k >= 4 else images
 
 
-def default_tile(bits: int = 8) -> int:
-  """The window side restore uses when none is given: DEFAULT_TILE, or DEEP_TILE above 8 bits."""
-  return DEFAULT_TILE if int(bits) <= 8 else DEEP_TILE
+def default_tile(bits: int = 8, config=None) -> int:
+  """The window side restore uses when none is given: DEFAULT_TILE, or DEEP_TILE above 8 bits.
+
+  A multi-scale network (stride > 1) takes at least WIDE_TILE_HALOS halos:
+  its halo is wide (256 px for the UNet of experiments/configs/unet.py), and
+  3600×2500 in windows of 1024 would compute 3.06× its pixels (2048: 1.61×;
+  benchmarks.run --parts unet).
+  """
+  tile = DEFAULT_TILE if int(bits) <= 8 else DEEP_TILE
+  if config is not None and as_model_config(config).stride > 1:
+    tile = max(tile, WIDE_TILE_HALOS * halo(config))
+  return tile
 
 
 def tiled_restore(gray, params, config, *, tile: int | None = None,
@@ -319,7 +371,7 @@ def tiled_restore(gray, params, config, *, tile: int | None = None,
     params: the network's params (the 'params' collection), passed to apply_fn.
     config: the architecture, a ModelConfig or a ConfigDict/mapping with its fields.
     tile: window side in pixels (> 2·halo); memory grows with
-      batch_size · tile² · width. None: default_tile(bits).
+      batch_size · tile² · width. None: default_tile(bits, config).
     batch_size: most windows per call of the network (see plan_windows).
     progress: show a tqdm bar when there is more than one batch.
     mask: optional validity, same shape as gray (bool); outside it the
@@ -342,7 +394,7 @@ def tiled_restore(gray, params, config, *, tile: int | None = None,
       tile too small for the halo.
   """
   config = as_model_config(config)
-  tile = default_tile(bits) if tile is None else int(tile)
+  tile = default_tile(bits, config) if tile is None else int(tile)
   gray = np.asarray(gray)
   if gray.ndim not in (2, 3):
     raise ValueError(f"expected gray of shape [H, W] or [N, H, W], got {gray.shape}")
@@ -373,8 +425,10 @@ def tiled_restore(gray, params, config, *, tile: int | None = None,
   symmetries = DIHEDRAL if ensemble else DIHEDRAL[:1]
   for k in symmetries:
     moved = dihedral(images, k)
-    plan = plan_windows(*moved.shape[1:], config, tile, batch_size, n)
-    residual += dihedral_inverse(tiled_residual(moved, plan, apply_fn, params, progress), k)
+    padded = pad_to_stride(moved, config.stride)
+    plan = plan_windows(*padded.shape[1:], config, tile, batch_size, n)
+    moved_residual = tiled_residual(padded, plan, apply_fn, params, progress)
+    residual += dihedral_inverse(moved_residual[:, :moved.shape[1], :moved.shape[2]], k)
   residual = clip_residual(residual / np.float32(len(symmetries)), config, bits)
   if mask is not None:
     residual = np.where(mask, residual, np.float32(0.0))

@@ -42,6 +42,8 @@ SHININESS = 40.0
 BACKGROUND = 0.0
 # The steepest slope z_scale·Δh shaded: 1 + f_x² + f_y² stays finite in float32 (about 9e18).
 MAX_SLOPE = math.sqrt(relief.FLOAT32_MAX / 4.0)
+CAPTION_PX_RANGE = (8, 28)  # text size of captions (captioned), pixels
+CAPTION_VALUE = 40  # gray of the caption text on the white band
 
 
 class ShadeError(relief.ReliefError):
@@ -145,7 +147,41 @@ def side_by_side(*images, gap_px: int = 8, gap_value: int = 255) -> np.ndarray:
   return np.concatenate(parts, axis=1)
 
 
-def before_after(gray, restored, **shade_kwargs) -> np.ndarray:
-  """uint8 rendering: the 8-bit input (false contours) left, the restored map right, [H, 2W + gap]."""
-  return side_by_side(to_uint8(shade(gray, **shade_kwargs)),
-                      to_uint8(shade(restored, **shade_kwargs)))
+def captioned(images, captions, *, gap_px: int = 8, gap_value: int = 255) -> np.ndarray:
+  """side_by_side(images) under a white band with each image's caption above it, uint8.
+
+  The text (Pillow's default font, dark gray) is as large as every caption
+  fits its image's width allows, between CAPTION_PX_RANGE; the band is 1.5×
+  that. A caption too long for its image even at the smallest size keeps its
+  words before ':' ("before: 8-bit input" → "before"). Returns [band + H, ΣW + gaps].
+  """
+  from PIL import Image, ImageDraw, ImageFont  # pylint: disable=g-import-not-at-top
+
+  images = [np.asarray(im, np.uint8) for im in images]
+  joined = side_by_side(*images, gap_px=gap_px, gap_value=gap_value)
+  smallest, largest = CAPTION_PX_RANGE
+  size = max(smallest, min(largest, min(im.shape[1] for im in images) // 12))
+  measure = ImageDraw.Draw(Image.new("L", (1, 1)))
+
+  def fits(text, image, px):
+    return measure.textlength(text, font=ImageFont.load_default(px)) <= image.shape[1] - px // 2
+
+  while size > smallest and not all(fits(t, im, size) for t, im in zip(captions, images)):
+    size -= 1
+  captions = [t if fits(t, im, size) else t.split(":")[0] for t, im in zip(captions, images)]
+  font = ImageFont.load_default(size)
+  band = Image.new("L", (joined.shape[1], int(round(1.5 * size))), gap_value)
+  pen = ImageDraw.Draw(band)
+  left = 0
+  for text, im in zip(captions, images):
+    pen.text((left + size // 4, band.height // 2), text, fill=CAPTION_VALUE, font=font,
+              anchor="lm")
+    left += im.shape[1] + gap_px
+  return np.concatenate([np.asarray(band, np.uint8), joined], axis=0)
+
+
+def before_after(gray, restored, labels=("before", "after"), **shade_kwargs) -> np.ndarray:
+  """uint8 rendering: the quantized input (false contours) left, the restored map right, each
+  lit (shade) and captioned with its label (captioned), [band + H, 2W + gap]."""
+  return captioned([to_uint8(shade(gray, **shade_kwargs)),
+                    to_uint8(shade(restored, **shade_kwargs))], labels)

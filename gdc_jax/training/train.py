@@ -8,7 +8,12 @@ on the validation set. One step on a batch of patches (h_g, h_o, mask):
     params, opt_state = adam(∇L, opt_state, params)
 
 with loss one of 'normal' (Eq. 4), 'height' (Eq. 5), 'laplacian' (Eq. 6) or
-'gradient' (Eq. 7) and λ_h = ``config.height_weight`` (default 0). The normal
+'gradient' (Eq. 7) and λ_h = ``config.height_weight`` (default 0). A loss
+warm-up (``config.warmup_loss``, e.g. 'gradient', for the first
+``config.warmup_loss_steps`` steps, λ_h included) trains from scratch with a
+loss that learns fast before the paper's normal loss takes over: a second
+jitted step, the same optimizer state (issue 26; the bounded normal loss
+from scratch at lr 1e-3 saturates tanh, the gradient loss learns fastest). The normal
 loss is blind to a constant offset of Φ (normals see only differences), so the
 offset can drift until 0.5·tanh saturates; a small λ_h pins it. Every step
 logs the saturated fraction (|Φ| > ``config.saturation_threshold``) and the
@@ -209,6 +214,9 @@ def check_config(config) -> None:
            (config.schedule == "constant" or config.warmup_steps <= config.steps),
            "warmup_steps", config.warmup_steps, f"need 0 <= warmup_steps <= steps = {config.steps}")
   _require(_finite(config.lr) and config.lr > 0, "lr", config.lr, "need a finite number > 0")
+  warmup_loss_steps = config.get("warmup_loss_steps", 0)
+  _require(isinstance(warmup_loss_steps, int) and warmup_loss_steps >= 0, "warmup_loss_steps",
+           warmup_loss_steps, "need a whole number >= 0")
   for field in ("height_weight", "grad_clip", "final_lr_fraction", "min_delta", "adam_eps",
                 "height_offset_max"):
     _require(_finite(config[field]) and config[field] >= 0, field, config[field],
@@ -229,6 +237,8 @@ def check_config(config) -> None:
            config.early_stopping_metric, f"use one of {sorted(early_stopping.METRIC_MODES)}")
   try:
     losses.parse_loss_spec(config.loss)
+    if config.get("warmup_loss", ""):
+      losses.parse_loss_spec(config.warmup_loss)
     models.ModelConfig.from_config(config)
   except ValueError as e:
     raise errors.ConfigError(f"config: {e}") from e
@@ -397,12 +407,12 @@ def shard_full_batch(batch: dict, sharding: NamedSharding) -> dict:
       lambda x: jax.make_array_from_callback(x.shape, sharding, lambda index: x[index]), batch)
 
 
-def jit_train_step(config, model, optimizer, mesh):
-  """train_step jitted with the config's loss, sharded over `mesh`, state donated."""
+def jit_train_step(config, model, optimizer, mesh, loss: str | None = None):
+  """train_step jitted with the config's loss (or `loss`), sharded over `mesh`, state donated."""
   replicated = NamedSharding(mesh, P())
   step = functools.partial(
       train_step, model=model, optimizer=optimizer,
-      loss_fn=make_loss_fn(config.loss, config.height_weight),
+      loss_fn=make_loss_fn(loss or config.loss, config.height_weight),
       saturation_threshold=config.saturation_threshold)
   return compile_options.jit(step, in_shardings=(replicated, NamedSharding(mesh, P(DATA_AXIS))),
                              out_shardings=(replicated, replicated), donate_argnums=0)
@@ -599,6 +609,9 @@ def _train_locked(config: ml_collections.ConfigDict, workdir: Path) -> dict[str,
   model = models.make_model(model_config)
   optimizer = make_optimizer(config)
   p_train_step = jit_train_step(config, model, optimizer, mesh)
+  warmup_loss, warmup_loss_steps = config.get("warmup_loss", ""), config.get("warmup_loss_steps", 0)
+  p_warmup_step = (jit_train_step(config, model, optimizer, mesh, warmup_loss)
+                   if warmup_loss and warmup_loss_steps else p_train_step)
   p_eval_step = jit_eval_step(config, model, mesh)
   state = start_from_model(config, init_train_state(config, model, optimizer, mesh), optimizer,
                            mesh)
@@ -626,7 +639,8 @@ def _train_locked(config: ml_collections.ConfigDict, workdir: Path) -> dict[str,
                                        config.batch * config.patch**2, ckpt, bar))
 
     while not done:
-      state, step_metrics = p_train_step(state, shard_local_batch(next(batches), batch_sharding))
+      step_fn = p_warmup_step if step < warmup_loss_steps else p_train_step
+      state, step_metrics = step_fn(state, shard_local_batch(next(batches), batch_sharding))
       step += 1
       log.add(step, step_metrics)
       is_eval = step % config.eval_every == 0 or step >= config.steps
