@@ -44,6 +44,8 @@ root_doc = "index"
 # resolve. Names of other libraries are not checked: without network there is no
 # intersphinx inventory for them.
 nitpicky = True
+# `name` in a docstring links where it names a documented object, and reads as code otherwise.
+default_role = "py:obj"
 nitpick_ignore_regex = [(r"py:.*", r"(?!gdc_jax\b).*")]
 
 # autodoc / napoleon: the docstrings are Google style (Args:, Returns:, Raises:).

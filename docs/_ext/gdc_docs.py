@@ -174,6 +174,7 @@ def _indent(line: str) -> int:
 
 _INLINE_LITERAL = re.compile(r"(``.+?``)")
 _ROLE = re.compile(r":[\w:.+-]+:`[^`]*`")
+_DEFAULT_ROLE = re.compile(r"(?<![`:\w])`([^`]+)`(?![`_])")
 _SUBSTITUTION_BAR = re.compile(r"(?<!\\)\|")
 _TRAILING_UNDERSCORE = re.compile(r"(?<=\w)_(?=$|[\s.,;:)\]}'\"])")
 _OPEN_STARS = re.compile(r"(?<![\w*\\])(\*{1,2})(?=\w)")
@@ -208,8 +209,11 @@ def _rst_is_clean(block: list[str]) -> bool:
   import io  # pylint: disable=g-import-not-at-top
   from docutils.core import publish_doctree  # pylint: disable=g-import-not-at-top
 
-  text = "\n".join(_ROLE.sub(lambda m: "``" + m.group(0).split("`")[1] + "``", line)
-                   for line in block)
+  def plain(line: str) -> str:  # roles, and `x` (default_role), as literals: no Sphinx here
+    line = _ROLE.sub(lambda m: "``" + m.group(0).split("`")[1] + "``", line)
+    return _DEFAULT_ROLE.sub(r"``\1``", line)
+
+  text = "\n".join(plain(line) for line in block)
   stream = io.StringIO()
   publish_doctree(text, settings_overrides={"report_level": 2, "halt_level": 5,
                                             "warning_stream": stream})
@@ -305,7 +309,10 @@ def literal_formula_blocks(lines: list[str]) -> list[str]:
     if indent > prose_indent and not _is_section_header(block[0]):
       # Under a paragraph: a formula, a table or code, unless it is a clean list.
       if _BULLET.match(block[0]):
-        out.extend(_as_rst(block, indent))
+        # A list under a paragraph, moved to the paragraph's indent: the same list, and not
+        # read as the body of a code block just above it.
+        dedented = [line[indent - prose_indent:] for line in block]
+        out.extend(_as_rst(dedented, prose_indent))
       else:
         out.extend(_literal(block, prose_indent))  # at the paragraph's indent: no block quote
       continue
@@ -371,10 +378,19 @@ def _process_docstring(app, what, name, obj, options, lines) -> None:
   lines[:] = literal_formula_blocks(list(lines))
 
 
+def _skip_member(app, what, name, obj, skip, options):
+  """Leaves out NamedTuple fields (documented by their class) and their 'Alias for field' text."""
+  doc = getattr(obj, "__doc__", None)
+  if isinstance(doc, str) and doc.startswith("Alias for field number"):
+    return True
+  return None
+
+
 def setup(app):
   """Registers the checks and the transform (before napoleon reads the docstrings)."""
   app.connect("builder-inited", _check_docstrings)
   app.connect("env-check-consistency", _check_api_pages)
   app.connect("autodoc-process-docstring", _process_docstring, priority=400)
   app.add_directive("gdc-module-table", _module_table_directive())
+  app.connect("autodoc-skip-member", _skip_member)
   return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}
