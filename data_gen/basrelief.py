@@ -109,6 +109,7 @@ class ReliefParams:
         raise errors.ConfigError(f"relief {field} = {value!r}: need a finite number {bound}")
 
   def to_dict(self) -> dict[str, Any]:
+    """The parameters as a plain dict (JSON-ready: the records' 'compressor' entry)."""
     return dataclasses.asdict(self)
 
 

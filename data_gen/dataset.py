@@ -135,10 +135,16 @@ class GenConfig:
       raise errors.ConfigError(f"relief = {self.relief!r}: need a basrelief.ReliefParams")
 
   def to_dict(self) -> dict[str, Any]:
+    """The config as a plain dict (JSON-ready: <out>/config.json)."""
     return dataclasses.asdict(self)
 
   @classmethod
   def from_preset(cls, name: str, **overrides) -> "GenConfig":
+    """The config of preset `name` with the overrides that are not None (mesh_dir made absolute).
+
+    Raises:
+      ValueError: an unknown preset (the message lists the known ones).
+    """
     if name not in PRESETS:
       raise ValueError(f"unknown preset {name!r}; use one of {sorted(PRESETS)}")
     values = dict(PRESETS[name], preset=name)
@@ -149,6 +155,7 @@ class GenConfig:
 
 
 def sample_id(scene: int, view: int) -> str:
+  """The id and folder name of a sample: 's00012_v03' for scene 12, view 3."""
   return f"s{scene:05d}_v{view:02d}"
 
 
@@ -199,6 +206,7 @@ def remove_leftovers(folder: Path, min_age_s: float = 0.0) -> int:
 
 @dataclasses.dataclass
 class SceneResult:
+  """What generate_scene did for one scene: the ids it finished, seconds of render and relief."""
   scene: int
   finished: list[str]
   render_s: float = 0.0
@@ -282,6 +290,7 @@ def shard_indices(total: int, shard_index: int = 0, num_shards: int = 1) -> list
 
 
 def shard_scenes(config: GenConfig, shard_index: int = 0, num_shards: int = 1) -> list[int]:
+  """The scenes of shard `shard_index` of `num_shards`, test scenes included (shard_indices)."""
   return shard_indices(config.num_scenes + config.test_scenes, shard_index, num_shards)
 
 

@@ -85,6 +85,7 @@ class HeightConfig:
 
 
 def family_of(config: HeightConfig, index: int) -> str:
+  """The family of map `index`: config.families in turn."""
   return config.families[index % len(config.families)]
 
 
@@ -121,6 +122,7 @@ def make_map(config: HeightConfig, index: int) -> tuple[np.ndarray, dict[str, An
 
 
 def split_of(config: HeightConfig, index: int) -> str:
+  """The split of map `index`: the scene rule of data_gen.dataset.split_of over num_maps."""
   return dataset.split_of(index, config.num_maps)
 
 
@@ -151,6 +153,7 @@ def write_map(out: Path, config: HeightConfig, index: int) -> bool:
 
 
 def shard_maps(config: HeightConfig, shard_index: int = 0, num_shards: int = 1) -> list[int]:
+  """The maps of shard `shard_index` of `num_shards`, test maps included (dataset.shard_indices)."""
   return dataset.shard_indices(config.num_maps + config.test_maps, shard_index, num_shards)
 
 
@@ -215,6 +218,7 @@ def write_height_dataset(out: str | Path, families: tuple[str, ...] = DEFAULT_FA
 
 
 def main(argv):
+  """python -m data_gen.height_dataset: generates the dataset of the flags (module docstring)."""
   del argv
   from absl import flags  # pylint: disable=g-import-not-at-top
 

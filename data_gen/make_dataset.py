@@ -74,6 +74,7 @@ def shard_index(flag_value: int | None, num_shards: int) -> int:
 
 
 def main(argv):
+  """python -m data_gen.make_dataset: generates a shard, or merges the manifest parts (--merge)."""
   del argv
   if _MERGE.value is not None:
     if _OUT.value is not None:

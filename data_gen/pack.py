@@ -29,6 +29,7 @@ _CHUNK_MB = flags.DEFINE_integer("chunk_mb", patch_store.DEFAULT_CHUNK_BYTES >> 
 
 
 def main(argv):
+  """python -m data_gen.pack DIR: writes DIR's training format (patch_store.pack_dataset)."""
   if len(argv) != 2:
     raise errors.ConfigError("usage: python -m data_gen.pack DIR (one dataset folder)")
   # One run per dataset: a second pack, or a data_gen run still writing DIR, is refused.

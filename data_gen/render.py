@@ -122,6 +122,7 @@ class PosedScene:
 
   @property
   def points(self) -> np.ndarray:
+    """Every vertex of the scene, [V, 3] in world coordinates (to frame the views)."""
     return np.concatenate([v for v, _, _ in self.meshes])
 
 

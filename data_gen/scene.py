@@ -36,6 +36,7 @@ FRAME_MARGIN = 0.06
 
 
 def scene_rng(seed: int, scene_index: int) -> np.random.Generator:
+  """The generator of one scene, seeded by (seed, scene_index): independent of the other scenes."""
   return np.random.default_rng(np.random.SeedSequence([int(seed), int(scene_index)]))
 
 
@@ -49,6 +50,7 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 
 def random_direction(rng: np.random.Generator) -> np.ndarray:
+  """A uniform random unit vector [3] (a normalized Gaussian draw)."""
   d = rng.normal(size=3)
   return d / np.linalg.norm(d)
 
@@ -91,6 +93,7 @@ def pose_vertices(vertices: np.ndarray, obj: dict[str, Any]) -> np.ndarray:
 
 
 def pose_normals(normals: np.ndarray, obj: dict[str, Any]) -> np.ndarray:
+  """Normals [V, 3] rotated as the object's vertices are (R·n; no scale, no translation)."""
   return normals @ np.asarray(obj["rotation"], np.float64).T
 
 

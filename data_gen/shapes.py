@@ -232,12 +232,14 @@ class MeshFolder:
     self._cache: dict[str, Shape] = {}
 
   def describe(self) -> dict[str, Any]:
+    """JSON-able identity of the folder: root, file counts, the split and held-out rules."""
     return {"kind": "mesh_folder", "root": str(self.root), "train_files": len(self.train_files),
             "test_files": len(self.test_files), "split_rule": self.split_rule,
             "holdout": f"sha256({HOLDOUT_SALT!r} + path) % 100 < {HOLDOUT_PERCENT}",
             "subset": self.subset, "disjoint": self.disjoint}
 
   def sample_spec(self, rng: np.random.Generator, held_out: bool = False) -> dict[str, Any]:
+    """A file spec {'kind': 'file', 'path', 'held_out'}: a random mesh of the test or train pool."""
     pool = self.test_files if held_out else self.train_files
     return {"kind": "file", "path": pool[int(rng.integers(len(pool)))], "held_out": held_out}
 
@@ -572,15 +574,18 @@ class ProceduralShapes:
     self.mesh_resolution = int(mesh_resolution)
 
   def describe(self) -> dict[str, Any]:
+    """JSON-able identity of the source: its families and mesh resolution."""
     return {"kind": "procedural", "families": list(self.families),
             "mesh_resolution": self.mesh_resolution}
 
   def sample_spec(self, rng: np.random.Generator, held_out: bool = False) -> dict[str, Any]:
+    """A procedural spec: a random family and its drawn parameters (the same for both pools)."""
     family = self.families[int(rng.integers(len(self.families)))]
     params = FAMILIES[family][0](rng, self.mesh_resolution)
     return {"kind": "procedural", "family": family, "params": params, "held_out": held_out}
 
   def build(self, spec: dict[str, Any]) -> Shape:
+    """The mesh of a procedural spec (deterministic); raises MeshError for an unknown family."""
     family = spec["family"]
     if family not in FAMILIES:
       raise MeshError(f"procedural:{family}: unknown family")

@@ -37,6 +37,7 @@ _EPS = 1e-12
 
 
 def random_seed(rng: np.random.Generator) -> int:
+  """A seed in [0, 2³¹ − 1) drawn from `rng`, for a noise field of its own."""
   return int(rng.integers(2**31 - 1))
 
 
@@ -51,6 +52,7 @@ def zoom(resolution: int) -> float:
 
 
 def log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
+  """A number in [lo, hi) whose logarithm is uniform (for scales: each octave equally likely)."""
   return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
 
 

@@ -4,13 +4,26 @@
       --workdir runs/ablation_tiny
 
 Makes the dataset with data_gen in <workdir>/dataset when config.dataset_dir
-is empty, then trains GDCNet with the height, Laplacian, gradient (unbounded,
-as in the paper) and normal (bounded) losses under one config, evaluates each
+is empty, then trains GDCNet with the losses of config.losses (by default the
+paper's height, Laplacian, gradient, unbounded as in the paper, and normal,
+bounded) under one config, evaluates each
 with the tuned baselines on the in-domain test split and on
 ../shared/data/heightmaps when present (config.ablation.ood_dir = 'auto'),
 and writes <workdir>/report.md, ablation.csv, training.csv and the figures.
 Rerunning with the same --workdir resumes the trainings and reuses the
 dataset and the tuned baseline parameters.
+
+config.losses takes any loss spec of gdc_jax.core.losses: a weighted sum
+(--config.losses="('normal','normal+0.01*laplacian')") or a loss of your
+own, registered in gdc_jax.core.losses.LOSSES by the config file itself
+(the main loads it before it checks the config), e.g. a file
+my_ablation.py that imports ablation_tiny and your loss module:
+
+  def get_config():
+    my_losses.register()                # losses.LOSSES["robust_normal"] = ...
+    config = ablation_tiny.get_config()
+    config.losses = (*config.losses, "robust_normal")
+    return config
 """
 
 import os
@@ -59,14 +72,16 @@ def check_config(config) -> None:
 
   The error names the field and the value. Checked before a dataset is made
   or a loss trained: the training fields (train.check_config), config.losses
-  (known, each once) and config.ablation: baselines, tuning metric, test
+  (loss specs of gdc_jax.core.losses, each once: ablation.check_losses) and
+  config.ablation: baselines, tuning metric, test
   split, crops and counts (whole numbers >= 0; closeup_px >= 1) and ood_dir
   (a folder, '' or 'auto').
   """
   train.check_config(config)
-  losses = tuple(config.losses)
-  if not losses or set(losses) - set(ablation.LOSSES) or len(set(losses)) < len(losses):
-    _refuse("losses", losses, f"use some of {ablation.LOSSES}, each once")
+  try:
+    ablation.check_losses(config.losses)
+  except ValueError as error:
+    raise errors.ConfigError(str(error)) from None
   ab = config.ablation
   unknown = [name for name in ab.baselines if name not in baselines.BASELINES]
   if unknown:

@@ -6,7 +6,7 @@ THIS -- WORKDIR` under a virtual display (xvfb-run).
 Runs the operators as a click does (INVOKE_DEFAULT: modal, gdc polled on a
 timer, the status bar saying which image), undoes and redoes the swap, then
 the import as the file browser does (execute in a window: modal too); writes WORKDIR/ui_results.json
-and WORKDIR/screenshot.png (the README's docs/blender.png): an 8-bit plane and
+and WORKDIR/screenshot.png (docs/blender.png, shown in docs/usage/blender.md): an 8-bit plane and
 its restored twin, the GDC sidebar open, the report in the status bar.
 """
 

@@ -1,16 +1,22 @@
 """Tests of the loss ablation (experiments.recipes.ablation, experiments/ablate_losses.py) with a micro config.
 
-One micro run (width 8, depth 2, 2 steps per loss, 40-48 px images) is shared
-by the tests of this module; it takes well under a minute on 2 CPU cores.
+One micro run (width 8, depth 2, 2 steps per loss, 40-48 px images) of the
+paper's four losses and one registered by the test (ABS_HEIGHT) is shared by
+the tests of this module; it takes well under a minute on 2 CPU cores.
 """
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from experiments.configs import ablation_micro
+from experiments.configs import ablation_tiny
+from experiments.configs import unet_losses
 from experiments.recipes import ablation
+from gdc_jax.core import losses
+from gdc_jax.core import models
 from gdc_jax.evaluation import baselines
 from gdc_jax.restoration import checkpoint
 from gdc_jax.files import datasets
@@ -23,10 +29,27 @@ slow = pytest.mark.slow
 
 
 BASELINE_ROWS = ["8bit", "gaussian", "box"]
+ABS_HEIGHT = "abs_height"  # a loss of the test's own, registered for the micro run
+MICRO_LOSSES = (*ablation.LOSSES, ABS_HEIGHT)
+
+
+def abs_height_loss(residual_pred, gray, truth, mask=None):
+  """mean |h_o − (h_g + Φ(h_g))| over the valid pixels (gray levels): Eq. 5 with |·| for ‖·‖²."""
+  err = jnp.abs(truth - gray - residual_pred)
+  if mask is None:
+    return jnp.mean(err)
+  valid = jnp.asarray(mask, err.dtype)
+  return jnp.sum(err * valid) / jnp.maximum(jnp.sum(valid), 1.0)
 
 
 @pytest.fixture(scope="module")
 def micro_run(tmp_path_factory):
+  with pytest.MonkeyPatch.context() as patch:
+    patch.setitem(losses.LOSSES, ABS_HEIGHT, abs_height_loss)
+    yield _micro_run(tmp_path_factory)
+
+
+def _micro_run(tmp_path_factory):
   root = tmp_path_factory.mktemp("ablation")
   dataset = tiny_dataset.make_dataset(root / "dataset", resolution=48,
                                       splits=("train",) * 4 + ("val",) * 2 + ("test",) * 2)
@@ -39,6 +62,7 @@ def micro_run(tmp_path_factory):
   config = ablation_micro.get_config()
   config.dataset_dir = str(dataset)
   config.ablation.ood_dir = str(ood)
+  config.losses = MICRO_LOSSES
   workdir = root / "work"
   return ablation.run_ablation(config, workdir), workdir, config
 
@@ -64,14 +88,14 @@ def test_tables_have_a_row_per_loss_and_baseline(micro_run):
   rows = formats.read_csv(workdir / "ablation.csv")
   for key in ("in_domain", "out_of_domain"):
     methods = [r["method"] for r in rows if r["test_set"] == key]
-    assert methods == BASELINE_ROWS + list(ablation.LOSSES), key
+    assert methods == BASELINE_ROWS + list(MICRO_LOSSES), key
     for row in rows:
       assert np.isfinite(float(row["psnr_db"])) and float(row["images"]) == 2
   training = formats.read_csv(workdir / "training.csv")
-  assert [r["loss"] for r in training] == list(ablation.LOSSES)
+  assert [r["loss"] for r in training] == list(MICRO_LOSSES)
   report = results["report_text"]
   assert report == (workdir / "report.md").read_text()
-  for label in ablation.method_labels(ablation.LOSSES, False).values():
+  for label in ablation.method_labels(MICRO_LOSSES, False).values():
     assert report.count(f"| {label} |") == 3  # training table + two test sets
   for header in ("PSNR (dB)", "capped mean (°)", "mean (°)", "max (°)", "bad faces (%)"):
     assert header in report
@@ -83,7 +107,7 @@ def test_tables_have_a_row_per_loss_and_baseline(micro_run):
 @slow
 def test_only_the_normal_loss_is_bounded(micro_run):
   _, workdir, _ = micro_run
-  for loss in ablation.LOSSES:
+  for loss in MICRO_LOSSES:
     model_config, metadata = checkpoint.load_model_config(workdir / "runs" / loss)
     assert model_config.bounded == (loss == "normal"), loss
     assert metadata["loss"] == loss
@@ -98,6 +122,62 @@ def test_bound_all_and_loss_configs(micro_run):
   assert config.loss == "normal"  # the shared config is untouched
   assert "unbounded" in ablation.method_labels(["height"], False)["height"]
   assert "unbounded" not in ablation.method_labels(["height"], True)["height"]
+
+
+@slow
+def test_a_registered_loss_of_your_own_is_trained_and_reported(micro_run):
+  results, workdir, _ = micro_run
+  trained = results["training"][ABS_HEIGHT]
+  assert trained["workdir"] == str(workdir / "runs" / ABS_HEIGHT) and not trained["bounded"]
+  assert np.isfinite(trained["best"]["psnr_db"])
+  assert checkpoint.load_model_config(workdir / "runs" / ABS_HEIGHT)[1]["loss"] == ABS_HEIGHT
+  for entry in results["sets"]:
+    assert ABS_HEIGHT in [row["method"] for row in entry["summary"]], entry["key"]
+  report = results["report_text"]
+  assert report.count(f"| {ABS_HEIGHT}, unbounded |") == 3  # training table + two test sets
+  assert "unbounded as in the paper, abs_height unbounded." in report
+
+
+def test_config_losses_take_any_registered_loss_or_weighted_spec(monkeypatch):
+  monkeypatch.setitem(losses.LOSSES, ABS_HEIGHT, abs_height_loss)
+  ablation.check_losses(("normal", ABS_HEIGHT, "normal+0.01*laplacian", f"0.5*{ABS_HEIGHT}"))
+  assert ablation.run_name("normal+0.01*laplacian") == "normal_0.01_laplacian"
+  with pytest.raises(ValueError, match="'normal' is given twice"):
+    ablation.check_losses(("normal", "height", "normal"))
+  monkeypatch.setitem(losses.LOSSES, "normal_height", abs_height_loss)
+  with pytest.raises(ValueError, match="would train in one folder, runs/normal_height"):
+    ablation.check_losses(("normal+height", "normal_height"))
+  with pytest.raises(ValueError, match="name at least one loss"):
+    ablation.check_losses(())
+
+
+def test_an_unknown_loss_is_refused_naming_it_and_the_registered_ones(tmp_path, monkeypatch):
+  monkeypatch.setitem(losses.LOSSES, ABS_HEIGHT, abs_height_loss)
+  config = ablation_micro.get_config()
+  config.dataset_dir = str(tmp_path / "dataset")  # never read: refused first
+  config.losses = ("normal", "robust_normal")
+  with pytest.raises(ValueError) as refused:
+    ablation.run_ablation(config, tmp_path / "work")
+  message = str(refused.value)
+  assert message.startswith("config.losses = ('normal', 'robust_normal'): unknown loss "
+                            "'robust_normal'; choose one of")
+  for registered in (*ablation.LOSSES, ABS_HEIGHT):
+    assert repr(registered) in message, registered
+  assert "register it in gdc_jax.core.losses.LOSSES" in message
+  assert not (tmp_path / "work").exists()  # nothing trained, nothing made
+
+
+def test_the_main_takes_a_registered_loss_and_refuses_an_unknown_one(monkeypatch):
+  from experiments import ablate_losses  # pylint: disable=g-import-not-at-top  (absl flags)
+  from gdc_jax import errors  # pylint: disable=g-import-not-at-top
+
+  monkeypatch.setitem(losses.LOSSES, ABS_HEIGHT, abs_height_loss)
+  config = ablation_micro.get_config()
+  config.losses = ("normal", ABS_HEIGHT, "normal+0.01*laplacian")
+  ablate_losses.check_config(config)
+  config.losses = ("normal", "abs_heigth")
+  with pytest.raises(errors.ConfigError, match="unknown loss 'abs_heigth'; choose one of"):
+    ablate_losses.check_config(config)
 
 
 def test_ood_dir_resolution(tmp_path):
@@ -162,3 +242,11 @@ def test_the_main_says_why_auto_finds_no_out_of_domain_set(tmp_path):
   missing.mkdir()
   assert ablate_losses.no_ood_reason(ablation.OOD_AUTO, missing) == ""
   assert ablate_losses.no_ood_reason("") == ""  # the recipe says why itself
+
+
+def test_the_reports_name_the_trained_architecture():
+  assert models.describe(ablation_tiny.get_config()).startswith("GDCNet width ")
+  unet = models.describe(unet_losses.get_config())
+  assert unet.startswith("UNet widths (16, 32") and "GDCNet" not in unet
+  dilated = {"architecture": "dilated", "width": 32, "depth": 8, "dilations": (1, 2)}
+  assert models.describe(dilated) == "GDCNet (dilated) width 32, depth 8, dilations [1, 2]"

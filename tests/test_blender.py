@@ -7,7 +7,7 @@ another Blender instead, a Python with Blender as a module (`pip install
 bpy==4.5.*` in a venv of its own: the current LTS). It installs the zip that
 `gdc blender-addon` writes into a temporary user folder (never the user's own
 Blender configuration). The UI test also needs xvfb-run;
-GDC_BLENDER_SCREENSHOT=PATH copies its screenshot there (the README's
+GDC_BLENDER_SCREENSHOT=PATH copies its screenshot there (docs/usage/blender.md's
 docs/blender.png).
 """
 
@@ -260,7 +260,7 @@ def test_a_packed_image_restores_from_a_copy_when_asked(session):
 @pytest.mark.slow
 def test_the_operators_run_modal_in_blenders_window(tmp_path):
   """As clicked: modal, gdc polled on a timer (the UI stays live); one undo step; a screenshot
-  for the README."""
+  for docs/usage/blender.md."""
   xvfb_run = shutil.which("xvfb-run")
   if BLENDER is None or xvfb_run is None:
     pytest.skip("needs blender and xvfb-run (apt-get install blender xvfb xauth)")
@@ -290,7 +290,7 @@ def test_the_operators_run_modal_in_blenders_window(tmp_path):
                                ["import done", "import_gdc.exr"]], results
   assert (tmp_path / "height_gdc.exr").is_file()  # beside the .blend
   screenshot = os.environ.get("GDC_BLENDER_SCREENSHOT")
-  if screenshot:  # a palette keeps the README's picture small
+  if screenshot:  # a palette keeps docs/usage/blender.md's picture small
     from PIL import Image  # pylint: disable=g-import-not-at-top
 
     with Image.open(tmp_path / "screenshot.png") as image:

@@ -48,9 +48,45 @@ def test_the_docstring_check_finds_a_missing_docstring(tmp_path, monkeypatch):
 def test_every_module_has_an_api_page():
   documented = set()
   for page in (DOCS / "api").glob("*.rst"):
-    documented |= set(re.findall(r"^\.\. (?:automodule|py:module):: (\S+)", page.read_text(),
-                                 flags=re.M))
-  assert set(gdc_docs.package_modules()) - documented == set()
+    text = page.read_text()
+    documented |= set(re.findall(r"^\.\. (?:automodule|py:module):: (\S+)", text, flags=re.M))
+    documented |= set(gdc_docs.source_table_modules(text))
+  modules = gdc_docs.all_modules()
+  assert {"data_gen.render", "experiments.train", "experiments.recipes.ablation",
+          "experiments.configs.tiny"} <= set(modules)  # the checkout's packages too
+  assert set(modules) - documented == set()
+
+
+def test_a_module_that_defines_flags_is_checked_from_its_source(tmp_path, monkeypatch):
+  package = tmp_path / "pkg_flag_probe"
+  package.mkdir()
+  (package / "__init__.py").write_text('"""A probe package."""\n')
+  (package / "main.py").write_text(
+      '"""A probe main: usage."""\n\n'
+      "from absl import flags\n\n"
+      '_OUT = flags.DEFINE_string("pkg_flag_probe_out", None, "Out.")\n'
+      "raise ImportError('the check imported a module that defines flags')\n\n"
+      "def helper():\n  return 1\n\n"
+      "def main(argv):\n  return 0\n\n"
+      "if __name__ == '__main__':\n  main([])\n")
+  (package / "lib.py").write_text(
+      '"""Flags only when run."""\n\n'
+      "def _define_flags():\n  from absl import flags\n  flags.DEFINE_string('x', None, 'x')\n\n"
+      "if __name__ == '__main__':\n  _define_flags()\n")
+  monkeypatch.syspath_prepend(str(tmp_path))
+  assert gdc_docs.defines_flags_on_import("pkg_flag_probe.main")
+  assert not gdc_docs.defines_flags_on_import("pkg_flag_probe.lib")
+  # main(argv) of a program is documented by its module docstring; helper() needs its own.
+  assert gdc_docs.missing_docstrings(["pkg_flag_probe.main"]) == ["pkg_flag_probe.main.helper"]
+  assert gdc_docs.defines_flags_on_import("experiments.train")
+  assert not gdc_docs.defines_flags_on_import("experiments.recipes.ablation")
+
+
+def test_source_tables_list_their_modules():
+  text = ("Intro.\n\n.. gdc-source-table::\n   :widths: 30 70\n\n   experiments.train\n"
+          "   experiments.smoke\n\nAfter.\n\n   not.a.row\n")
+  assert gdc_docs.source_table_modules(text) == ["experiments.train", "experiments.smoke"]
+  assert gdc_docs.source_summary("experiments.train").startswith("Trains GDCNet")
 
 
 def test_prose_escapes_keep_their_plain_meaning():
@@ -97,6 +133,7 @@ def test_the_docs_build_without_warnings(tmp_path):
       cwd=ROOT, capture_output=True, text=True, timeout=1200, check=False)
   assert result.returncode == 0, result.stderr[-4000:]
   html = tmp_path / "html"
-  for page in ("index", "reproducing", "api/core", *(f"guides/{g}" for g in GUIDES)):
+  for page in ("index", "reproducing", "api/core", "api/data_gen", "api/experiments",
+               *(f"guides/{g}" for g in GUIDES)):
     assert (html / f"{page}.html").is_file(), page
   assert (html / "_static" / "mathjax" / "tex-chtml.js").is_file()  # formulas render offline

@@ -192,7 +192,8 @@ def test_an_attribute_error_outside_the_config_overrides_is_a_bug_and_keeps_its_
 
 
 @pytest.mark.parametrize("field, value, message", [
-    ("losses", ("height", "foo"), r"config.losses = \('height', 'foo'\): use some of"),
+    ("losses", ("height", "foo"), r"config.losses = \('height', 'foo'\): unknown loss 'foo'; "
+                                  r"choose one of \['gradient', 'height', 'laplacian', 'normal'\]"),
     ("losses", ("normal", "normal"), "each once"),
     ("ablation.baselines", ("box", "nosuch"), "unknown baseline 'nosuch'; known: 8bit"),
     ("ablation.tune_metric", "psnrr", "config.ablation.tune_metric = 'psnrr': use one of psnr"),

@@ -446,3 +446,23 @@ def test_the_train_main_refuses_a_patch_larger_than_the_images_in_one_line(datas
       f"experiments.train: error: config.patch = 100000: larger than the images of "
       f"{dataset_dir / 'manifest.json'} (resolution 64)"]
   assert _listing(tmp_path) == []
+
+
+def test_the_loss_warmup_trains_with_its_loss_and_the_model_says_which(dataset_dir, tmp_path):
+  run = {**RUN, "steps": 4}
+  warm = tiny_dataset.micro_config(dataset_dir, **run, loss="normal", warmup_loss="gradient",
+                                   warmup_loss_steps=4)
+  plain = tiny_dataset.micro_config(dataset_dir, **run, loss="gradient")
+  train.train_and_evaluate(warm, str(tmp_path / "warm"))
+  train.train_and_evaluate(plain, str(tmp_path / "plain"))
+  # Every step of the run was a warm-up step: the same parameters as a gradient-loss run.
+  _assert_trees_close(_params(tmp_path / "warm", warm), _params(tmp_path / "plain", plain),
+                      rtol=1e-5, atol=1e-6)
+  meta = json.loads((tmp_path / "warm" / model_folder.BEST_MODEL_DIR / "model.json").read_text())
+  assert meta["metadata"]["step"] == 4 and meta["metadata"]["loss"] == "gradient"
+  # Past the warm-up, the model was trained with config.loss too.
+  after = tiny_dataset.micro_config(dataset_dir, **run, loss="normal", warmup_loss="gradient",
+                                    warmup_loss_steps=2)
+  train.train_and_evaluate(after, str(tmp_path / "after"))
+  meta = json.loads((tmp_path / "after" / model_folder.BEST_MODEL_DIR / "model.json").read_text())
+  assert meta["metadata"]["loss"] == "normal"

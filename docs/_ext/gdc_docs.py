@@ -2,12 +2,26 @@
 
 Checks (each finding is a Sphinx warning, so ``sphinx -W`` fails the build):
 
-* every public name of every ``gdc_jax`` module has a docstring of its own
+* every public name of every module of ``gdc_jax``, ``data_gen`` and
+  ``experiments`` (PACKAGES) has a docstring of its own
   (:func:`missing_docstrings`): modules, the functions and classes defined in
   a module (those of ``__all__`` where it has one), and the public methods and
-  properties of those classes;
-* every ``gdc_jax`` module has a page in the API reference (an ``automodule``
-  in docs/api/): a new module cannot go unlisted.
+  properties of those classes; an ml_collections config of
+  experiments/configs/ needs its module docstring only (its one function is
+  ``get_config()``);
+* every module of PACKAGES has a page in the API reference (an
+  ``automodule``, a ``py:module`` or a row of ``gdc-source-table`` in
+  docs/api/): a new module cannot go unlisted.
+
+A module that defines absl flags when it is imported (a main: experiments.train
+and experiments.ablate_losses both define ``--workdir`` and ``--config``;
+data_gen.make_dataset and experiments.tune_refine both ``--out``) is never
+imported by the checks, which may run in one process with any of them (the
+tests): they read its docstrings from its source
+(:func:`defines_flags_on_import`). On the API pages the mains of
+experiments/ are rows of ``.. gdc-source-table::``, which reads the first line
+of a docstring the same way; the data_gen mains, whose flags no other module
+of the Sphinx process defines, are autodoc'd.
 
 Broken cross-references to ``gdc_jax`` names are caught by nitpicky mode
 (conf.py).
@@ -24,42 +38,25 @@ are left to napoleon.
 
 from __future__ import annotations
 
+import ast
 import importlib
+import importlib.util
 import inspect
 import pkgutil
 import re
+from pathlib import Path
 from typing import Any, Iterator
 
 PACKAGE = "gdc_jax"
-# Public names that had no docstring when the check came in, in modules whose owners add them
-# (issue 29's report). The list may only shrink: a name on it that has a docstring now is a
+# The packages of the API reference: the library, and the checkout's dataset generator and
+# experiments (not in the wheel).
+PACKAGES = ("gdc_jax", "data_gen", "experiments")
+# Modules whose docstring check is the module docstring alone: the configs, each a get_config().
+MODULE_DOC_ONLY = ("experiments.configs.",)
+# Public names that had no docstring when the check came in (issue 29's report: 24 of gdc_jax,
+# all since written). The list may only shrink: a name on it that has a docstring now is a
 # warning too, so the entry is removed with the fix. Every other public name needs one.
-KNOWN_MISSING = frozenset({
-    "gdc_jax.apps.blender.add_arguments",
-    "gdc_jax.apps.blender.main",
-    "gdc_jax.apps.flags.warn",
-    "gdc_jax.apps.flags.positive",
-    "gdc_jax.apps.flags.bits",
-    "gdc_jax.apps.flags.finite",
-    "gdc_jax.apps.flags.LibraryDefault.value",
-    "gdc_jax.apps.flags.resolve_defaults",
-    "gdc_jax.apps.flags.seconds_text",
-    "gdc_jax.apps.height_commands.shade_kwargs",
-    "gdc_jax.core.models.ModelConfig.to_dict",
-    "gdc_jax.core.models.GDCNet.block_dilations",
-    "gdc_jax.core.models.DilatedNet.block_dilations",
-    "gdc_jax.core.models.count_params",
-    "gdc_jax.evaluation.baselines.Baseline.available",
-    "gdc_jax.evaluation.reports.pyplot",
-    "gdc_jax.evaluation.scoring.safe_name",
-    "gdc_jax.restoration.inference.Plan.windows",
-    "gdc_jax.restoration.inference.as_model_config",
-    "gdc_jax.training.data.PatchOptions.from_config",
-    "gdc_jax.training.run_state.RunCheckpoints.close",
-    "gdc_jax.training.train_log.MetricWriter.write",
-    "gdc_jax.training.train_log.MetricWriter.close",
-    "gdc_jax.training.train_log.TrainLog.restart_clock",
-})
+KNOWN_MISSING: frozenset[str] = frozenset()
 # Modules that are not importable Python of the package (the Blender add-on runs inside Blender).
 SKIP_MODULES = ("gdc_jax.apps.blender_addon",)
 
@@ -75,10 +72,73 @@ _FIELD = re.compile(r"^\s*:[^:]+:")
 
 
 def package_modules(package: str = PACKAGE) -> list[str]:
-  """Every module of `package`, itself included, sorted; SKIP_MODULES left out."""
+  """Every module of `package`, itself included, sorted; SKIP_MODULES left out.
+
+  Imports the package and its subpackages, not its other modules.
+  """
   root = importlib.import_module(package)
   names = [package] + [m.name for m in pkgutil.walk_packages(root.__path__, package + ".")]
   return sorted(n for n in names if not n.startswith(SKIP_MODULES))
+
+
+def all_modules() -> list[str]:
+  """Every module of every package of PACKAGES, in that order."""
+  return [name for package in PACKAGES for name in package_modules(package)]
+
+
+def _source_tree(modname: str) -> ast.Module:
+  """The parsed source of module `modname`, found without importing it (only its packages)."""
+  origin = importlib.util.find_spec(modname).origin
+  return ast.parse(Path(origin).read_text(encoding="utf-8"), origin)
+
+
+def _is_main_guard(node: ast.stmt) -> bool:
+  """Whether `node` is ``if __name__ == "__main__":``."""
+  test = getattr(node, "test", None)
+  return (isinstance(node, ast.If) and isinstance(test, ast.Compare)
+          and isinstance(test.left, ast.Name) and test.left.id == "__name__")
+
+
+def _is_main(modname: str) -> bool:
+  """Whether module `modname` runs as a program (it has ``if __name__ == "__main__":``)."""
+  return any(_is_main_guard(node) for node in _source_tree(modname).body)
+
+
+def defines_flags_on_import(modname: str) -> bool:
+  """Whether importing `modname` defines absl flags: a ``DEFINE_*`` call outside a function,
+  a class and the ``if __name__ == "__main__":`` block (read from the source)."""
+  pending = [node for node in _source_tree(modname).body if not _is_main_guard(node)]
+  while pending:
+    node = pending.pop()
+    if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef, ast.Lambda)):
+      continue
+    if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+        and node.func.attr.startswith("DEFINE")):
+      return True
+    pending.extend(ast.iter_child_nodes(node))
+  return False
+
+
+def _missing_from_source(modname: str, members: bool) -> list[str]:
+  """missing_docstrings of one module, read from its source (nothing imported)."""
+  tree = _source_tree(modname)
+  is_program = _is_main(modname)
+  missing = [] if (ast.get_docstring(tree) or "").strip() else [modname]
+  if not members:
+    return missing
+  for node in tree.body:
+    if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+      continue
+    if node.name.startswith("_") or (node.name == "main" and is_program):
+      continue
+    if not (ast.get_docstring(node) or "").strip():
+      missing.append(f"{modname}.{node.name}")
+    if isinstance(node, ast.ClassDef):
+      missing += [f"{modname}.{node.name}.{item.name}" for item in node.body
+                  if isinstance(item, (ast.FunctionDef, ast.AsyncFunctionDef))
+                  and not item.name.startswith("_")
+                  and not (ast.get_docstring(item) or "").strip()]
+  return missing
 
 
 def _own_doc(obj: Any) -> str:
@@ -107,7 +167,9 @@ def _public_members(module) -> Iterator[tuple[str, Any]]:
 
 def _public_methods(cls) -> Iterator[tuple[str, Any]]:
   """(name, object) of the public methods and properties that `cls` itself defines."""
-  fields = getattr(cls, "_fields", ())  # NamedTuple fields are documented by the class
+  # NamedTuple and dataclass fields are documented by the class (a field's default may be a
+  # function, as Baseline.available's).
+  fields = set(getattr(cls, "_fields", ())) | set(getattr(cls, "__dataclass_fields__", {}))
   for name, obj in vars(cls).items():
     if name.startswith("_") or name in fields:
       continue
@@ -121,14 +183,24 @@ def missing_docstrings(modules: list[str] | None = None) -> list[str]:
   """'module.name' of each public module, function, class, method or property without a docstring.
 
   A method that overrides one with a docstring inherits it (as autodoc shows
-  it), so only new public methods need their own.
+  it), so only new public methods need their own; a program's ``main(argv)``
+  is documented by its module docstring (its usage). `modules` defaults to
+  all_modules(); one that defines absl flags on import, or a config
+  (MODULE_DOC_ONLY), is read from its source and not imported.
   """
   missing = []
-  for modname in modules if modules is not None else package_modules():
+  for modname in modules if modules is not None else all_modules():
+    doc_only = modname.startswith(MODULE_DOC_ONLY)
+    if doc_only or defines_flags_on_import(modname):
+      missing += _missing_from_source(modname, members=not doc_only)
+      continue
     module = importlib.import_module(modname)
     if not _own_doc(module):
       missing.append(modname)
+    is_program = _is_main(modname)
     for name, obj in _public_members(module):
+      if name == "main" and is_program:
+        continue  # a program's main(argv) is what its module docstring (its usage) describes
       if not _own_doc(obj):
         missing.append(f"{modname}.{name}")
       if inspect.isclass(obj):
@@ -142,7 +214,7 @@ def missing_docstrings(modules: list[str] | None = None) -> list[str]:
 def docstring_findings() -> list[str]:
   """The docstring check's findings, one sentence each: missing docstrings, stale KNOWN_MISSING."""
   missing = missing_docstrings()
-  found = [f"{name} has no docstring (every public name of gdc_jax needs one)"
+  found = [f"{name} has no docstring (every public name of {', '.join(PACKAGES)} needs one)"
            for name in missing if name not in KNOWN_MISSING]
   found += [f"{name} has a docstring now: remove it from KNOWN_MISSING in docs/_ext/gdc_docs.py"
             for name in sorted(KNOWN_MISSING - set(missing))]
@@ -162,10 +234,11 @@ def _check_docstrings(app) -> None:
 
 def _check_api_pages(app, env) -> None:
   documented = set(env.get_domain("py").modules)
-  for name in package_modules():
+  for name in all_modules():
     if name not in documented:
-      _logger().warning("gdc_docs: module %s has no page in the API reference (add an automodule "
-                     "to docs/api/)", name, type="gdc_docs", subtype="coverage")
+      _logger().warning("gdc_docs: module %s has no page in the API reference (add an automodule, "
+                     "or a gdc-source-table row, to docs/api/)", name, type="gdc_docs",
+                     subtype="coverage")
 
 
 def _indent(line: str) -> int:
@@ -352,6 +425,93 @@ def module_summary(name: str) -> str:
   return escape_prose(lines[0].strip()) if lines else ""
 
 
+def source_summary(name: str) -> str:
+  """The first line of module `name`'s docstring, read from its source (not imported), escaped."""
+  lines = (ast.get_docstring(_source_tree(name)) or "").strip().splitlines()
+  return escape_prose(lines[0].strip()) if lines else ""
+
+
+def source_table_modules(text: str) -> list[str]:
+  """The modules listed by the ``.. gdc-source-table::`` directives of an RST page's `text`."""
+  names = []
+  for block in re.findall(r"^\.\. gdc-source-table::[^\n]*\n((?:[ \t]*\n|[ \t]+\S[^\n]*\n)*)",
+                          text + "\n", flags=re.M):
+    names += [line.strip() for line in block.splitlines()
+              if line.strip() and not line.strip().startswith(":")]
+  return names
+
+
+def _source_table_directive():
+  from docutils.parsers.rst import directives  # pylint: disable=g-import-not-at-top
+  from sphinx.util.docutils import SphinxDirective  # pylint: disable=g-import-not-at-top
+
+  class SourceTable(SphinxDirective):
+    """``.. gdc-source-table::`` with one module per line, never imported (absl mains, configs).
+
+    A row per module: its command (``python -m name``) or its file (a config),
+    a ``py:module`` target (so :mod: links resolve, and the module counts as
+    documented), and the first line of its docstring, read from the source.
+    """
+
+    has_content = True
+    option_spec = {"widths": directives.unchanged}
+
+    def run(self):
+      rows = [".. list-table::", f"   :widths: {self.options.get('widths', '36 64')}",
+              "   :class: gdc-module-table", ""]
+      for full in (line.strip() for line in self.content if line.strip()):
+        is_command = _is_main(full) and not full.startswith(MODULE_DOC_ONLY)
+        label = f"python -m {full}" if is_command else full.replace(".", "/") + ".py"
+        rows += [f"   * - .. py:module:: {full}", "",
+                 f"       ``{label}``",
+                 f"     - {source_summary(full)}"]
+      context = self.env.ref_context.get("py:module")
+      try:
+        return self.parse_text_to_nodes("\n".join(rows))
+      finally:  # py:module sets the page's current module: leave it as it was
+        if context is None:
+          self.env.ref_context.pop("py:module", None)
+        else:
+          self.env.ref_context["py:module"] = context
+
+  return SourceTable
+
+
+def markdown_title(path: Path) -> str:
+  """The first '# ' heading of a Markdown file, escaped for RST ('' if it has none)."""
+  for line in path.read_text(encoding="utf-8").splitlines():
+    if line.startswith("# "):
+      return escape_prose(line[2:].strip())
+  return ""
+
+
+def _file_table_directive():
+  from sphinx.util.docutils import SphinxDirective  # pylint: disable=g-import-not-at-top
+
+  class FileTable(SphinxDirective):
+    """``.. gdc-file-table:: GLOB``: the files of the checkout that match GLOB, with their titles.
+
+    GLOB is relative to the repository root (the folder above docs/); a
+    Markdown file's title is its first '# ' heading. For notes outside docs/
+    (experiments/studies/), which Sphinx does not build as pages.
+    """
+
+    required_arguments = 1
+
+    def run(self):
+      root = Path(self.env.srcdir).parent
+      rows = [".. list-table::", "   :widths: 40 60", "   :class: gdc-module-table", ""]
+      for path in sorted(root.glob(self.arguments[0])):
+        self.env.note_dependency(str(path))
+        rows += [f"   * - ``{path.relative_to(root).as_posix()}``",
+                 f"     - {markdown_title(path)}"]
+      if len(rows) == 4:
+        raise self.error(f"gdc-file-table: no file matches {self.arguments[0]!r}")
+      return self.parse_text_to_nodes("\n".join(rows))
+
+  return FileTable
+
+
 def _module_table_directive():
   from sphinx.util.docutils import SphinxDirective  # pylint: disable=g-import-not-at-top
 
@@ -392,5 +552,7 @@ def setup(app):
   app.connect("env-check-consistency", _check_api_pages)
   app.connect("autodoc-process-docstring", _process_docstring, priority=400)
   app.add_directive("gdc-module-table", _module_table_directive())
+  app.add_directive("gdc-source-table", _source_table_directive())
+  app.add_directive("gdc-file-table", _file_table_directive())
   app.connect("autodoc-skip-member", _skip_member)
   return {"version": "1", "parallel_read_safe": True, "parallel_write_safe": True}

@@ -14,18 +14,25 @@ Model (gdc_jax.core.models.UNet): widths 16, 32, 48, 64, 96, 128 (5
 down-samplings, stride 32), one EDSR block per level and side: about 31 k
 multiply–adds per pixel (1/5.1 of GDCNet w32 d8), a 505-px receptive field.
 
-Training, from scratch, sized for about two hours of the 2-core CPU (about
-1.1 s per step of 4 × 192² patches alone, 0.13 Mpx/s):
+Training, from scratch, in one working stretch: 75 min wall on the 2-core CPU
+(2026-12-22, 1.8–2.0 steps of 4 × 192² patches per second, about 0.27 Mpx/s;
+best val at step 5750; experiments/reports/unet/README.md has the curve and test tables):
   * patches of 192² (a wide receptive field needs context; 6 × the stride),
     batch 4;
-  * the gradient loss (Eq. 7) + the height loss (Eq. 5) for the first 1000
-    steps, then the paper's normal loss (Eq. 4) + 0.05 × the height loss,
-    which pins the offset the normal loss cannot see;
+  * the gradient loss (Eq. 7) + the height loss (Eq. 5) for the first 6000
+    steps, then the paper's normal loss (Eq. 4) + 0.05 × the height loss for
+    the last 2000 (low-lr) steps, which pins the offset the normal loss cannot
+    see; the best val PSNR is kept;
   * Adam (0.9, 0.999, 1e-8), lr 5e-4, 300 warm-up steps, cosine to 1 % at
-    step 3500, global-norm clip 1; validation every 250 steps on 256² centre
-    crops of every val image; the best val PSNR is kept.
-    (lr 1e-3 with the gradient loss saturated tanh on every pixel by step
-    250, before the UNet's residual and skip scales existed.)
+    step 8000, global-norm clip 1; validation every 250 steps on 256² centre
+    crops of every val image.
+  The first run of this model (2026-12-18, experiments/reports/unet/README.md)
+  switched to the normal loss at step 1000: val PSNR had risen 1.1 dB per 250
+  steps under the gradient loss and went flat (+0.3 dB in 1500 steps) from
+  the switch on, at 90–40 % of the peak lr. This run keeps the gradient
+  loss for most of the schedule.
+  (lr 1e-3 with the gradient loss saturated tanh on every pixel by step
+  250, before the UNet's residual and skip scales existed.)
 """
 
 from experiments.configs import release
@@ -43,11 +50,11 @@ def get_config():
   config.loss = "normal"
   config.height_weight = 0.05
   config.warmup_loss = "gradient+height"
-  config.warmup_loss_steps = 1000
+  config.warmup_loss_steps = 6000
   config.lr = 5e-4
   config.warmup_steps = 300
   config.schedule = "cosine"
-  config.steps = 3500
+  config.steps = 8000
   config.grad_clip = 1.0
   config.eval_every = 250
   config.eval_crop = 256
@@ -56,8 +63,7 @@ def get_config():
   config.patience = 12
   config.log_every = 25
   config.release.compare_with = ("default",)  # the shipped GDCNet w32 d8 it must beat
-  # BM3D takes minutes per 1024² image on this CPU; all 12 held-out 1024² images are scored.
-  config.release.test_sets = (("meshes", "meshes", 0), ("meshes_512", "meshes_512", 0),
-                              ("procedural", "procedural", 0), ("heights", "heights", 0),
-                              ("meshes_1024", "meshes_1024", 0))
+  # Every test image of each release set, the 12 held-out 1024² ones included (the release
+  # scores 4 there: BM3D takes minutes per 1024² image on this CPU).
+  config.release.test_sets = tuple((key, part, 0) for key, part, _ in config.release.test_sets)
   return config

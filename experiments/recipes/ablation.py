@@ -1,4 +1,4 @@
-"""The loss ablation of the paper (its Tables 1–2): four losses, one config, one test set.
+"""The loss ablation of the paper (its Tables 1–2): its four losses, or any registered, one config.
 
 For each loss of ``config.losses`` GDCNet is trained under the same config
 (:func:`gdc_jax.training.train.train_and_evaluate`), with the paper's choice of output:
@@ -7,10 +7,15 @@ For each loss of ``config.losses`` GDCNet is trained under the same config
     height (Eq. 5, "L1"), Laplacian (Eq. 6, "L2"), gradient (Eq. 7, "L3")
                                     Φ unbounded ("free of rounding error constraints")
 
-(``config.bound_all = True`` bounds all four). Every trained model and the
-classical baselines are then evaluated with :mod:`gdc_jax.evaluation`,
-either (``config.ablation.release_test_sets``) on the release's test sets,
-one per part of a combined dataset with the baselines of
+(``config.bound_all = True`` bounds all four). ``config.losses`` may name
+any loss spec of :mod:`gdc_jax.core.losses` beside the paper's four (LOSSES):
+a loss registered in ``losses.LOSSES`` by the process that runs the
+ablation, or a weighted sum such as ``normal+0.01*laplacian``
+(:func:`check_losses`); those train unbounded unless bound_all.
+
+Every trained model and the classical baselines are then evaluated with
+:mod:`gdc_jax.evaluation`, either (``config.ablation.release_test_sets``) on
+the release's test sets, one per part of a combined dataset with the baselines of
 ``config.release.baselines`` tuned on the val split of that part
 (experiments.recipes.release.evaluate_methods; reports in eval/<part>/), or with the
 baselines of ``config.ablation.baselines`` (tuned once on the validation
@@ -25,7 +30,8 @@ The dataset is ``config.dataset_dir``; experiments.ablate_losses makes one
 with data_gen when the config leaves it empty, and resolves ood_dir 'auto'.
 
 Workdir layout (:func:`run_ablation`):
-  runs/<loss>/            one training workdir per loss (resumable; best_model/ inside)
+  runs/<loss>/            one training workdir per loss (resumable; best_model/ inside;
+                          run_name: a spec's '+' and '*' written as '_')
   tuned_params.json       the baselines' parameters tuned on the val split
   eval_<set>/             gdc_jax.evaluation outputs per test set (tables, Fig. 7, close-ups)
   training_curves.png     train loss, val PSNR and val normal error against steps
@@ -45,6 +51,8 @@ from typing import Any, Mapping, Sequence
 import ml_collections
 import numpy as np
 
+from gdc_jax.core import losses as losses_lib
+from gdc_jax.core import models
 from gdc_jax.evaluation import baselines
 from gdc_jax.evaluation import comparators
 from gdc_jax.evaluation import reports
@@ -85,6 +93,43 @@ def resolve_ood_dir(setting: str) -> Path | None:
   return path
 
 
+def check_losses(losses: Sequence[str]) -> None:
+  """Refuses a config.losses that cannot train: each a loss spec, each once, one run folder each.
+
+  A spec is a loss registered in gdc_jax.core.losses.LOSSES (the paper's four,
+  or one that this process registered) or a weighted sum of them
+  (losses.parse_loss_spec).
+
+  Raises:
+    ValueError: no loss, an unknown loss (the message names it and the
+      registered ones), a malformed spec, a loss given twice, or two specs
+      with one run folder (run_name).
+  """
+  losses = tuple(losses)
+  prefix = f"config.losses = {losses!r}:"
+  if not losses:
+    raise ValueError(f"{prefix} name at least one loss, e.g. {LOSSES}")
+  for spec in losses:
+    try:
+      losses_lib.parse_loss_spec(spec)
+    except ValueError as error:
+      raise ValueError(f"{prefix} {error} (a loss of your own: register it in "
+                       "gdc_jax.core.losses.LOSSES before the ablation runs)") from None
+  folders = {}
+  for spec in losses:
+    if losses.count(spec) > 1:
+      raise ValueError(f"{prefix} {spec!r} is given twice; list each once")
+    other = folders.setdefault(run_name(spec), spec)
+    if other != spec:
+      raise ValueError(f"{prefix} {other!r} and {spec!r} would train in one folder, "
+                       f"runs/{run_name(spec)}")
+
+
+def run_name(loss: str) -> str:
+  """The folder of a loss spec under <workdir>/runs ('a+0.1*b' → 'a_0.1_b'): no shell characters."""
+  return scoring.safe_name(loss)
+
+
 def is_bounded(loss: str, bound_all: bool) -> bool:
   """The paper bounds only the normal-loss model (tanh); bound_all bounds all."""
   return bool(bound_all) or loss == "normal"
@@ -102,10 +147,13 @@ def loss_config(config: ml_collections.ConfigDict, loss: str,
 
 def train_losses(config: ml_collections.ConfigDict, workdir: Path,
                  dataset_dir: Path) -> dict[str, dict[str, Any]]:
-  """Trains one model per loss in <workdir>/runs/<loss>; returns loss → results (+ seconds)."""
+  """Trains one model per loss in <workdir>/runs/<run_name(loss)>; returns loss → results.
+
+  Each result is train_and_evaluate's, with seconds, bounded and workdir added.
+  """
   out = {}
   for loss in config.losses:
-    run_dir = workdir / "runs" / loss
+    run_dir = workdir / "runs" / run_name(loss)
     start = time.perf_counter()
     results = train.train_and_evaluate(loss_config(config, loss, dataset_dir), str(run_dir))
     results = dict(results, seconds=time.perf_counter() - start,
@@ -230,8 +278,8 @@ def scope_paragraph(config: ml_collections.ConfigDict, sets: Sequence[Mapping[st
   """
   losses = [k for k in config.losses if k in PAPER_PSNR_DB]
   paper = sorted(losses, key=lambda k: -PAPER_PSNR_DB[k])
-  size = (f"At most {config.steps} steps per loss of GDCNet width {config.width}, depth "
-          f"{config.depth} (patch {config.patch}, batch {config.batch})")
+  size = (f"At most {config.steps} steps per loss of {models.describe(config)} (patch "
+          f"{config.patch}, batch {config.batch})")
   if not sets or len(losses) < 2:
     return f"**What this run can show.** {size}; it ranks no losses."
   summary = sets[0]["summary"]
@@ -261,13 +309,15 @@ def report_markdown(config: ml_collections.ConfigDict, training: Mapping[str, Ma
   """report.md: setup, what the run can show, what it left out, training table, one Tables 1–2
   style table per test set, figures."""
   lines = ["# Loss ablation (the paper's Tables 1–2)", ""]
+  own = [k for k in config.losses if k not in LOSSES]
   lines.append(
-      f"GDCNet width {config.width}, depth {config.depth}; patch {config.patch}, batch "
+      f"{models.describe(config)}; patch {config.patch}, batch "
       f"{config.batch}, lr {config.lr:g} ({config.schedule}), at most {config.steps} steps, "
       f"early stopping on val {config.early_stopping_metric} (patience {config.patience}); "
       f"seed {config.seed}. Bound: normal loss tanh-bounded"
       + (", all losses bounded (bound_all)" if config.bound_all else
-         ", height/Laplacian/gradient unbounded as in the paper") + ".")
+         ", height/Laplacian/gradient unbounded as in the paper"
+         + (f", {', '.join(own)} unbounded" if own else "")) + ".")
   lines.append(f"Total wall time {seconds / 60:.1f} min.")
   lines.append("")
   lines.append(scope_paragraph(config, sets))
@@ -332,20 +382,21 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path,
                  no_ood_reason: str = "") -> dict[str, Any]:
   """Trains the losses, evaluates them with the baselines and writes the report (module docstring).
 
+  config.losses: loss specs of gdc_jax.core.losses (check_losses), checked
+    before anything is made: a loss of your own is registered in
+    losses.LOSSES first.
   no_ood_reason: why config.ablation.ood_dir is '' (experiments.ablate_losses: the folder that
     'auto' names is missing), for the report's "Left out"; '' : none was given.
 
   Returns {"training": loss → results, "sets": [{"key", "title", "summary", ...}],
-  "tuned": baseline → tuning, "seconds": wall time, "left_out": what the report says it left
-  out and why, "report": path of report.md, "report_text": its text, "dataset_dir": the
-  dataset used}.
+  "tuned": baseline → tuning, "labels": method → its label in the tables, "seconds": wall
+  time, "left_out": what the report says it left out and why, "report": path of report.md,
+  "report_text": its text, "dataset_dir": the dataset used}.
   """
   start = time.perf_counter()
+  check_losses(config.losses)
   workdir = Path(workdir).absolute()
   workdir.mkdir(parents=True, exist_ok=True)
-  unknown = set(config.losses) - set(LOSSES)
-  if unknown:
-    raise ValueError(f"unknown loss(es) {sorted(unknown)} in config.losses; use {LOSSES}")
   dataset_dir = datasets.require_dataset_dir(config, "experiments.ablate_losses")
   ab = config.ablation
   training = train_losses(config, workdir, dataset_dir)
@@ -374,8 +425,8 @@ def run_ablation(config: ml_collections.ConfigDict, workdir: str | Path,
   seconds = time.perf_counter() - start
   report_text = report_markdown(config, training, sets, labels, tuned, seconds, left_out)
   formats.write_text(workdir / "report.md", report_text)
-  results = {"training": training, "sets": sets, "tuned": tuned, "seconds": seconds,
-             "left_out": left_out, "report": str(workdir / "report.md"),
+  results = {"training": training, "sets": sets, "tuned": tuned, "labels": labels,
+             "seconds": seconds, "left_out": left_out, "report": str(workdir / "report.md"),
              "report_text": report_text, "dataset_dir": str(dataset_dir)}
   formats.write_json(workdir / "results.json", _jsonable(results))
   return results

@@ -54,6 +54,7 @@ from typing import Any, NamedTuple, Sequence
 import ml_collections
 
 from gdc_jax import errors
+from gdc_jax.core import models
 from gdc_jax.restoration import model_folder
 from gdc_jax.restoration import registry
 from gdc_jax.files import datasets
@@ -359,9 +360,7 @@ def model_readme(name: str, model: dict[str, Any], train_config: dict[str, Any],
                  results: dict[str, Any], reports_link: str) -> str:
   """The README.md of an exported model folder: what it is, how to use it, its test tables."""
   arch, meta = model.get("model", {}), model.get("metadata", {})
-  what = f"{arch.get('architecture', 'gdcnet')} width {arch.get('width')}, depth {arch.get('depth')}"
-  if arch.get("dilations"):
-    what += f", dilations {list(arch['dilations'])}"
+  what = models.describe(arch)
   if arch.get("bounded"):
     what += ", bounded output"
   what += f"; loss {meta.get('loss')}"
@@ -370,7 +369,7 @@ def model_readme(name: str, model: dict[str, Any], train_config: dict[str, Any],
   init = train_config.get("init_from")
   if init:  # a shipped name, or only the folder's name (no absolute paths in a shipped README)
     what += f"; fine-tuned from {init if init in registry.SHIPPED_MODELS else Path(init).name}"
-  lines = [f"# {name}: GDCNet weights made by experiments.release", "", what + "."]
+  lines = [f"# {name}: weights made by experiments.release", "", what + "."]
   val = meta.get("metrics") or {}
   if val.get("psnr_db") is not None:
     of = f" of {results['step']}" if "step" in results else ""

@@ -70,6 +70,7 @@ def write_addon(path: str | Path, gdc: str) -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+  """Adds the flags of `gdc blender-addon` to its subparser: -o/--output FILE, --gdc PATH."""
   parser.add_argument("-o", "--output", metavar="FILE", required=True,
                       help="the add-on: .zip (a legacy add-on and a 4.2+ extension) or .py")
   parser.add_argument("--gdc", metavar="PATH", default=None,
@@ -78,6 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+  """Runs `gdc blender-addon`: writes the add-on to args.output, says how to install it; 0."""
   gdc = default_gdc() if args.gdc is None else str(Path(args.gdc).absolute()) if args.gdc else ""
   path = write_addon(args.output, gdc)
   print(f"gdc: wrote the Blender add-on {path} (it runs {gdc or 'gdc from the PATH'}); in "

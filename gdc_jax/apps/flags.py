@@ -34,6 +34,7 @@ class ModelError(CliError):
 
 
 def warn(message: str) -> None:
+  """Prints 'gdc: warning: <message>' on stderr (never silenced by -q)."""
   print(f"{PROG}: warning: {message}", file=sys.stderr)
 
 
@@ -52,6 +53,7 @@ def number(low: float | None = None, high: float | None = None, *, low_open: boo
   Whole numbers may be written in float notation (50e6).
   """
   def parse(text: str):
+    """The flag's text as a number in number()'s bounds; argparse.ArgumentTypeError says why not."""
     try:
       value = float(text)
     except ValueError as e:
@@ -112,6 +114,7 @@ class LibraryDefault:
     self.module, self.name = module, name
 
   def value(self):
+    """The default itself: gdc_jax.<module>.<name>, imported now."""
     return getattr(importlib.import_module(f"gdc_jax.{self.module}"), self.name)
 
   def __str__(self) -> str:
@@ -119,6 +122,7 @@ class LibraryDefault:
 
 
 def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
+  """`args` with each LibraryDefault replaced by its module's value (after parsing, in main())."""
   for key, value in vars(args).items():
     if isinstance(value, LibraryDefault):
       setattr(args, key, value.value())
@@ -145,6 +149,7 @@ def size_text(shape) -> str:
 
 
 def seconds_text(seconds: float) -> str:
+  """A duration for the report: '12.3 s' under 100 s, else '4.5 min'."""
   return f"{seconds:.1f} s" if seconds < 100 else f"{seconds / 60:.1f} min"
 
 

@@ -129,6 +129,7 @@ def mesh_text(vertices: np.ndarray, faces: np.ndarray, args) -> str:
 
 
 def shade_kwargs(args) -> dict:
+  """shading.shade's keywords from the flags --shade-z-scale, --azimuth and --elevation (°)."""
   return dict(z_scale=args.shade_z_scale, azimuth_deg=args.azimuth, elevation_deg=args.elevation)
 
 

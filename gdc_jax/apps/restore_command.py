@@ -224,7 +224,7 @@ def _restore(gray: input_policy.GrayInput, args, source: Path, progress: bool,
   if record.written_through and record.written_through != pipeline.PASSTHROUGH_REASON:
     # The input policy said what it found (its bits); this says the one thing done with it.
     warn(f"{source}: not restored, written through at full precision: {record.written_through} "
-         "(README, 'Bit depth and JPEG'; --model bitdepth restores it all the same, "
+         "(docs/usage/gdc.md, 'Bit depth and JPEG'; --model bitdepth restores it all the same, "
          "--checkpoint DIR with another model)")
   return gray.to_gray(restored), record
 

@@ -239,6 +239,7 @@ class ModelConfig:
     return cls(**{name: config[name] for name in names if name in config})
 
   def to_dict(self) -> dict:
+    """The fields as a plain dict (JSON-ready: the model folder's config.json)."""
     return dataclasses.asdict(self)
 
   @property
@@ -278,12 +279,12 @@ class ResidualBlock(nn.Module):
     return y + z if self.residual_scale == 1.0 else y + self.residual_scale * z
 
 
-class GDCNet(nn.Module):
-  """Φ(h_g): predicts the rounding residual from the 8-bit height map.
+class HeightNet(nn.Module):
+  """What every architecture shares: the input normalization and the bounded output.
+
+      x = (h_g − input_offset) · input_scale          Φ = c·tanh(z) (bounded) or z
 
   Attributes:
-    width: channels of every hidden convolution (64 by default; our choice).
-    depth: number of residual blocks d (16 in the paper).
     bounded: c·tanh output in [−c, c] (the paper's normal-loss model, c = 0.5);
       False for the unbounded height/Laplacian/gradient ablations.
     residual_bound: c, in gray levels (0.5: rounding; wider for JPEG).
@@ -291,21 +292,40 @@ class GDCNet(nn.Module):
     dtype: computation dtype (parameters stay float32).
   """
 
-  width: int = _DEFAULT.width
-  depth: int = _DEFAULT.depth
   bounded: bool = _DEFAULT.bounded
   input_offset: float = _DEFAULT.input_offset
   input_scale: float = _DEFAULT.input_scale
   residual_bound: float = _DEFAULT.residual_bound
   dtype: jnp.dtype = jnp.float32
 
+  def normalized(self, gray):
+    """gray [B, H, W, 1] gray levels → x in self.dtype; raises ValueError on another shape."""
+    if gray.ndim != 4 or gray.shape[-1] != 1:
+      raise ValueError(f"{type(self).__name__} expects [B, H, W, 1] input, got shape "
+                       f"{gray.shape}")
+    return ((gray.astype(jnp.float32) - self.input_offset) * self.input_scale).astype(self.dtype)
+
+  def residual(self, out):
+    """The output conv's z → Φ, float32: c·tanh(z) when bounded, else z."""
+    out = out.astype(jnp.float32)
+    return self.residual_bound * jnp.tanh(out) if self.bounded else out
+
+
+class GDCNet(HeightNet):
+  """Φ(h_g): predicts the rounding residual from the 8-bit height map.
+
+  Attributes (beyond HeightNet's):
+    width: channels of every hidden convolution (64 by default; our choice).
+    depth: number of residual blocks d (16 in the paper).
+  """
+
+  width: int = _DEFAULT.width
+  depth: int = _DEFAULT.depth
+
   @nn.compact
   def __call__(self, gray):
     """gray: [B, H, W, 1] gray levels (float) → residual Φ [B, H, W, 1] float32."""
-    if gray.ndim != 4 or gray.shape[-1] != 1:
-      raise ValueError(f"GDCNet expects [B, H, W, 1] input, got shape {gray.shape}")
-    x = (gray.astype(jnp.float32) - self.input_offset) * self.input_scale
-    x = x.astype(self.dtype)
+    x = self.normalized(gray)
     conv = lambda name, features=self.width, **kw: nn.Conv(
         features, (3, 3), padding="SAME", dtype=self.dtype, name=name, **kw)
     y0 = conv("head")(x)
@@ -313,14 +333,11 @@ class GDCNet(nn.Module):
     for i, dilation in enumerate(self.block_dilations()):
       y = ResidualBlock(self.width, dilation, dtype=self.dtype, name=f"block{i}")(y)
     y = conv("body")(y) + y0
-    out = conv("output", features=1, kernel_init=nn.initializers.zeros,
-               bias_init=nn.initializers.zeros)(y)
-    out = out.astype(jnp.float32)
-    if self.bounded:
-      out = self.residual_bound * jnp.tanh(out)
-    return out
+    return self.residual(conv("output", features=1, kernel_init=nn.initializers.zeros,
+                              bias_init=nn.initializers.zeros)(y))
 
   def block_dilations(self) -> tuple[int, ...]:
+    """Dilation of each of the depth blocks: all 1 (module-level block_dilations)."""
     return block_dilations(self.depth)
 
 
@@ -334,36 +351,28 @@ class DilatedNet(GDCNet):
   dilations: Sequence[int] = (1, 2, 4, 8)
 
   def block_dilations(self) -> tuple[int, ...]:
+    """Dilation of each of the depth blocks: `dilations` cycled (module-level block_dilations)."""
     return block_dilations(self.depth, self.dilations)
 
 
-class UNet(nn.Module):
+class UNet(HeightNet):
   """Φ(h_g) by a multi-scale encoder–decoder with additive skips (module doc, "UNet").
 
-  Attributes:
+  Attributes (beyond HeightNet's):
     widths: channels c_0..c_L of the levels (L down-samplings by 2).
     depth: EDSR blocks per level in the encoder and again in the decoder.
-    bounded, residual_bound, input_offset, input_scale, dtype: as GDCNet's.
   """
 
   widths: Sequence[int] = (16, 32, 48, 64, 96, 128)
   depth: int = 1
-  bounded: bool = _DEFAULT.bounded
-  input_offset: float = _DEFAULT.input_offset
-  input_scale: float = _DEFAULT.input_scale
-  residual_bound: float = _DEFAULT.residual_bound
-  dtype: jnp.dtype = jnp.float32
 
   @nn.compact
   def __call__(self, gray):
     """gray: [B, H, W, 1] gray levels (any H, W ≥ 1) → residual Φ [B, H, W, 1] float32."""
-    if gray.ndim != 4 or gray.shape[-1] != 1:
-      raise ValueError(f"UNet expects [B, H, W, 1] input, got shape {gray.shape}")
-    height, width = gray.shape[1:3]
+    x = self.normalized(gray)
+    height, width = x.shape[1:3]
     stride = 2 ** (len(self.widths) - 1)
-    gray = jnp.pad(gray, ((0, 0), (0, -height % stride), (0, -width % stride), (0, 0)),
-                   mode="edge")
-    x = ((gray.astype(jnp.float32) - self.input_offset) * self.input_scale).astype(self.dtype)
+    x = jnp.pad(x, ((0, 0), (0, -height % stride), (0, -width % stride), (0, 0)), mode="edge")
     conv = lambda features, name, **kw: nn.Conv(features, kw.pop("kernel", (3, 3)),
                                                 padding="SAME", dtype=self.dtype, name=name, **kw)
     y = conv(self.widths[0], "head")(x)
@@ -383,10 +392,23 @@ class UNet(nn.Module):
                           dtype=self.dtype, name=f"dec{level}_{i}")(y)
     out = conv(1, "output", kernel_init=nn.initializers.zeros,
                bias_init=nn.initializers.zeros)(y)
-    out = out[:, :height, :width].astype(jnp.float32)
-    if self.bounded:
-      out = self.residual_bound * jnp.tanh(out)
-    return out
+    return self.residual(out[:, :height, :width])
+
+
+def describe(config) -> str:
+  """The network of a ModelConfig's fields (a mapping, e.g. model.json's "model") in words.
+
+  'GDCNet width 32, depth 8'; 'GDCNet (dilated) width 32, depth 8, dilations [1, 2, 4, 8]';
+  'UNet widths (16, 32, 48, 64, 96, 128), depth 1'.
+  """
+  architecture = config.get("architecture") or "gdcnet"
+  if architecture == "unet":
+    return f"UNet widths {tuple(config.get('widths'))}, depth {config.get('depth')}"
+  text = (f"GDCNet{' (dilated)' if architecture == 'dilated' else ''} width "
+          f"{config.get('width')}, depth {config.get('depth')}")
+  if architecture == "dilated" and config.get("dilations"):
+    text += f", dilations {list(config.get('dilations'))}"
+  return text
 
 
 def receptive_field(config: ModelConfig) -> int:
@@ -414,6 +436,7 @@ def init_params(model: nn.Module, rng: jax.Array, patch: int = 32):
 
 
 def count_params(params) -> int:
+  """The number of scalars in a parameter tree (every leaf's size, summed)."""
   return int(sum(x.size for x in jax.tree_util.tree_leaves(params)))
 
 

@@ -89,6 +89,7 @@ def per_image_markdown(evaluation: scoring.Evaluation, labels: Mapping[str, str]
 
 
 def pyplot():
+  """matplotlib.pyplot on the non-interactive Agg backend, imported on first use (start-up time)."""
   import matplotlib  # pylint: disable=g-import-not-at-top
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top

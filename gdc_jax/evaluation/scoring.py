@@ -202,4 +202,5 @@ def best_method(summary: Sequence[Mapping[str, Any]], exclude: Sequence[str] = (
              key=lambda row: -np.inf if row[key] is None else sign * row[key])
 
 def safe_name(name: str) -> str:
+  """`name` as a file name: every character but letters, digits, '-', '_' and '.' becomes '_'."""
   return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)

@@ -84,7 +84,7 @@ tiling argument above, unchanged), else round(centre − 127.5). The
 residual does not depend on the shift, and windows are still restored
 independently; a deep image's windows may differ in offset, so its tiled
 and whole-image results agree only where the offsets do. Measured with the
-shipped 8-bit weights (README, "Bit depth and JPEG"): a gain at 4 and 6
+shipped 8-bit weights (docs/usage/gdc.md, "Bit depth and JPEG"): a gain at 4 and 6
 bits, a loss at 10 and 12 bits (a surface in units of a finer step is
 steeper than the 8-bit training data).
 
@@ -222,6 +222,7 @@ class Plan(NamedTuple):
 
   @property
   def windows(self) -> int:
+    """The number of windows per image: len(rows) × len(cols)."""
     return len(self.rows) * len(self.cols)
 
 
@@ -256,6 +257,7 @@ def _jitted_apply(config: models.ModelConfig):
 
 
 def as_model_config(config) -> models.ModelConfig:
+  """`config` as a ModelConfig: itself if it is one, else ModelConfig.from_config(config)."""
   return config if isinstance(config, models.ModelConfig) else models.ModelConfig.from_config(config)
 
 

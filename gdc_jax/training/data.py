@@ -113,6 +113,7 @@ class PatchOptions:
 
   @classmethod
   def from_config(cls, config) -> "PatchOptions":
+    """The options from the training config's fields of the same names."""
     return cls(**{f.name: config[f.name] for f in dataclasses.fields(cls) if f.name in config})
 
 

@@ -193,6 +193,7 @@ class RunCheckpoints:
     return self.managers[LATEST].latest_step()
 
   def close(self) -> None:
+    """Waits for pending saves of both managers, then closes them."""
     for manager in self.managers.values():
       manager.wait_until_finished()
     for manager in self.managers.values():

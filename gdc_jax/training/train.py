@@ -548,9 +548,15 @@ def eval_batch_size(config, num_devices: int) -> int:
 
 def export_best_model(workdir: Path, params, model_config: models.ModelConfig, config,
                       step: int, val: dict) -> None:
-  """<workdir>/best_model: the inference-ready model of the best validation."""
+  """<workdir>/best_model: the inference-ready model of the best validation.
+
+  Its metadata names the loss it was trained with: config.warmup_loss for a step inside
+  the loss warm-up (every step before it used that loss), else config.loss.
+  """
+  warmup_loss = config.get("warmup_loss", "")
+  in_warmup = bool(warmup_loss) and step <= config.get("warmup_loss_steps", 0)
   checkpoint.save_model(workdir / model_folder.BEST_MODEL_DIR, params, model_config,
-                        metadata={"step": step, "loss": config.loss,
+                        metadata={"step": step, "loss": warmup_loss if in_warmup else config.loss,
                                   "height_weight": config.height_weight, "metrics": val})
 
 

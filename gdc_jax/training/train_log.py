@@ -84,6 +84,10 @@ class MetricWriter:
       self._jsonl = open(workdir / METRICS_JSONL, "a", encoding="utf-8")
 
   def write(self, step: int, split: str, values: dict[str, float]) -> None:
+    """Logs `values` of `split` ('train', 'val') at `step`: TensorBoard and metrics.jsonl.
+
+    A value None (not finite) is left out of TensorBoard and written as null.
+    """
     if not self.enabled:
       return
     for key, value in values.items():
@@ -94,6 +98,7 @@ class MetricWriter:
     self._jsonl.flush()
 
   def close(self) -> None:
+    """Closes the TensorBoard writer and metrics.jsonl (process 0; a no-op elsewhere)."""
     if self.enabled:
       self._tb.close()
       self._jsonl.close()
@@ -140,6 +145,7 @@ class TrainLog:
     self.restart_clock()
 
   def restart_clock(self) -> None:
+    """Starts the throughput window now: the time before it (a validation) is not training's."""
     self.window_start = time.perf_counter()
 
   def _read_pending(self) -> None:
