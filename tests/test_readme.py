@@ -204,10 +204,18 @@ def test_each_python_m_line_parses():
   assert not failed, "\n".join(failed)
 
 
+# Modules the pages run that come from an extra the README's test install leaves out.
+FROM_EXTRA = {"sphinx": "docs"}
+
+
 def test_modules_the_pages_run_but_do_not_parse_exist():
   import importlib.util  # pylint: disable=g-import-not-at-top
+  extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
   for name in {c[0] for c in module_commands()} & NOT_PARSED:
-    assert importlib.util.find_spec(name) is not None, name
+    if name in FROM_EXTRA:  # installed by `pip install -e '.[docs]'`, which the page says
+      assert any(re.match(rf"{name}\b", dep) for dep in extras[FROM_EXTRA[name]]), name
+    else:
+      assert importlib.util.find_spec(name) is not None, name
 
 
 @pytest.mark.parametrize("page", PAGES, ids=page_name)
