@@ -28,17 +28,23 @@ def test_every_public_name_has_a_docstring():
   assert gdc_docs.docstring_findings() == []
 
 
-def test_the_docstring_check_finds_a_missing_docstring(tmp_path, monkeypatch):
-  package = tmp_path / "pkg_doc_probe"
+def _probe_package(tmp_path, monkeypatch, name: str, modules: dict[str, str]) -> None:
+  """An importable package `name` in tmp_path with a docstring and the given module sources."""
+  package = tmp_path / name
   package.mkdir()
   (package / "__init__.py").write_text('"""A probe package."""\n')
-  (package / "mod.py").write_text(
+  for module, source in modules.items():
+    (package / f"{module}.py").write_text(source)
+  monkeypatch.syspath_prepend(str(tmp_path))
+
+
+def test_the_docstring_check_finds_a_missing_docstring(tmp_path, monkeypatch):
+  _probe_package(tmp_path, monkeypatch, "pkg_doc_probe", {"mod": (
       '"""A probe module."""\n\n'
       "def documented():\n  \"\"\"Has one.\"\"\"\n\n"
       "def bare():\n  return 1\n\n"
       "def _private():\n  return 2\n\n"
-      "class Thing:\n  \"\"\"A class.\"\"\"\n\n  def method(self):\n    return 3\n")
-  monkeypatch.syspath_prepend(str(tmp_path))
+      "class Thing:\n  \"\"\"A class.\"\"\"\n\n  def method(self):\n    return 3\n")})
   modules = gdc_docs.package_modules("pkg_doc_probe")
   assert modules == ["pkg_doc_probe", "pkg_doc_probe.mod"]
   assert gdc_docs.missing_docstrings(modules) == ["pkg_doc_probe.mod.bare",
@@ -58,22 +64,17 @@ def test_every_module_has_an_api_page():
 
 
 def test_a_module_that_defines_flags_is_checked_from_its_source(tmp_path, monkeypatch):
-  package = tmp_path / "pkg_flag_probe"
-  package.mkdir()
-  (package / "__init__.py").write_text('"""A probe package."""\n')
-  (package / "main.py").write_text(
+  _probe_package(tmp_path, monkeypatch, "pkg_flag_probe", {"main": (
       '"""A probe main: usage."""\n\n'
       "from absl import flags\n\n"
       '_OUT = flags.DEFINE_string("pkg_flag_probe_out", None, "Out.")\n'
       "raise ImportError('the check imported a module that defines flags')\n\n"
       "def helper():\n  return 1\n\n"
       "def main(argv):\n  return 0\n\n"
-      "if __name__ == '__main__':\n  main([])\n")
-  (package / "lib.py").write_text(
+      "if __name__ == '__main__':\n  main([])\n"), "lib": (
       '"""Flags only when run."""\n\n'
       "def _define_flags():\n  from absl import flags\n  flags.DEFINE_string('x', None, 'x')\n\n"
-      "if __name__ == '__main__':\n  _define_flags()\n")
-  monkeypatch.syspath_prepend(str(tmp_path))
+      "if __name__ == '__main__':\n  _define_flags()\n")})
   assert gdc_docs.defines_flags_on_import("pkg_flag_probe.main")
   assert not gdc_docs.defines_flags_on_import("pkg_flag_probe.lib")
   # main(argv) of a program is documented by its module docstring; helper() needs its own.

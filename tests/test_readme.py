@@ -34,13 +34,16 @@ from gdc_jax.apps import main
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
 # The README and the docs' Markdown pages, not the build.
-PAGES = [README, *sorted((REPO / "docs").glob("*.md")), *sorted((REPO / "docs" / "usage").glob("*.md")),
+PAGES = [README, *sorted((REPO / "docs").glob("*.md")),
+         *sorted((REPO / "docs" / "usage").glob("*.md")),
          *sorted((REPO / "docs" / "guides").glob("*.md"))]
 # Modules of the standard library or of tools that the pages run but this test does not parse.
 NOT_PARSED = {"venv", "pytest", "sphinx"}
 # Fenced blocks read as shell commands (the docs write their commands in `text` blocks too);
 # not `{code-cell}` (a guide's Python, executed by the docs build) nor `yaml`, `python`, ...
 SHELL_BLOCKS = ("", "sh", "bash", "shell", "console", "text")
+# pyproject.toml's optional dependencies: extra → requirements.
+EXTRAS = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
 MARKDOWN_LINK = re.compile(r"\]\(([^)\s]+)\)")
 
 
@@ -144,8 +147,6 @@ def test_each_gdc_line_parses(page, argv):
 
 
 def test_each_pip_install_names_extras_that_exist():
-  extras = set(tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
-               ["optional-dependencies"])
   named = []
   for page in PAGES:
     for c in page_commands(page):
@@ -155,7 +156,7 @@ def test_each_pip_install_names_extras_that_exist():
         named += [(page_name(page), extra) for arg in c if arg.startswith(".[")
                   for extra in arg[2:-1].split(",")]
   assert {extra for _, extra in named} >= {"test", "baselines", "data", "docs", "app"}
-  unknown = [(page, extra) for page, extra in named if extra not in extras]
+  unknown = [(page, extra) for page, extra in named if extra not in EXTRAS]
   assert not unknown, unknown
 
 
@@ -210,10 +211,9 @@ FROM_EXTRA = {"sphinx": "docs"}
 
 def test_modules_the_pages_run_but_do_not_parse_exist():
   import importlib.util  # pylint: disable=g-import-not-at-top
-  extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]
   for name in {c[0] for c in module_commands()} & NOT_PARSED:
     if name in FROM_EXTRA:  # installed by `pip install -e '.[docs]'`, which the page says
-      assert any(re.match(rf"{name}\b", dep) for dep in extras[FROM_EXTRA[name]]), name
+      assert any(re.match(rf"{name}\b", dep) for dep in EXTRAS[FROM_EXTRA[name]]), name
     else:
       assert importlib.util.find_spec(name) is not None, name
 

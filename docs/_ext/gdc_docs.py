@@ -39,6 +39,7 @@ are left to napoleon.
 from __future__ import annotations
 
 import ast
+import functools
 import importlib
 import importlib.util
 import inspect
@@ -86,8 +87,12 @@ def all_modules() -> list[str]:
   return [name for package in PACKAGES for name in package_modules(package)]
 
 
+@functools.lru_cache(maxsize=None)
 def _source_tree(modname: str) -> ast.Module:
-  """The parsed source of module `modname`, found without importing it (only its packages)."""
+  """The parsed source of module `modname`, found without importing it (only its packages).
+
+  Cached: the checks ask for a module's tree several times (flags, main guard, docstrings).
+  """
   origin = importlib.util.find_spec(modname).origin
   return ast.parse(Path(origin).read_text(encoding="utf-8"), origin)
 
