@@ -16,8 +16,8 @@ The dilated architecture (gdc_jax.core.models.DilatedNet) has the same
 convolutions with their taps spread apart, so the same counts hold for it
 (XLA may skip a few more taps that fall on the zero padding).
 
-UNet (gdc_jax.core.models.UNet, widths c_0..c_L, n = depth blocks per level
-and side). The input is edge-padded to H' × W', multiples of s = 2^L; level
+UNet (gdc_jax.core.models.UNet, widths c_0..c_L, n = depth blocks per encoder
+level, m_l = decoder_depths[l] per decoder level, n at each when empty). The input is edge-padded to H' × W', multiples of s = 2^L; level
 l has P_l = H'·W' / 4^l pixels. Its convolutions:
 
     head        3×3, 1 → c_0            at level 0
@@ -25,12 +25,12 @@ l has P_l = H'·W' / 4^l pixels. Its convolutions:
     down_l      3×3 stride 2, c_{l−1} → c_l, for l = 1..L (output at level l)
     up_l        1×1, c_{l+1} → c_l, for l = 0..L−1, before the 2× up-sampling
                 (at level l + 1)
-    decoder     2n 3×3, c_l → c_l       at levels l = 0..L−1 (none at the bottom)
+    decoder     2m_l 3×3, c_l → c_l     at levels l = 0..L−1 (none at the bottom)
     output      3×3, c_0 → 1            at level 0
 
 so, per padded input pixel (F = F_px · H'·W'),
 
-    F_px = 36·c_0 + 36n·(2·Σ_{l<L} c_l² / 4^l + c_L² / 4^L)
+    F_px = 36·c_0 + 36·(Σ_{l≤L} n·c_l² / 4^l + Σ_{l<L} m_l·c_l² / 4^l)
            + 18·Σ_{l≥1} c_{l−1}·c_l / 4^l + 2·Σ_{l<L} c_{l+1}·c_l / 4^{l+1}
 
 (36·c_0: head and output; the first sum the EDSR blocks; then the stride-2
@@ -40,8 +40,9 @@ forward size once for the kernel gradient and once for the input gradient).
 
 Widths (16, 32, 48, 64, 96, 128), n = 1 (experiments/configs/unet.py):
 F_px = 61 744 (30 872 multiply–adds), 0.196 = 1/5.09 of GDCNet w32 d8's
-314 496; per trained pixel 184 944 against 942 912. Issue 26's target is a
-ratio ≤ 1/4 (:func:`unet_vs_gdcnet`).
+314 496; per trained pixel 184 944 against 942 912. With decoder depths
+(2, 1, 2, 1, 1) (experiments/configs/unet_deep.py): F_px = 76 144, 1/4.13.
+Issue 26's target is a ratio ≤ 1/4 (:func:`unet_vs_gdcnet`).
 """
 
 from __future__ import annotations
@@ -78,8 +79,13 @@ def unet_padded(height: int, width_px: int, levels: int) -> tuple[int, int]:
   return -(-height // stride) * stride, -(-width_px // stride) * stride
 
 
+def _decoder(widths: Sequence[int], depth: int, decoder_depths: Sequence[int]) -> tuple[int, ...]:
+  """m_0..m_{L−1}: decoder_depths, or depth at every decoder level when empty."""
+  return tuple(int(m) for m in decoder_depths) or (int(depth),) * (len(widths) - 1)
+
+
 def unet_forward_flops(widths: Sequence[int], depth: int, height: int, width_px: int,
-                       batch: int = 1) -> int:
+                       batch: int = 1, decoder_depths: Sequence[int] = ()) -> int:
   """F: FLOPs of one UNet forward pass on `batch` images of height × width_px pixels (exact).
 
   Counted layer by layer at each level's resolution (module doc); equals
@@ -87,11 +93,12 @@ def unet_forward_flops(widths: Sequence[int], depth: int, height: int, width_px:
   """
   widths = tuple(int(c) for c in widths)
   levels = len(widths) - 1
+  decoder = _decoder(widths, depth, decoder_depths) + (0,)  # none at the bottom
   rows, cols = unet_padded(height, width_px, levels)
   side = [(rows >> k, cols >> k) for k in range(levels + 1)]  # level k: H'/2^k × W'/2^k
   total = conv3x3_flops(1, widths[0], *side[0]) + conv3x3_flops(widths[0], 1, *side[0])
   for level, c in enumerate(widths):
-    blocks = 2 * depth if level == levels else 4 * depth  # encoder, and decoder above the bottom
+    blocks = 2 * (depth + decoder[level])  # encoder and decoder
     total += blocks * conv3x3_flops(c, c, *side[level])
     if level:
       total += conv3x3_flops(widths[level - 1], c, *side[level])  # down_l, stride 2
@@ -99,20 +106,24 @@ def unet_forward_flops(widths: Sequence[int], depth: int, height: int, width_px:
   return batch * total
 
 
-def unet_train_flops(widths: Sequence[int], depth: int, patch: int, batch: int) -> int:
+def unet_train_flops(widths: Sequence[int], depth: int, patch: int, batch: int,
+                     decoder_depths: Sequence[int] = ()) -> int:
   """F_train = 3·F − (input gradient of the head conv), for a batch of patch² patches."""
   rows, cols = unet_padded(patch, patch, len(widths) - 1)
-  forward = unet_forward_flops(widths, depth, patch, patch, batch)
+  forward = unet_forward_flops(widths, depth, patch, patch, batch, decoder_depths)
   return 3 * forward - batch * conv3x3_flops(1, widths[0], rows, cols)
 
 
-def unet_flops_per_pixel(widths: Sequence[int], depth: int) -> float:
+def unet_flops_per_pixel(widths: Sequence[int], depth: int,
+                         decoder_depths: Sequence[int] = ()) -> float:
   """F_px: forward FLOPs per (padded) input pixel, the closed form of the module doc."""
   c, n, levels = tuple(int(w) for w in widths), depth, len(widths) - 1
-  blocks = 2 * sum(c[k] ** 2 / 4 ** k for k in range(levels)) + c[levels] ** 2 / 4 ** levels
+  m = _decoder(c, depth, decoder_depths)
+  blocks = (sum(n * c[k] ** 2 / 4 ** k for k in range(levels + 1))
+            + sum(m[k] * c[k] ** 2 / 4 ** k for k in range(levels)))
   down = sum(c[k - 1] * c[k] / 4 ** k for k in range(1, levels + 1))
   up = sum(c[k + 1] * c[k] / 4 ** (k + 1) for k in range(levels))
-  return 36 * c[0] + 36 * n * blocks + 18 * down + 2 * up
+  return 36 * c[0] + 36 * blocks + 18 * down + 2 * up
 
 
 def gdcnet_flops_per_pixel(width: int = REFERENCE_WIDTH, depth: int = REFERENCE_DEPTH) -> int:
@@ -121,29 +132,32 @@ def gdcnet_flops_per_pixel(width: int = REFERENCE_WIDTH, depth: int = REFERENCE_
 
 
 def unet_vs_gdcnet(widths: Sequence[int], depth: int, width: int = REFERENCE_WIDTH,
-                   reference_depth: int = REFERENCE_DEPTH) -> float:
+                   reference_depth: int = REFERENCE_DEPTH,
+                   decoder_depths: Sequence[int] = ()) -> float:
   """UNet's forward FLOPs per pixel ÷ GDCNet's (w32 d8 by default; target ≤ UNET_FLOPS_TARGET)."""
-  return unet_flops_per_pixel(widths, depth) / gdcnet_flops_per_pixel(width, reference_depth)
+  return (unet_flops_per_pixel(widths, depth, decoder_depths)
+          / gdcnet_flops_per_pixel(width, reference_depth))
 
 
 def forward_flops(config, height: int, width_px: int, batch: int = 1) -> int:
   """F of a gdc_jax.core.models.ModelConfig's network (any architecture)."""
   if config.architecture == "unet":
-    return unet_forward_flops(config.widths, config.depth, height, width_px, batch)
+    return unet_forward_flops(config.widths, config.depth, height, width_px, batch,
+                              config.decoder_depths)
   return gdcnet_forward_flops(config.width, config.depth, height, width_px, batch)
 
 
 def flops_per_pixel(config) -> float:
   """Forward FLOPs per image pixel of a ModelConfig's network (UNet: per padded pixel, F_px)."""
   if config.architecture == "unet":
-    return unet_flops_per_pixel(config.widths, config.depth)
+    return unet_flops_per_pixel(config.widths, config.depth, config.decoder_depths)
   return gdcnet_flops_per_pixel(config.width, config.depth)
 
 
 def train_flops(config, patch: int, batch: int) -> int:
   """F_train of a ModelConfig's network for a batch of patch² patches."""
   if config.architecture == "unet":
-    return unet_train_flops(config.widths, config.depth, patch, batch)
+    return unet_train_flops(config.widths, config.depth, patch, batch, config.decoder_depths)
   return gdcnet_train_flops(config.width, config.depth, patch, batch)
 
 

@@ -181,9 +181,10 @@ def run(args: argparse.Namespace) -> dict:
                              batch_size,
                              args.repeats, args.big_repeats, torch)
     from benchmarks import flops  # pylint: disable=g-import-not-at-top
-    flops_ratio = flops.unet_vs_gdcnet(unet.widths, unet.depth, reference.width, reference.depth)
-    notes.append(f"UNet widths {list(unet.widths)} depth {unet.depth}: "
-                 f"{flops.unet_flops_per_pixel(unet.widths, unet.depth) / 1e3:.1f} kFLOP per pixel "
+    from gdc_jax.core import models  # pylint: disable=g-import-not-at-top
+    flops_ratio = flops.flops_per_pixel(unet) / flops.flops_per_pixel(reference)
+    notes.append(f"{models.describe(unet.to_dict())}: "
+                 f"{flops.flops_per_pixel(unet) / 1e3:.1f} kFLOP per pixel "
                  f"forward, {flops_ratio:.3f}x GDCNet w{reference.width} d{reference.depth}'s "
                  f"{flops.gdcnet_flops_per_pixel(reference.width, reference.depth) / 1e3:.1f}; "
                  f"receptive field {2 * unet.radius + 1} px")

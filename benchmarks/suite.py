@@ -190,7 +190,9 @@ def unet_model_config(config_name: str = "unet", widths=None, depth: int | None 
                      f"{config.architecture!r}, not 'unet'")
   widths = config.widths if widths is None else tuple(int(c) for c in widths)
   depth = config.depth if depth is None else int(depth)
-  return dataclasses.replace(config, widths=widths, width=widths[0], depth=depth)
+  decoder = config.decoder_depths if len(widths) == len(config.widths) else ()
+  return dataclasses.replace(config, widths=widths, width=widths[0], depth=depth,
+                             decoder_depths=decoder)
 
 
 def recorded_calls(gray: np.ndarray, config, tile: int, batch_size: int) -> list[tuple]:
@@ -214,7 +216,8 @@ def recorded_calls(gray: np.ndarray, config, tile: int, batch_size: int) -> list
 
 def _unet_name(config) -> str:
   c = config.widths
-  return f"unet {c[0]}-{c[-1]} L{len(c) - 1} d{config.depth}"
+  decoder = "".join(map(str, config.decoder_depths))
+  return f"unet {c[0]}-{c[-1]} L{len(c) - 1} d{config.depth}" + (f" m{decoder}" if decoder else "")
 
 
 def bench_unet(sizes, unet_config, reference_config, tile: int, batch_size: int, repeats: int,

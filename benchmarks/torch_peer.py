@@ -109,7 +109,8 @@ def make_model(width: int = 64, depth: int = 16, bounded: bool = True,
 
 def make_unet(widths: Sequence[int] = (16, 32, 48, 64, 96, 128), depth: int = 1,
               bounded: bool = True, input_offset: float = 127.5,
-              input_scale: float = 1.0 / 32.0, residual_bound: float = 0.5):
+              input_scale: float = 1.0 / 32.0, residual_bound: float = 0.5,
+              decoder_depths: Sequence[int] = ()):
   """A torch.nn.Module: gray [B, 1, H, W] (any H, W) → residual Φ [B, 1, H, W] (UNet)."""
   import torch  # pylint: disable=g-import-not-at-top
   from torch import nn  # pylint: disable=g-import-not-at-top
@@ -120,6 +121,7 @@ def make_unet(widths: Sequence[int] = (16, 32, 48, 64, 96, 128), depth: int = 1,
   merge_scale = models.UNET_MERGE_SCALE
   widths = tuple(int(c) for c in widths)
   levels = len(widths) - 1
+  decoder = tuple(int(m) for m in decoder_depths) or (depth,) * levels
 
   class UNet(nn.Module):
 
@@ -131,7 +133,7 @@ def make_unet(widths: Sequence[int] = (16, 32, 48, 64, 96, 128), depth: int = 1,
       self.down = nn.ModuleList([nn.Conv2d(widths[k - 1], widths[k], 3, stride=2)
                                  for k in range(1, levels + 1)])
       self.up = nn.ModuleList([nn.Conv2d(widths[k + 1], widths[k], 1) for k in range(levels)])
-      self.dec = nn.ModuleList([nn.ModuleList([Block(widths[k]) for _ in range(depth)])
+      self.dec = nn.ModuleList([nn.ModuleList([Block(widths[k]) for _ in range(decoder[k])])
                                 for k in range(levels)])
       self.output = nn.Conv2d(widths[0], 1, 3, padding=1)
 
@@ -177,7 +179,7 @@ def make_peer(config):
   common = dict(bounded=config.bounded, input_offset=config.input_offset,
                 input_scale=config.input_scale, residual_bound=config.residual_bound)
   if config.architecture == "unet":
-    return make_unet(config.widths, config.depth, **common)
+    return make_unet(config.widths, config.depth, decoder_depths=config.decoder_depths, **common)
   return make_model(config.width, config.depth, dilations=config.dilations, **common)
 
 

@@ -187,6 +187,7 @@ def test_architectures_and_dilations_flags():
 # UNet (issue 26): FLOPs, torch peer, the unet part of benchmarks.run
 
 _UNET = dict(architecture="unet", widths=(4, 6, 8), width=4, depth=2)
+_UNET_DEEP = dict(_UNET, depth=1, decoder_depths=(3, 2))  # unequal encoder and decoder blocks
 
 
 def _conv_flops_of_jaxpr(jaxpr) -> int:
@@ -204,15 +205,18 @@ def _conv_flops_of_jaxpr(jaxpr) -> int:
   return total
 
 
-def test_unet_forward_flops_equal_the_traced_convolutions():
-  config = models.ModelConfig(**_UNET)
+@pytest.mark.parametrize("fields", [_UNET, _UNET_DEEP], ids=["depth2", "decoder_depths"])
+def test_unet_forward_flops_equal_the_traced_convolutions(fields):
+  config = models.ModelConfig(**fields)
   model = models.make_model(config)
   params = models.init_params(model, jax.random.key(0), patch=8)
   gray = np.zeros((2, 37, 45, 1), np.float32)  # padded to 40 × 48 (stride 4)
   jaxpr = jax.make_jaxpr(lambda p, x: model.apply({"params": p}, x))(params, gray)
-  counted = flops.unet_forward_flops(config.widths, config.depth, 37, 45, batch=2)
+  counted = flops.unet_forward_flops(config.widths, config.depth, 37, 45, batch=2,
+                                     decoder_depths=config.decoder_depths)
   assert _conv_flops_of_jaxpr(jaxpr.jaxpr) == counted
-  assert counted == 2 * 40 * 48 * flops.unet_flops_per_pixel(config.widths, config.depth)
+  assert counted == 2 * 40 * 48 * flops.unet_flops_per_pixel(config.widths, config.depth,
+                                                             config.decoder_depths)
   assert flops.forward_flops(config, 37, 45, 2) == counted
 
 
@@ -249,6 +253,10 @@ def test_unet_per_pixel_count_of_the_candidate_is_under_a_quarter_of_gdcnet_w32_
   from experiments.configs import unet
   config = models.ModelConfig.from_config(unet.get_config())
   assert flops.flops_per_pixel(config) == 61744
+  from experiments.configs import unet_deep
+  deep = models.ModelConfig.from_config(unet_deep.get_config())
+  assert flops.flops_per_pixel(deep) == 78448 and models.receptive_field(deep) == 557
+  assert flops.flops_per_pixel(deep) / flops.gdcnet_flops_per_pixel() <= flops.UNET_FLOPS_TARGET
 
 
 def test_same_padding_follows_tf_same():
@@ -276,9 +284,10 @@ def _tiny_unet_params(config, gray=None, seed=0):
 
 
 @pytest.mark.skipif(not torch_peer.available(), reason="torch not installed (bench extra)")
-@pytest.mark.parametrize("shape", [(2, 32, 32, 1), (1, 37, 45, 1), (1, 5, 3, 1)])
-def test_torch_unet_matches_the_jax_unet_with_copied_weights(shape):
-  config = models.ModelConfig(**_UNET)
+@pytest.mark.parametrize("shape,fields", [((2, 32, 32, 1), _UNET), ((1, 37, 45, 1), _UNET),
+                                          ((1, 5, 3, 1), _UNET), ((1, 37, 45, 1), _UNET_DEEP)])
+def test_torch_unet_matches_the_jax_unet_with_copied_weights(shape, fields):
+  config = models.ModelConfig(**fields)
   gray = np.random.default_rng(2).uniform(0, 255, shape).astype(np.float32)
   model, params = _tiny_unet_params(config, gray)
   expected = np.asarray(model.apply({"params": params}, gray))

@@ -124,7 +124,7 @@ def test_checkpoints_saved_before_the_record_still_load(tmp_path):
   meta_path = tmp_path / "m" / "params" / "_CHECKPOINT_METADATA"
   meta = json.loads(meta_path.read_text())
   assert meta["custom_metadata"][checkpoint.SAVED_ARCHITECTURE_KEY] == cfg.to_dict() | {
-      "dilations": [], "widths": []}
+      "dilations": [], "widths": [], "decoder_depths": []}
   meta["custom_metadata"] = {}  # as the first shipped checkpoints were written
   meta_path.write_text(json.dumps(meta))
   loaded, loaded_cfg, _ = checkpoint.read_model(tmp_path / "m")

@@ -205,3 +205,28 @@ def test_patches_and_eval_crops_span_images_of_different_sizes(tmp_path):
 def _rng_image(config, index):
   """The image index make_patch draws for patch `index` (its first random number)."""
   return data._rng(config.seed, 0, index // config.patches_per_image).integers(2)  # pylint: disable=protected-access
+
+
+class _Ids:
+  """A stand-in source: only the sample ids (what draw_image reads) and the count."""
+
+  def __init__(self, ids):
+    self.samples = tuple(datasets.Sample(i, 0, 0, "train", *(None,) * 4) for i in ids)
+
+  def __len__(self):
+    return len(self.samples)
+
+
+def test_sample_by_part_gives_every_part_the_same_share(dataset_dir):
+  source = _Ids(["big/a"] + [f"small/{k}" for k in range(8)])  # 1 image beside 8
+  shares = {}
+  for sample_by in data.SAMPLE_BY:
+    options = data.PatchOptions.from_config(_config(dataset_dir, sample_by=sample_by))
+    drawn = [data.draw_image(source, options, data._rng(0, 0, k)) for k in range(2000)]  # pylint: disable=protected-access
+    shares[sample_by] = np.mean(np.array(drawn) == 0)
+    if sample_by == "image":  # the stream of every run before the option: unchanged
+      assert drawn[:50] == [int(data._rng(0, 0, k).integers(9)) for k in range(50)]  # pylint: disable=protected-access
+  assert shares["image"] == pytest.approx(1 / 9, abs=0.03)
+  assert shares["part"] == pytest.approx(1 / 2, abs=0.04)
+  with pytest.raises(ValueError, match="sample_by 'scene'"):
+    data.PatchOptions.from_config(_config(dataset_dir, sample_by="scene"))

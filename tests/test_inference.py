@@ -245,6 +245,8 @@ def test_restore_with_another_apply_fn_uses_the_same_windows_and_clip(tiny_param
 
 UNET = models.ModelConfig(architecture="unet", width=4, widths=(4, 4, 4), depth=1)
 UNET8 = models.ModelConfig(architecture="unet", width=3, widths=(3, 4, 5, 6), depth=1)
+UNET_DEEP = models.ModelConfig(architecture="unet", width=3, widths=(3, 4, 5), depth=1,
+                               decoder_depths=(2, 1))  # more decoder blocks: a wider halo
 
 
 def _numpy_perturbed(config, scale=0.05):
@@ -254,7 +256,7 @@ def _numpy_perturbed(config, scale=0.05):
       lambda x: np.asarray(x) + np.float32(scale) * rng.standard_normal(x.shape, np.float32), params)
 
 
-@pytest.mark.parametrize("config", [UNET, UNET8], ids=["stride4", "stride8"])
+@pytest.mark.parametrize("config", [UNET, UNET8, UNET_DEEP], ids=["stride4", "stride8", "deep"])
 @pytest.mark.parametrize("shape,extra", [((61, 83), 8), ((40, 200), 16), ((150, 150), 8),
                                          ((5, 70), 4), ((2, 2), 0), ((31, 31), 0)])
 def test_unet_tiled_agrees_with_whole_image(config, shape, extra):

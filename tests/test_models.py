@@ -210,10 +210,12 @@ def _numpy_perturbed(model, scale=0.1, patch=8):
       lambda x: np.asarray(x) + np.float32(scale) * rng.standard_normal(x.shape, np.float32), params)
 
 
-@pytest.mark.parametrize("widths,depth", [((4, 4, 4), 1), ((2, 2, 2, 2), 1), ((2, 3, 4, 5, 6), 1)])
-def test_unet_radius_is_the_measured_gradient_support(widths, depth):
+@pytest.mark.parametrize("widths,depth,decoder", [((4, 4, 4), 1, ()), ((2, 2, 2, 2), 1, ()),
+                                                   ((2, 3, 4, 5, 6), 1, ()),
+                                                   ((2, 2, 2), 1, (2, 3))])
+def test_unet_radius_is_the_measured_gradient_support(widths, depth, decoder):
   """unet_radius (interval propagation) equals the support of ∂Φ(p)/∂h_g, worst over the grid."""
-  config = _unet(widths, depth, bounded=False)
+  config = _unet(widths, depth, bounded=False, decoder_depths=decoder)
   model = models.make_model(config)
   stride, radius = config.stride, config.radius
   size = 2 * radius + 4 * stride
@@ -272,6 +274,42 @@ def test_unet_checkpoint_round_trip_and_json_widths(tmp_path):
   assert record["widths"] == [4, 6, 8] and models.ModelConfig(**record) == cfg
   with pytest.raises(model_folder.CheckpointError):
     checkpoint.read_model(tmp_path / "m", expect=_unet((4, 6, 10), 1))
+
+
+def test_decoder_depths_add_named_decoder_blocks_and_normalize():
+  config = _unet((4, 6, 8), 1, decoder_depths=(2, 1))
+  params = models.init_params(models.make_model(config), jax.random.key(0), patch=8)
+  assert {"dec0_0", "dec0_1", "dec1_0"} <= set(params) and "dec1_1" not in params
+  assert _unet((4, 6, 8), 2, decoder_depths=(2, 2)).decoder_depths == ()  # = depth everywhere
+  assert _unet((4, 6, 8), 2, decoder_depths=(2, 2)) == _unet((4, 6, 8), 2)
+  assert models.ModelConfig(decoder_depths=(3,)).decoder_depths == ()  # only UNet has them
+  assert models.describe(config.to_dict()).endswith("depth 1, decoder depths (2, 1)")
+  for bad in [(2,), (2, 0), (1, 2, 3)]:
+    with pytest.raises(ValueError, match="decoder_depths"):
+      _unet((4, 6, 8), 1, decoder_depths=bad)
+
+
+def test_grown_params_compute_the_small_network_and_then_differ():
+  small, large = _unet((4, 6, 8), 1), _unet((4, 6, 8), 1, decoder_depths=(2, 2))
+  assert models.grown(small, large) and not models.grown(large, small)
+  assert not models.grown(small, _unet((4, 6, 10), 1, decoder_depths=(2, 2)))
+  small_params = _numpy_perturbed(models.make_model(small))
+  fresh = _numpy_perturbed(models.make_model(large))
+  params = models.grow_params(fresh, small_params)
+  np.testing.assert_array_equal(params["dec0_0"]["conv0"]["kernel"],
+                                small_params["dec0_0"]["conv0"]["kernel"])
+  assert not np.any(params["dec0_1"]["conv1"]["kernel"])
+  np.testing.assert_array_equal(params["dec0_1"]["conv0"]["kernel"],
+                                fresh["dec0_1"]["conv0"]["kernel"])
+  gray = np.random.default_rng(0).uniform(0, 255, (1, 20, 12, 1)).astype(np.float32)
+  want = models.make_model(small).apply({"params": small_params}, gray)
+  np.testing.assert_array_equal(models.make_model(large).apply({"params": params}, gray), want)
+  assert np.abs(np.asarray(models.make_model(large).apply({"params": fresh}, gray)) - want).max() > 0
+  with pytest.raises(ValueError, match="lacks"):
+    models.grow_params(small_params, params)
+  other = _numpy_perturbed(models.make_model(_unet((4, 6, 10), 1, decoder_depths=(2, 2))))
+  with pytest.raises(ValueError, match="shape"):
+    models.grow_params(other, small_params)
 
 
 def test_flat_architectures_store_no_widths():

@@ -385,6 +385,28 @@ def test_init_from_starts_from_a_model_and_refuses_another_architecture(full_run
     train.train_and_evaluate(wider, str(tmp_path / "wider"))
 
 
+def test_init_grow_starts_a_deeper_network_as_the_source(full_run, dataset_dir, tmp_path):
+  _, workdir, _ = full_run
+  source = model_folder.resolve_model_dir(workdir)
+  want, small, _ = checkpoint.read_model(source)
+  grow = dict(RUN, steps=4, lr=1e-9, init_from=str(source), init_grow=True)
+  deeper = tiny_dataset.micro_config(dataset_dir, **{**grow, "depth": small.depth + 1})
+  train.train_and_evaluate(deeper, str(tmp_path / "deeper"))
+  got = _params(tmp_path / "deeper", deeper)
+  for name in want:
+    for a, b in zip(jax.tree_util.tree_leaves(got[name]), jax.tree_util.tree_leaves(want[name])):
+      np.testing.assert_allclose(a, b, atol=1e-6)
+  new = got[f"block{small.depth}"]
+  assert np.abs(new["conv1"]["kernel"]).max() < 1e-6 and np.abs(new["conv0"]["kernel"]).max() > 0
+  gray = np.random.default_rng(0).uniform(0, 255, (1, 24, 24, 1)).astype(np.float32)
+  np.testing.assert_allclose(models.make_model(models.ModelConfig.from_config(deeper)).apply(
+      {"params": got}, gray), models.make_model(small).apply({"params": want}, gray), atol=1e-5)
+  for field, value in (("depth", small.depth - 1), ("width", small.width + 4)):
+    other = tiny_dataset.micro_config(dataset_dir, **{**grow, field: value})
+    with pytest.raises(model_folder.CheckpointError, match="fewer blocks"):
+      train.train_and_evaluate(other, str(tmp_path / field))
+
+
 # ----------------------------------------------------------------------------
 # A dataset the run cannot train on is refused before the workdir changes (issue 25, §8).
 

@@ -41,6 +41,7 @@ def get_config() -> ml_collections.ConfigDict:
   config.batch = 16                    # global batch (split across devices and hosts)
   config.mask_fraction = 0.9           # patches centred on a relief pixel with this probability
   config.patches_per_image = 1         # consecutive patches cut from one decoded image
+  config.sample_by = "image"           # 'image': images equally likely; 'part': parts of a combined set
   config.augment_flips = True
   config.augment_rotations = True
   config.height_scale_min = 0.5        # h' = clip(s·h + o, 0, 255), s ~ U[min, max]
@@ -59,12 +60,15 @@ def get_config() -> ml_collections.ConfigDict:
   # ModelConfig's fields, the one place they are written ('dilated' cycles DilatedNet's).
   model = {field.name: field.default for field in dataclasses.fields(models.ModelConfig)}
   config.init_from = ""                # fine-tune: shipped weights ('default') or a model dir; '': random init
+  config.init_grow = False             # init_from may have fewer blocks (new ones start as identity)
   # 'gdcnet' (the paper's) | 'dilated' (more receptive field per FLOP):
   config.architecture = model["architecture"]
   # 'dilated': dilation of each residual block, cycled over depth:
   config.dilations = models.DilatedNet.dilations
-  # 'unet': channels per level c_0..c_L (width = c_0; depth = blocks per level and side):
+  # 'unet': channels per level c_0..c_L (width = c_0; depth = blocks per encoder level), and the
+  # blocks per decoder level m_0..m_{L-1} (empty: depth at each):
   config.widths = model["widths"]
+  config.decoder_depths = model["decoder_depths"]
   config.width = model["width"]
   config.depth = model["depth"]
   config.bounded = model["bounded"]    # Φ = 0.5·tanh(·); False for the ablation losses

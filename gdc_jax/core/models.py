@@ -64,18 +64,21 @@ c_l (``widths``, L = len(widths) − 1 down-samplings by 2, stride s = 2^L):
     encoder, l = 0..L:  (l > 0) y = conv3×3 stride 2 (c_{l−1} → c_l)
                         y = n EDSR blocks at c_l;   e_l = y
     decoder, l = L−1..0: y = up2(conv1×1 (c_{l+1} → c_l)(y)) + e_l   (nearest up-sampling)
-                        y = n EDSR blocks at c_l
-    Φ = c·tanh(conv_out(y)) cropped to H × W          (n = ``depth`` blocks per level and side)
+                        y = m_l EDSR blocks at c_l
+    Φ = c·tanh(conv_out(y)) cropped to H × W
+
+(n = ``depth`` blocks per encoder level; m_l = ``decoder_depths[l]``, or n at
+every level when ``decoder_depths`` is empty.)
 
 The skips add (no concatenation), so a decoder level costs what its encoder
 level costs. Counted multiply–adds per input pixel (benchmarks/flops.py):
 
-    MAC/px = 9·c_0 (head) + 9·c_0 (output) + Σ_l b_l·2n·9·c_l² / 4^l
+    MAC/px = 9·c_0 (head) + 9·c_0 (output) + Σ_l (n + m_l)·2·9·c_l² / 4^l
              + Σ_{l≥1} 9·c_{l−1}·c_l / 4^l + Σ_{l<L} c_{l+1}·c_l / 4^(l+1)
 
-with b_l = 2 blocks of n (encoder and decoder) for l < L and 1 at the
-bottom. widths (16, 32, 48, 64, 96, 128), n = 1: 30,872 MAC/px, 1/5.09 of
-GDCNet w32 d8 (157,248). Its dependency radius, computed exactly by
+with m_L = 0 (no decoder at the bottom). widths (16, 32, 48, 64, 96, 128),
+n = 1: 30,872 MAC/px, 1/5.09 of GDCNet w32 d8 (157,248); with decoder
+depths (2, 1, 2, 1, 1), 38,072 MAC/px (1/4.13). Its dependency radius, computed exactly by
 :func:`unet_radius` (interval propagation through every layer, worst case
 over the s positions of a pixel in the down-sampling grid), is 252 px: a
 505-px receptive field against GDCNet w32 d8's 39.
@@ -130,8 +133,10 @@ def dependency_radius(depth: int, dilations: Sequence[int] = ()) -> int:
   return 3 + 2 * sum(block_dilations(depth, dilations))
 
 
-def unet_radius(levels: int, depth: int) -> int:
+def unet_radius(levels: int, depth: int, decoder_depths: Sequence[int] = ()) -> int:
   """Exact dependency radius (pixels) of a UNet with `levels` down-samplings and n = depth.
+
+  decoder_depths: m_l, the decoder's blocks per level l = 0..L−1 (empty: n at every level).
 
   Each activation's support is an interval [lo, hi] of input pixels,
   propagated through the layers of the module doc along one axis (a 3×3
@@ -141,7 +146,8 @@ def unet_radius(levels: int, depth: int) -> int:
   pixels far from the borders (every position in the stride-s grid).
   """
   stride = 2 ** levels
-  n = stride * (8 + 2 * (levels + 2 * depth + 4))  # wide enough that the centre sees no border
+  decoder = tuple(decoder_depths) or (depth,) * levels
+  n = stride * (8 + 2 * (levels + depth + max(decoder, default=0) + 4))  # centre sees no border
   index = np.arange(n)
   lo, hi = index.copy(), index.copy()
 
@@ -151,8 +157,8 @@ def unet_radius(levels: int, depth: int) -> int:
     return (np.minimum(np.minimum(pad_lo[:-2], pad_lo[1:-1]), pad_lo[2:]),
             np.maximum(np.maximum(pad_hi[:-2], pad_hi[1:-1]), pad_hi[2:]))
 
-  def blocks(lo, hi):
-    for _ in range(depth):
+  def blocks(lo, hi, count=depth):
+    for _ in range(count):
       clo, chi = conv(*conv(lo, hi))
       lo, hi = np.minimum(lo, clo), np.maximum(hi, chi)
     return lo, hi
@@ -169,7 +175,7 @@ def unet_radius(levels: int, depth: int) -> int:
   for level in reversed(range(levels)):
     up_lo, up_hi = np.repeat(lo, 2), np.repeat(hi, 2)
     lo, hi = np.minimum(up_lo, skips[level][0]), np.maximum(up_hi, skips[level][1])
-    lo, hi = blocks(lo, hi)
+    lo, hi = blocks(lo, hi, decoder[level])
   lo, hi = conv(lo, hi)  # output
   centre = slice(n // 2 - stride, n // 2 + stride)
   return int(max(np.max(index[centre] - lo[centre]), np.max(hi[centre] - index[centre])))
@@ -187,8 +193,11 @@ class ModelConfig:
   residual_bound: c of Φ = c·tanh(·) (gray levels, > 0); 0.5, the default,
     for rounding, so a model.json without the field is today's model.
   widths: UNet's channels per level, c_0..c_L (L = len − 1 down-samplings);
-    width must equal c_0 and depth is its blocks per level and side; stored
+    width must equal c_0 and depth is its blocks per encoder level; stored
     as () for the other architectures (a model.json without it: ()).
+  decoder_depths: UNet's blocks per decoder level, m_0..m_{L−1} (each ≥ 1);
+    () means depth at every level, and a tuple of all depth is stored as (),
+    so that equal networks have equal configs; () for the other architectures.
   """
 
   width: int = 64
@@ -200,6 +209,7 @@ class ModelConfig:
   dilations: tuple[int, ...] = ()
   residual_bound: float = RESIDUAL_BOUND
   widths: tuple[int, ...] = ()
+  decoder_depths: tuple[int, ...] = ()
 
   def __post_init__(self):
     if self.architecture not in ARCHITECTURES:
@@ -224,6 +234,13 @@ class ModelConfig:
         raise ValueError(f"model config: width {self.width} must equal widths[0] = {widths[0]} "
                          "for architecture 'unet'")
     object.__setattr__(self, "widths", widths)
+    decoder = tuple(int(m) for m in self.decoder_depths) if self.architecture == "unet" else ()
+    if decoder and (len(decoder) != len(widths) - 1 or min(decoder) < 1):
+      raise ValueError(f"model config: decoder_depths {self.decoder_depths!r} must hold "
+                       f"{len(widths) - 1} counts >= 1, one per decoder level of widths "
+                       f"{widths}")
+    object.__setattr__(self, "decoder_depths",
+                       () if decoder == (int(self.depth),) * len(decoder) else decoder)
 
   @classmethod
   def from_config(cls, config) -> "ModelConfig":
@@ -246,7 +263,7 @@ class ModelConfig:
   def radius(self) -> int:
     """Dependency radius of an output pixel (pixels): 3 + 2·Σ_i r_i, or :func:`unet_radius`."""
     if self.architecture == "unet":
-      return unet_radius(len(self.widths) - 1, self.depth)
+      return unet_radius(len(self.widths) - 1, self.depth, self.decoder_depths)
     return dependency_radius(self.depth, self.dilations)
 
   @property
@@ -256,7 +273,7 @@ class ModelConfig:
 
 
 # Fields a config may lack (written before they existed): they take ModelConfig's default.
-_OPTIONAL_FIELDS = ("residual_bound", "widths")
+_OPTIONAL_FIELDS = ("residual_bound", "widths", "decoder_depths")
 # The network's defaults, read by GDCNet's fields (ModelConfig's fields are the one place).
 _DEFAULT = ModelConfig()
 
@@ -360,11 +377,13 @@ class UNet(HeightNet):
 
   Attributes (beyond HeightNet's):
     widths: channels c_0..c_L of the levels (L down-samplings by 2).
-    depth: EDSR blocks per level in the encoder and again in the decoder.
+    depth: EDSR blocks per level in the encoder (n).
+    decoder_depths: EDSR blocks per decoder level 0..L−1 (m_l); empty: depth at every level.
   """
 
   widths: Sequence[int] = (16, 32, 48, 64, 96, 128)
   depth: int = 1
+  decoder_depths: Sequence[int] = ()
 
   @nn.compact
   def __call__(self, gray):
@@ -376,6 +395,7 @@ class UNet(HeightNet):
     conv = lambda features, name, **kw: nn.Conv(features, kw.pop("kernel", (3, 3)),
                                                 padding="SAME", dtype=self.dtype, name=name, **kw)
     y = conv(self.widths[0], "head")(x)
+    decoder = tuple(self.decoder_depths) or (self.depth,) * (len(self.widths) - 1)
     skips = []
     for level, features in enumerate(self.widths):
       if level:
@@ -387,7 +407,7 @@ class UNet(HeightNet):
     for level in reversed(range(len(self.widths) - 1)):
       y = conv(self.widths[level], f"up{level}", kernel=(1, 1))(y)
       y = (jnp.repeat(jnp.repeat(y, 2, axis=1), 2, axis=2) + skips[level]) * UNET_MERGE_SCALE
-      for i in range(self.depth):
+      for i in range(decoder[level]):
         y = ResidualBlock(self.widths[level], residual_scale=UNET_RESIDUAL_SCALE,
                           dtype=self.dtype, name=f"dec{level}_{i}")(y)
     out = conv(1, "output", kernel_init=nn.initializers.zeros,
@@ -399,11 +419,15 @@ def describe(config) -> str:
   """The network of a ModelConfig's fields (a mapping, e.g. model.json's "model") in words.
 
   'GDCNet width 32, depth 8'; 'GDCNet (dilated) width 32, depth 8, dilations [1, 2, 4, 8]';
-  'UNet widths (16, 32, 48, 64, 96, 128), depth 1'.
+  'UNet widths (16, 32, 48, 64, 96, 128), depth 1'; '…, depth 1, decoder depths (2, 1, 2, 1, 1)'.
   """
   architecture = config.get("architecture") or "gdcnet"
   if architecture == "unet":
-    return f"UNet widths {tuple(config.get('widths'))}, depth {config.get('depth')}"
+    text = f"UNet widths {tuple(config.get('widths'))}, depth {config.get('depth')}"
+    decoder = tuple(config.get("decoder_depths") or ())
+    if decoder and decoder != (config.get("depth"),) * len(decoder):
+      text += f", decoder depths {decoder}"
+    return text
   text = (f"GDCNet{' (dilated)' if architecture == 'dilated' else ''} width "
           f"{config.get('width')}, depth {config.get('depth')}")
   if architecture == "dilated" and config.get("dilations"):
@@ -426,7 +450,7 @@ def make_model(config, dtype=jnp.float32) -> GDCNet:
     return DilatedNet(dilations=cfg.dilations, **common)
   if cfg.architecture == "unet":
     del common["width"]
-    return UNet(widths=cfg.widths, **common)
+    return UNet(widths=cfg.widths, decoder_depths=cfg.decoder_depths, **common)
   return GDCNet(**common)
 
 
@@ -438,6 +462,56 @@ def init_params(model: nn.Module, rng: jax.Array, patch: int = 32):
 def count_params(params) -> int:
   """The number of scalars in a parameter tree (every leaf's size, summed)."""
   return int(sum(x.size for x in jax.tree_util.tree_leaves(params)))
+
+
+def grown(small: ModelConfig, large: ModelConfig) -> bool:
+  """True when `large` is `small` with more blocks: equal but for depth and decoder_depths, none fewer.
+
+  (Per level for UNet: depth and every decoder level at least small's.)
+  """
+  def counts(config):
+    levels = max(len(config.widths) - 1, 0)
+    return (config.depth, *(config.decoder_depths or (config.depth,) * levels))
+  same_rest = dataclasses.replace(small, depth=large.depth, decoder_depths=large.decoder_depths)
+  return (same_rest == large and len(counts(small)) == len(counts(large))
+          and all(a <= b for a, b in zip(counts(small), counts(large))))
+
+
+def grow_params(fresh, small):
+  """Params of a grown network (:func:`grown`) that computes what `small`'s computes.
+
+  Every entry of `small` (e.g. 'enc0_0', 'dec0_0') is copied into `fresh`,
+  the freshly initialized tree of the larger network; the blocks only
+  `fresh` has (e.g. 'dec0_1') keep their init but for their second
+  convolution ('conv1', kernel and bias), which is zeroed: such an EDSR block
+  is y + s·conv1(relu(conv0(y))) = y, so the grown network starts as the
+  small one and its new blocks learn from there (the gradient of conv1 is
+  relu(conv0(y)) ≠ 0). Raises ValueError when `small` holds an entry that
+  `fresh` lacks or shapes differ.
+  """
+  def merge(fresh_tree, small_tree, path):
+    if not isinstance(fresh_tree, dict):
+      if small_tree is None:
+        return fresh_tree
+      if tuple(np.shape(small_tree)) != tuple(np.shape(fresh_tree)):
+        raise ValueError(f"grow_params: {'/'.join(path)} has shape {np.shape(small_tree)}, "
+                         f"the grown network {np.shape(fresh_tree)}")
+      return small_tree
+    if small_tree is not None:
+      extra = sorted(set(small_tree) - set(fresh_tree))
+      if extra:
+        raise ValueError(f"grow_params: {'/'.join(path) or 'the params'} hold {extra}, which "
+                         "the grown network lacks")
+    out = {}
+    for key, value in fresh_tree.items():
+      sub = None if small_tree is None else small_tree.get(key)
+      if small_tree is None and key == "conv1":
+        out[key] = jax.tree_util.tree_map(jnp.zeros_like, value)  # a new block: identity
+      else:
+        out[key] = merge(value, sub, (*path, key))
+    return out
+
+  return merge(dict(fresh), dict(small), ())
 
 
 def rebound_params(params, old_bound: float, new_bound: float):

@@ -75,6 +75,11 @@ class Sample:
   mask: Path
   record: Path
 
+  @property
+  def part(self) -> str:
+    """The part of a combined dataset the sample belongs to (ids "<part>/…"), '' when none."""
+    return self.id.split("/", 1)[0] if "/" in self.id else ""
+
 
 @dataclasses.dataclass(frozen=True)
 class Manifest:
@@ -304,7 +309,7 @@ def load_split(dataset_dir: str | os.PathLike, split: str = "test", crop: int | 
   manifest = load_manifest(dataset_dir)
   samples = manifest.split(split)
   if part:
-    samples = tuple(s for s in samples if s.id.startswith(f"{part}/"))
+    samples = tuple(s for s in samples if s.part == part)
   if not samples:
     where = f" of part {part!r}" if part else ""
     raise ValueError(f"{manifest.root}: no sample in split {split!r}{where}")

@@ -7,7 +7,11 @@ step s reads exactly the batches an uninterrupted run reads, and the data
 position to checkpoint is the step itself. For each patch:
 
   1. image   i ~ U{0..N−1} (shared by ``patches_per_image`` consecutive
-             patches, which lets one decoded image serve several patches),
+             patches, which lets one decoded image serve several patches);
+             with ``sample_by`` = 'part', a part p of a combined dataset
+             (ids "<part>/…") ~ U{parts} first, then i ~ U{images of p}, so
+             that every part gives the same share of patches whatever its
+             image count (a few large 1024² images beside many 256² ones),
   2. centre  a pixel drawn from the relief mask with probability
              ``mask_fraction`` (else from the whole image), placed at a random
              position inside a P × P window clipped to the image,
@@ -110,11 +114,36 @@ class PatchOptions:
   # With JPEG: give each patch its quantization table ('jpeg_table', [8, 8]), for the
   # projection of gdc_jax.training.train.train_step (gdc_jax.core.jpeg.project_coefficients_jax).
   jpeg_projection: bool = False
+  # Step 1 of the module doc: 'image' (every image equally likely) or 'part' (every part).
+  sample_by: str = "image"
+
+  def __post_init__(self):
+    if self.sample_by not in SAMPLE_BY:
+      raise ValueError(f"config.sample_by {self.sample_by!r} is not one of {SAMPLE_BY}")
 
   @classmethod
   def from_config(cls, config) -> "PatchOptions":
     """The options from the training config's fields of the same names."""
     return cls(**{f.name: config[f.name] for f in dataclasses.fields(cls) if f.name in config})
+
+
+SAMPLE_BY = ("image", "part")
+
+
+@functools.lru_cache(maxsize=8)
+def _part_members(ids: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+  """Indices of the samples of each part (sorted by part name), for sample_by = 'part'."""
+  parts = [i.split("/", 1)[0] if "/" in i else "" for i in ids]
+  return tuple(np.flatnonzero(np.array(parts) == p) for p in sorted(set(parts)))
+
+
+def draw_image(source, options: PatchOptions, rng: np.random.Generator) -> int:
+  """Step 1 of the module doc: the index of the source image a patch group is cut from."""
+  if options.sample_by == "part":
+    members = _part_members(tuple(s.id for s in source.samples))
+    group = members[int(rng.integers(len(members)))]
+    return int(group[rng.integers(group.size)])
+  return int(rng.integers(len(source)))
 
 
 def _rng(seed: int, *indices: int) -> np.random.Generator:
@@ -131,7 +160,7 @@ def make_patch(source: ImageSource, options: PatchOptions, seed: int, index: int
   """
   p = options.patch
   group = index // max(1, options.patches_per_image)
-  image = int(_rng(seed, 0, group).integers(len(source)))
+  image = draw_image(source, options, _rng(seed, 0, group))
   height, mask, mask_pixels = source[image]
   h, w = height.shape
   if p > h or p > w:

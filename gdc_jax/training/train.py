@@ -499,13 +499,25 @@ def start_from_model(config, state: TrainState, optimizer: optax.GradientTransfo
 
   config.init_from names shipped weights ('default') or a model directory /
   training workdir; its architecture must equal this config's (a
-  CheckpointError otherwise). The optimizer state starts afresh at step 0;
-  a resumed run's checkpoint replaces all of this.
+  CheckpointError otherwise), or with config.init_grow a smaller network of
+  it (:func:`gdc_jax.core.models.grown`: fewer blocks), whose params fill
+  the larger one's and whose missing blocks start as identity
+  (:func:`gdc_jax.core.models.grow_params`). The optimizer state starts
+  afresh at step 0; a resumed run's checkpoint replaces all of this.
   """
   if not config.init_from:
     return state
   path = registry.model_dir(config.init_from)
-  params, _, _ = checkpoint.read_model(path, expect=models.ModelConfig.from_config(config))
+  want = models.ModelConfig.from_config(config)
+  if config.get("init_grow", False):
+    params, have, _ = checkpoint.read_model(path)
+    if not models.grown(have, want):
+      raise model_folder.CheckpointError(
+          f"{path}: config.init_grow needs a network with fewer blocks than {want}, "
+          f"got {have}")
+    params = models.grow_params(jax.device_get(state.params), params)
+  else:
+    params, _, _ = checkpoint.read_model(path, expect=want)
   replicated = NamedSharding(mesh, P())
   params = jax.device_put(params, replicated)
   opt_state = jax.jit(optimizer.init, out_shardings=replicated)(params)
