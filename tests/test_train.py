@@ -403,7 +403,7 @@ def test_init_grow_starts_a_deeper_network_as_the_source(full_run, dataset_dir, 
       {"params": got}, gray), models.make_model(small).apply({"params": want}, gray), atol=1e-5)
   for field, value in (("depth", small.depth - 1), ("width", small.width + 4)):
     other = tiny_dataset.micro_config(dataset_dir, **{**grow, field: value})
-    with pytest.raises(model_folder.CheckpointError, match="fewer blocks"):
+    with pytest.raises(model_folder.CheckpointError, match="but for fewer blocks"):
       train.train_and_evaluate(other, str(tmp_path / field))
 
 

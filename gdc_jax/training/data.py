@@ -131,16 +131,15 @@ SAMPLE_BY = ("image", "part")
 
 
 @functools.lru_cache(maxsize=8)
-def _part_members(ids: tuple[str, ...]) -> tuple[np.ndarray, ...]:
-  """Indices of the samples of each part (sorted by part name), for sample_by = 'part'."""
-  parts = [i.split("/", 1)[0] if "/" in i else "" for i in ids]
+def _part_members(parts: tuple[str, ...]) -> tuple[np.ndarray, ...]:
+  """Indices of the samples of each part (sorted by name), from each sample's Sample.part."""
   return tuple(np.flatnonzero(np.array(parts) == p) for p in sorted(set(parts)))
 
 
 def draw_image(source, options: PatchOptions, rng: np.random.Generator) -> int:
   """Step 1 of the module doc: the index of the source image a patch group is cut from."""
   if options.sample_by == "part":
-    members = _part_members(tuple(s.id for s in source.samples))
+    members = _part_members(tuple(s.part for s in source.samples))
     group = members[int(rng.integers(len(members)))]
     return int(group[rng.integers(group.size)])
   return int(rng.integers(len(source)))

@@ -513,8 +513,8 @@ def start_from_model(config, state: TrainState, optimizer: optax.GradientTransfo
     params, have, _ = checkpoint.read_model(path)
     if not models.grown(have, want):
       raise model_folder.CheckpointError(
-          f"{path}: config.init_grow needs a network with fewer blocks than {want}, "
-          f"got {have}")
+          f"{path}: config.init_grow needs a network equal to {want} but for fewer blocks "
+          f"(depth, decoder_depths), got {have}")
     params = models.grow_params(jax.device_get(state.params), params)
   else:
     params, _, _ = checkpoint.read_model(path, expect=want)
