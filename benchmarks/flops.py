@@ -41,13 +41,15 @@ forward size once for the kernel gradient and once for the input gradient).
 Widths (16, 32, 48, 64, 96, 128), n = 1 (experiments/configs/unet.py):
 F_px = 61 744 (30 872 multiply–adds), 0.196 = 1/5.09 of GDCNet w32 d8's
 314 496; per trained pixel 184 944 against 942 912. With decoder depths
-(2, 1, 2, 1, 1) (experiments/configs/unet_deep.py): F_px = 76 144, 1/4.13.
+(2, 1, 2, 2, 1) (experiments/configs/unet_deep.py): F_px = 78 448, 1/4.01.
 Issue 26's target is a ratio ≤ 1/4 (:func:`unet_vs_gdcnet`).
 """
 
 from __future__ import annotations
 
 from typing import Sequence
+
+from gdc_jax.core import models
 
 # GDCNet w32 d8, the shipped default of issue 26: the reference of the UNet's per-pixel target.
 REFERENCE_WIDTH, REFERENCE_DEPTH = 32, 8
@@ -79,11 +81,6 @@ def unet_padded(height: int, width_px: int, levels: int) -> tuple[int, int]:
   return -(-height // stride) * stride, -(-width_px // stride) * stride
 
 
-def _decoder(widths: Sequence[int], depth: int, decoder_depths: Sequence[int]) -> tuple[int, ...]:
-  """m_0..m_{L−1}: decoder_depths, or depth at every decoder level when empty."""
-  return tuple(int(m) for m in decoder_depths) or (int(depth),) * (len(widths) - 1)
-
-
 def unet_forward_flops(widths: Sequence[int], depth: int, height: int, width_px: int,
                        batch: int = 1, decoder_depths: Sequence[int] = ()) -> int:
   """F: FLOPs of one UNet forward pass on `batch` images of height × width_px pixels (exact).
@@ -93,7 +90,7 @@ def unet_forward_flops(widths: Sequence[int], depth: int, height: int, width_px:
   """
   widths = tuple(int(c) for c in widths)
   levels = len(widths) - 1
-  decoder = _decoder(widths, depth, decoder_depths) + (0,)  # none at the bottom
+  decoder = models.decoder_blocks(levels, depth, decoder_depths) + (0,)  # none at the bottom
   rows, cols = unet_padded(height, width_px, levels)
   side = [(rows >> k, cols >> k) for k in range(levels + 1)]  # level k: H'/2^k × W'/2^k
   total = conv3x3_flops(1, widths[0], *side[0]) + conv3x3_flops(widths[0], 1, *side[0])
@@ -118,7 +115,7 @@ def unet_flops_per_pixel(widths: Sequence[int], depth: int,
                          decoder_depths: Sequence[int] = ()) -> float:
   """F_px: forward FLOPs per (padded) input pixel, the closed form of the module doc."""
   c, n, levels = tuple(int(w) for w in widths), depth, len(widths) - 1
-  m = _decoder(c, depth, decoder_depths)
+  m = models.decoder_blocks(levels, depth, decoder_depths)
   blocks = (sum(n * c[k] ** 2 / 4 ** k for k in range(levels + 1))
             + sum(m[k] * c[k] ** 2 / 4 ** k for k in range(levels)))
   down = sum(c[k - 1] * c[k] / 4 ** k for k in range(1, levels + 1))

@@ -121,7 +121,7 @@ def make_unet(widths: Sequence[int] = (16, 32, 48, 64, 96, 128), depth: int = 1,
   merge_scale = models.UNET_MERGE_SCALE
   widths = tuple(int(c) for c in widths)
   levels = len(widths) - 1
-  decoder = tuple(int(m) for m in decoder_depths) or (depth,) * levels
+  decoder = models.decoder_blocks(levels, depth, decoder_depths)
 
   class UNet(nn.Module):
 

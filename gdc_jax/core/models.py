@@ -78,7 +78,7 @@ level costs. Counted multiply–adds per input pixel (benchmarks/flops.py):
 
 with m_L = 0 (no decoder at the bottom). widths (16, 32, 48, 64, 96, 128),
 n = 1: 30,872 MAC/px, 1/5.09 of GDCNet w32 d8 (157,248); with decoder
-depths (2, 1, 2, 1, 1), 38,072 MAC/px (1/4.13). Its dependency radius, computed exactly by
+depths (2, 1, 2, 2, 1), 39,224 MAC/px (1/4.01, 557 px). Its dependency radius, computed exactly by
 :func:`unet_radius` (interval propagation through every layer, worst case
 over the s positions of a pixel in the down-sampling grid), is 252 px: a
 505-px receptive field against GDCNet w32 d8's 39.
@@ -133,6 +133,11 @@ def dependency_radius(depth: int, dilations: Sequence[int] = ()) -> int:
   return 3 + 2 * sum(block_dilations(depth, dilations))
 
 
+def decoder_blocks(levels: int, depth: int, decoder_depths: Sequence[int] = ()) -> tuple[int, ...]:
+  """m_0..m_{L−1}, the UNet's EDSR blocks per decoder level: decoder_depths, or depth at each."""
+  return tuple(int(m) for m in decoder_depths) or (int(depth),) * levels
+
+
 def unet_radius(levels: int, depth: int, decoder_depths: Sequence[int] = ()) -> int:
   """Exact dependency radius (pixels) of a UNet with `levels` down-samplings and n = depth.
 
@@ -146,7 +151,7 @@ def unet_radius(levels: int, depth: int, decoder_depths: Sequence[int] = ()) -> 
   pixels far from the borders (every position in the stride-s grid).
   """
   stride = 2 ** levels
-  decoder = tuple(decoder_depths) or (depth,) * levels
+  decoder = decoder_blocks(levels, depth, decoder_depths)
   n = stride * (8 + 2 * (levels + depth + max(decoder, default=0) + 4))  # centre sees no border
   index = np.arange(n)
   lo, hi = index.copy(), index.copy()
@@ -395,7 +400,7 @@ class UNet(HeightNet):
     conv = lambda features, name, **kw: nn.Conv(features, kw.pop("kernel", (3, 3)),
                                                 padding="SAME", dtype=self.dtype, name=name, **kw)
     y = conv(self.widths[0], "head")(x)
-    decoder = tuple(self.decoder_depths) or (self.depth,) * (len(self.widths) - 1)
+    decoder = decoder_blocks(len(self.widths) - 1, self.depth, self.decoder_depths)
     skips = []
     for level, features in enumerate(self.widths):
       if level:
@@ -471,7 +476,7 @@ def grown(small: ModelConfig, large: ModelConfig) -> bool:
   """
   def counts(config):
     levels = max(len(config.widths) - 1, 0)
-    return (config.depth, *(config.decoder_depths or (config.depth,) * levels))
+    return (config.depth, *decoder_blocks(levels, config.depth, config.decoder_depths))
   same_rest = dataclasses.replace(small, depth=large.depth, decoder_depths=large.decoder_depths)
   return (same_rest == large and len(counts(small)) == len(counts(large))
           and all(a <= b for a, b in zip(counts(small), counts(large))))
