@@ -27,9 +27,9 @@ from experiments.configs import unet
 def get_config() -> ml_collections.ConfigDict:
   config = ablation_release.get_config()
   model = unet.get_config()
-  for field in ("generate_mesh_extra", "architecture", "widths", "width", "depth", "patch",
-                "batch", "lr", "warmup_steps", "schedule", "grad_clip", "eval_crop",
-                "eval_max_images", "eval_batch", "log_every"):
+  for field in ("generate_mesh_extra", "architecture", "widths", "width", "depth", "lr",
+                "warmup_steps", "schedule", "grad_clip", "eval_crop", "eval_max_images",
+                "eval_batch", "log_every"):
     config[field] = model[field]
   config.release.test_sets = model.release.test_sets
   config.patch = 128  # 4 × the stride 32; the release trains 4 × 192²
